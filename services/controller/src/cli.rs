@@ -1,0 +1,121 @@
+//! The `crosswalk-controller` command line. The Zenoh service lands here next; for now
+//! it answers what an operator asks before deploying: which rule applies where, and
+//! whether a parameter file is valid.
+
+use std::io::Write;
+
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::law::ControllerParams;
+use crate::rule_table::{RuleTable, StateCode};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "crosswalk-controller",
+    version,
+    about = "Hybrid crosswalk controller"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum Profile {
+    Simulation,
+    Experimental,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print the shipped right-of-way rule table (or one state's row).
+    Rules {
+        /// Two-letter state code (USPS, or DC).
+        #[arg(long)]
+        state: Option<String>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print a parameter table, or validate a parameter file (JSON).
+    Params {
+        #[arg(long, value_enum, default_value = "simulation")]
+        profile: Profile,
+        /// A JSON file with every parameter: validated as a whole.
+        #[arg(long)]
+        check: Option<std::path::PathBuf>,
+    },
+}
+
+/// Runs the command line; returns the process exit code (2 for bad arguments or input).
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) => {
+            let code = if err.use_stderr() { 2 } else { 0 };
+            let _ = err.print();
+            return code;
+        }
+    };
+    match run(cli) {
+        Ok(()) => 0,
+        Err(message) => {
+            eprintln!("error: {message}");
+            2
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    let mut out = std::io::stdout().lock();
+    match cli.command {
+        Command::Rules { state, json } => {
+            let table = RuleTable::shipped();
+            let rows: Vec<_> = match state {
+                Some(code) => {
+                    let code = StateCode::parse(&code).map_err(|e| e.to_string())?;
+                    vec![table
+                        .get(code)
+                        .ok_or_else(|| format!("no rule for state {code}"))?]
+                }
+                None => table.iter().collect(),
+            };
+            if json {
+                let text = serde_json::to_string_pretty(&rows).map_err(|e| e.to_string())?;
+                writeln!(out, "{text}").map_err(|e| e.to_string())?;
+            } else {
+                for row in rows {
+                    writeln!(
+                        out,
+                        "{}  {:<22} {:<6} {:<60} {}",
+                        row.state_code,
+                        row.state_name,
+                        format!("{:?}", row.rule.obligation).to_lowercase(),
+                        serde_json::to_string(&row.rule.zone).map_err(|e| e.to_string())?,
+                        if row.verified { "" } else { "UNVERIFIED" }
+                    )
+                    .map_err(|e| e.to_string())?;
+                }
+            }
+        }
+        Command::Params { profile, check } => {
+            let params = match check {
+                Some(path) => {
+                    let text = std::fs::read_to_string(&path)
+                        .map_err(|e| format!("{}: {e}", path.display()))?;
+                    let raw: ControllerParams = serde_json::from_str(&text)
+                        .map_err(|e| format!("{}: {e}", path.display()))?;
+                    raw.validate()
+                        .map_err(|e| format!("{}: {e}", path.display()))?;
+                    raw
+                }
+                None => match profile {
+                    Profile::Simulation => ControllerParams::SIMULATION,
+                    Profile::Experimental => ControllerParams::EXPERIMENTAL,
+                },
+            };
+            let text = serde_json::to_string_pretty(&params).map_err(|e| e.to_string())?;
+            writeln!(out, "{text}").map_err(|e| e.to_string())?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,267 @@
+//! Controller parameters (the paper's Table "Simulation and Controller Parameters"),
+//! validated as a whole before the law ever sees them.
+
+use serde::{Deserialize, Serialize};
+
+/// Which decision rule picks the mode when a pedestrian blocks (SPEC section 5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum DecisionProfile {
+    /// Algorithm 1 of the paper, with the corrections of SPEC section 3.
+    Paper,
+    /// The paper's rule where it is safe; where it is not (it cannot stop before the
+    /// stopping point, or it is already past it), it picks the escape the kinematics show
+    /// keeps the footprint clear of the pedestrian's path.
+    #[default]
+    Guarded,
+}
+
+impl DecisionProfile {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DecisionProfile::Paper => "paper",
+            DecisionProfile::Guarded => "guarded",
+        }
+    }
+}
+
+impl std::str::FromStr for DecisionProfile {
+    type Err = String;
+    fn from_str(text: &str) -> Result<Self, Self::Err> {
+        match text {
+            "paper" => Ok(DecisionProfile::Paper),
+            "guarded" => Ok(DecisionProfile::Guarded),
+            other => Err(format!(
+                "unknown decision profile {other:?} (expected paper or guarded)"
+            )),
+        }
+    }
+}
+
+/// The controller's tunable parameters. Field names carry their units; the paper's
+/// symbols are in the doc comments.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerParams {
+    /// `k_s`: proportional speed feedback gain, 1/s.
+    pub speed_gain_per_s: f64,
+    /// `t_delay`: delay between a command and the acceleration it produces, s.
+    pub brake_delay_s: f64,
+    /// `v_speedlimit`: the speed of traffic the vehicle keeps when nothing blocks it, m/s.
+    pub speed_limit_mps: f64,
+    /// `a_cmf`: comfortable braking and acceleration magnitude, m/s^2.
+    pub comfort_accel_mps2: f64,
+    /// `tau_max`: time advantage above which a yield-rule vehicle passes ahead, s.
+    pub max_time_advantage_s: f64,
+    /// `a_max`: largest acceleration magnitude the tyres allow, m/s^2.
+    pub max_accel_mps2: f64,
+    /// `Delta`: distance from the stopping point to the crosswalk, m.
+    pub stop_offset_m: f64,
+    /// `v_walk_min`: a pedestrian moving toward the zone faster than this is "beginning
+    /// to enter" it, m/s.
+    pub min_walking_speed_mps: f64,
+    /// How long a relevant pedestrian that vanishes from perception is still held at its
+    /// predicted position, s.
+    pub track_hold_s: f64,
+    /// Ego footprint length behind the front bumper, m.
+    pub vehicle_length_m: f64,
+    /// Ego footprint width, centred in its lane, m.
+    pub vehicle_width_m: f64,
+    /// The `guarded` profile speeds up rather than braking into the buffer only when the
+    /// speed-up keeps at least this distance from the pedestrian, m.
+    pub min_clearance_m: f64,
+    /// Decision profile: `paper` or `guarded`.
+    pub decision: DecisionProfile,
+}
+
+impl ControllerParams {
+    /// The paper's simulation table (four lanes, no brake delay).
+    pub const SIMULATION: ControllerParams = ControllerParams {
+        speed_gain_per_s: 2.0,
+        brake_delay_s: 0.0,
+        speed_limit_mps: 4.5,
+        comfort_accel_mps2: 2.0,
+        max_time_advantage_s: 4.0,
+        max_accel_mps2: 9.0,
+        stop_offset_m: 5.0,
+        min_walking_speed_mps: 0.2,
+        track_hold_s: 1.0,
+        vehicle_length_m: 4.5,
+        vehicle_width_m: 1.8,
+        min_clearance_m: 1.0,
+        decision: DecisionProfile::Guarded,
+    };
+
+    /// The paper's experimental table (the Genesis G80 on a two-lane road, 0.5 s brake delay).
+    pub const EXPERIMENTAL: ControllerParams = ControllerParams {
+        speed_gain_per_s: 1.0,
+        brake_delay_s: 0.5,
+        speed_limit_mps: 7.0,
+        ..ControllerParams::SIMULATION
+    };
+
+    /// Checks every value; the error names the first field out of range.
+    pub fn validate(self) -> Result<Params, ParamsError> {
+        let p = &self;
+        check("speed_gain_per_s", p.speed_gain_per_s, 0.0, false, 20.0)?;
+        check(
+            "brake_delay_s",
+            p.brake_delay_s,
+            0.0,
+            true,
+            MAX_BRAKE_DELAY_S,
+        )?;
+        check("speed_limit_mps", p.speed_limit_mps, 0.0, false, 40.0)?;
+        check("max_accel_mps2", p.max_accel_mps2, 0.0, false, 15.0)?;
+        check(
+            "comfort_accel_mps2",
+            p.comfort_accel_mps2,
+            0.0,
+            false,
+            p.max_accel_mps2,
+        )?;
+        check(
+            "max_time_advantage_s",
+            p.max_time_advantage_s,
+            0.0,
+            true,
+            60.0,
+        )?;
+        check("stop_offset_m", p.stop_offset_m, 0.0, true, 50.0)?;
+        check(
+            "min_walking_speed_mps",
+            p.min_walking_speed_mps,
+            0.0,
+            false,
+            2.0,
+        )?;
+        check("track_hold_s", p.track_hold_s, 0.0, true, 10.0)?;
+        check("vehicle_length_m", p.vehicle_length_m, 0.0, false, 30.0)?;
+        check("vehicle_width_m", p.vehicle_width_m, 0.0, false, 5.0)?;
+        check("min_clearance_m", p.min_clearance_m, 0.0, true, 10.0)?;
+        Ok(Params(self))
+    }
+}
+
+impl Default for ControllerParams {
+    fn default() -> Self {
+        ControllerParams::SIMULATION
+    }
+}
+
+/// Longest brake delay the law accepts: its command history must span it.
+pub const MAX_BRAKE_DELAY_S: f64 = 1.0;
+
+/// Parameters that passed [`ControllerParams::validate`]; the only kind `step` accepts.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(transparent)]
+pub struct Params(ControllerParams);
+
+impl Params {
+    pub fn get(&self) -> &ControllerParams {
+        &self.0
+    }
+
+    /// `d_cmf = v^2 / (2 a_cmf) + t_delay v`: distance needed to stop at `a_cmf`,
+    /// including the distance covered before the brake acts.
+    pub fn comfort_stop_distance_m(&self, speed_mps: f64) -> f64 {
+        let p = &self.0;
+        speed_mps * speed_mps / (2.0 * p.comfort_accel_mps2) + p.brake_delay_s * speed_mps
+    }
+
+    /// `d_max = v^2 / (2 a_max) + t_delay v`.
+    pub fn max_stop_distance_m(&self, speed_mps: f64) -> f64 {
+        let p = &self.0;
+        speed_mps * speed_mps / (2.0 * p.max_accel_mps2) + p.brake_delay_s * speed_mps
+    }
+}
+
+impl std::ops::Deref for Params {
+    type Target = ControllerParams;
+    fn deref(&self) -> &ControllerParams {
+        &self.0
+    }
+}
+
+impl TryFrom<ControllerParams> for Params {
+    type Error = ParamsError;
+    fn try_from(raw: ControllerParams) -> Result<Self, ParamsError> {
+        raw.validate()
+    }
+}
+
+/// A parameter outside its range; `field` is the name used in JSON and config.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field} = {value} is out of range: {expected}")]
+pub struct ParamsError {
+    pub field: &'static str,
+    pub value: f64,
+    pub expected: String,
+}
+
+fn check(
+    field: &'static str,
+    value: f64,
+    low: f64,
+    low_inclusive: bool,
+    high: f64,
+) -> Result<(), ParamsError> {
+    let above_low = if low_inclusive {
+        value >= low
+    } else {
+        value > low
+    };
+    if value.is_finite() && above_low && value <= high {
+        Ok(())
+    } else {
+        let bracket = if low_inclusive { '[' } else { '(' };
+        Err(ParamsError {
+            field,
+            value,
+            expected: format!("a finite number in {bracket}{low}, {high}]"),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_tables_are_valid() {
+        assert!(ControllerParams::SIMULATION.validate().is_ok());
+        assert!(ControllerParams::EXPERIMENTAL.validate().is_ok());
+    }
+
+    #[test]
+    fn error_names_the_offending_field() {
+        let bad = ControllerParams {
+            comfort_accel_mps2: f64::NAN,
+            ..ControllerParams::SIMULATION
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "comfort_accel_mps2");
+        let bad = ControllerParams {
+            comfort_accel_mps2: 10.0,
+            ..ControllerParams::SIMULATION
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "comfort_accel_mps2");
+        let bad = ControllerParams {
+            brake_delay_s: -0.1,
+            ..ControllerParams::SIMULATION
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "brake_delay_s");
+        let bad = ControllerParams {
+            speed_limit_mps: f64::INFINITY,
+            ..ControllerParams::SIMULATION
+        };
+        assert_eq!(bad.validate().unwrap_err().field, "speed_limit_mps");
+    }
+
+    #[test]
+    fn stopping_distances_include_the_brake_delay() {
+        let p = ControllerParams::EXPERIMENTAL.validate().unwrap();
+        // SPEC 3.4: at 7 m/s, d_cmf = 12.25 + 3.5 and d_max = 2.72 + 3.5.
+        assert!((p.comfort_stop_distance_m(7.0) - 15.75).abs() < 1e-12);
+        assert!((p.max_stop_distance_m(7.0) - (49.0 / 18.0 + 3.5)).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,186 @@
+//! Right-of-way rules (design constraint 1.b): what the law obliges, and which part of
+//! the crosswalk counts (the paper's `x_F`).
+
+use serde::{Deserialize, Serialize};
+
+use super::geometry::RoadGeometry;
+
+/// What the driver owes a pedestrian in the zone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Obligation {
+    /// Must come to rest before the stopping point while a pedestrian is on the roadway
+    /// inside the zone: no passing on time advantage.
+    Stop,
+    /// May pass ahead of a pedestrian whose time advantage exceeds `tau_max`.
+    Yield,
+}
+
+/// Which lateral stretch of the crosswalk counts (SPEC section 2).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Zone {
+    /// The whole crosswalk, curb to curb.
+    FullRoadway,
+    /// The ego's half of the road, reaching one more lane when `extra_lane` is set and a
+    /// further `extra_margin_m` metres on the far side (Massachusetts' "within 10 feet").
+    HalfRoadway {
+        #[serde(default)]
+        extra_lane: bool,
+        #[serde(default)]
+        extra_margin_m: f64,
+    },
+    /// The ego's lane and `adjacent` lanes on either side of it.
+    Lanes { adjacent: u8 },
+}
+
+/// One jurisdiction's rule.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RightOfWayRule {
+    pub obligation: Obligation,
+    pub zone: Zone,
+}
+
+/// Largest `extra_margin_m` a rule may carry.
+pub const MAX_EXTRA_MARGIN_M: f64 = 50.0;
+/// Largest `adjacent` lane count a rule may carry.
+pub const MAX_ADJACENT_LANES: u8 = 16;
+
+/// A rule whose numbers are out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{field} is out of range: {expected}")]
+pub struct RuleError {
+    pub field: &'static str,
+    pub expected: &'static str,
+}
+
+impl RightOfWayRule {
+    /// The most conservative rule: stop for a pedestrian anywhere on the crosswalk.
+    pub const CONSERVATIVE: RightOfWayRule = RightOfWayRule {
+        obligation: Obligation::Stop,
+        zone: Zone::FullRoadway,
+    };
+
+    pub fn validate(&self) -> Result<(), RuleError> {
+        match self.zone {
+            Zone::HalfRoadway { extra_margin_m, .. }
+                if !(extra_margin_m.is_finite()
+                    && (0.0..=MAX_EXTRA_MARGIN_M).contains(&extra_margin_m)) =>
+            {
+                Err(RuleError {
+                    field: "zone.extra_margin_m",
+                    expected: "a finite number in [0, 50] metres",
+                })
+            }
+            Zone::Lanes { adjacent } if adjacent > MAX_ADJACENT_LANES => Err(RuleError {
+                field: "zone.adjacent",
+                expected: "an integer in [0, 16]",
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// The zone as a lateral interval `[low, high]` of the road frame (y = 0 at the
+    /// ego's right curb), clipped to the roadway. A margin that is not a number widens
+    /// the zone to the full roadway, the conservative reading.
+    pub fn zone_interval_m(&self, road: &RoadGeometry, ego_lane: u8) -> (f64, f64) {
+        let width = road.roadway_width_m();
+        let lane = road.lane_width_m;
+        match self.zone {
+            Zone::FullRoadway => (0.0, width),
+            Zone::HalfRoadway {
+                extra_lane,
+                extra_margin_m,
+            } => {
+                let extra = if extra_lane { lane } else { 0.0 } + extra_margin_m;
+                let high = width / 2.0 + extra;
+                (
+                    0.0,
+                    if high.is_nan() {
+                        width
+                    } else {
+                        high.min(width)
+                    },
+                )
+            }
+            Zone::Lanes { adjacent } => {
+                let ego = f64::from(ego_lane);
+                let adjacent = f64::from(adjacent);
+                let low = ((ego - adjacent) * lane).max(0.0);
+                let high = ((ego + 1.0 + adjacent) * lane).min(width);
+                (low, high)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FOUR_LANES: RoadGeometry = RoadGeometry {
+        lanes: 4,
+        lane_width_m: 3.5,
+        crosswalk_width_m: 3.0,
+    };
+
+    fn zone(zone: Zone, ego_lane: u8) -> (f64, f64) {
+        RightOfWayRule {
+            obligation: Obligation::Yield,
+            zone,
+        }
+        .zone_interval_m(&FOUR_LANES, ego_lane)
+    }
+
+    #[test]
+    fn zones_cover_the_stretch_the_statutes_name() {
+        assert_eq!(zone(Zone::FullRoadway, 0), (0.0, 14.0));
+        let half = Zone::HalfRoadway {
+            extra_lane: false,
+            extra_margin_m: 0.0,
+        };
+        assert_eq!(zone(half, 1), (0.0, 7.0));
+        let half_and_lane = Zone::HalfRoadway {
+            extra_lane: true,
+            extra_margin_m: 0.0,
+        };
+        assert_eq!(zone(half_and_lane, 0), (0.0, 10.5));
+        let massachusetts = Zone::HalfRoadway {
+            extra_lane: false,
+            extra_margin_m: 3.048,
+        };
+        assert_eq!(zone(massachusetts, 0), (0.0, 10.048));
+        assert_eq!(zone(Zone::Lanes { adjacent: 1 }, 0), (0.0, 7.0));
+        assert_eq!(zone(Zone::Lanes { adjacent: 1 }, 1), (0.0, 10.5));
+        assert_eq!(zone(Zone::Lanes { adjacent: 0 }, 1), (3.5, 7.0));
+    }
+
+    #[test]
+    fn zone_never_reaches_past_the_far_curb() {
+        let huge = Zone::HalfRoadway {
+            extra_lane: true,
+            extra_margin_m: 50.0,
+        };
+        assert_eq!(zone(huge, 0), (0.0, 14.0));
+        assert_eq!(zone(Zone::Lanes { adjacent: 16 }, 1), (0.0, 14.0));
+    }
+
+    #[test]
+    fn out_of_range_rules_are_rejected() {
+        let rule = RightOfWayRule {
+            obligation: Obligation::Stop,
+            zone: Zone::HalfRoadway {
+                extra_lane: false,
+                extra_margin_m: f64::NAN,
+            },
+        };
+        assert_eq!(rule.validate().unwrap_err().field, "zone.extra_margin_m");
+        let rule = RightOfWayRule {
+            obligation: Obligation::Stop,
+            zone: Zone::Lanes { adjacent: 17 },
+        };
+        assert_eq!(rule.validate().unwrap_err().field, "zone.adjacent");
+        assert!(RightOfWayRule::CONSERVATIVE.validate().is_ok());
+    }
+}

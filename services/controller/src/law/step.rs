@@ -1,0 +1,549 @@
+//! One control tick: `step(state, inputs, params, rule) -> (state, command)`.
+//!
+//! The order inside a tick is fixed: check the clock and the input, predict where the
+//! vehicle will be when this tick's command acts, take the transitions of SPEC 3.2 for
+//! the current mode, then compute the new mode's command (SPEC 3.3).
+
+use super::escape::clearance_m;
+use super::geometry::{PedestrianTrack, RoadGeometry};
+use super::history::{CommandHistory, Kinematics};
+use super::mode::{Cause, Command, InputField, Mode, Reason};
+use super::params::{DecisionProfile, Params};
+use super::rule::RightOfWayRule;
+use super::scene::Scene;
+use super::tracks::{TrackMemory, MAX_PEDESTRIANS};
+
+/// Smallest distance the hard-braking feedforward divides by, m.
+const MIN_BRAKING_DISTANCE_M: f64 = 0.01;
+/// Largest `|d|` an input may report, m.
+pub const MAX_DISTANCE_TO_STOP_M: f64 = 10_000.0;
+/// Largest speed an input may report, m/s.
+pub const MAX_SPEED_MPS: f64 = 100.0;
+/// When braking into the buffer, aim for this fraction of `a_max`.
+const BUFFER_BRAKE_FRACTION: f64 = 0.8;
+/// When braking into the buffer, stop at least this far before the crosswalk, m.
+const BUFFER_EDGE_MARGIN_M: f64 = 0.3;
+
+/// What the law reads each tick.
+#[derive(Debug, Clone, Copy)]
+pub struct Inputs<'a> {
+    /// When the perception was taken, ns (any monotonic origin; must not go backwards).
+    pub stamp_ns: u64,
+    /// `d`: front bumper to the stopping point, positive before it, m.
+    pub distance_to_stop_m: f64,
+    /// `v`: ego speed, m/s, never negative.
+    pub speed_mps: f64,
+    /// The ego's lane, 0 at the right curb; must be one of the ego direction's lanes.
+    pub ego_lane: u8,
+    pub road: RoadGeometry,
+    pub pedestrians: &'a [PedestrianTrack],
+    /// Set by the service when no fresh perception arrived within its stale timeout.
+    pub input_stale: bool,
+}
+
+impl Inputs<'_> {
+    /// Names the first field out of range, if any.
+    pub fn check(&self) -> Result<(), InputField> {
+        if !(self.distance_to_stop_m.is_finite()
+            && self.distance_to_stop_m.abs() <= MAX_DISTANCE_TO_STOP_M)
+        {
+            return Err(InputField::DistanceToStopM);
+        }
+        if !(self.speed_mps.is_finite() && (0.0..=MAX_SPEED_MPS).contains(&self.speed_mps)) {
+            return Err(InputField::SpeedMps);
+        }
+        self.road.check()?;
+        if self.ego_lane >= self.road.ego_direction_lanes() {
+            return Err(InputField::EgoLane);
+        }
+        if self.pedestrians.len() > MAX_PEDESTRIANS {
+            return Err(InputField::PedestrianCount);
+        }
+        self.pedestrians.iter().try_for_each(PedestrianTrack::check)
+    }
+
+    fn kinematics(&self) -> Kinematics {
+        Kinematics {
+            distance_to_stop_m: self.distance_to_stop_m,
+            speed_mps: self.speed_mps,
+        }
+    }
+}
+
+/// Where a stopping manoeuvre aims, captured when it begins (the paper's `d_o, v_o`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Manoeuvre {
+    braking_started: bool,
+    start_distance_m: f64,
+    start_speed_mps: f64,
+    /// How far past the stopping point the stop is aimed (the `guarded` profile may use
+    /// the buffer before the crosswalk), m.
+    target_beyond_stop_m: f64,
+}
+
+/// The last valid measurement, dead-reckoned while the input is stale or invalid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Estimate {
+    stamp_ns: u64,
+    kinematics: Kinematics,
+}
+
+/// Everything the law remembers between ticks. Fixed size: a tick never allocates.
+#[derive(Debug, Clone)]
+pub struct ControllerState {
+    mode: Mode,
+    reason: Reason,
+    manoeuvre: Manoeuvre,
+    history: CommandHistory,
+    tracks: TrackMemory,
+    estimate: Option<Estimate>,
+    last_stamp_ns: Option<u64>,
+}
+
+impl Default for ControllerState {
+    fn default() -> Self {
+        ControllerState {
+            mode: Mode::Driving,
+            reason: Reason::new(Cause::NoRelevantPedestrian, RightOfWayRule::CONSERVATIVE),
+            manoeuvre: Manoeuvre::default(),
+            history: CommandHistory::default(),
+            tracks: TrackMemory::default(),
+            estimate: None,
+            last_stamp_ns: None,
+        }
+    }
+}
+
+impl ControllerState {
+    pub fn new() -> ControllerState {
+        ControllerState::default()
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn reason(&self) -> &Reason {
+        &self.reason
+    }
+
+    fn enter(&mut self, mode: Mode, reason: Reason) {
+        self.mode = mode;
+        self.reason = reason;
+        self.manoeuvre = Manoeuvre::default();
+    }
+}
+
+fn seconds_to_ns(seconds: f64) -> u64 {
+    (seconds * 1e9).round() as u64
+}
+
+/// The pure law: same state and inputs, same new state and command, bit for bit.
+pub fn step(
+    state: &ControllerState,
+    inputs: &Inputs<'_>,
+    params: &Params,
+    rule: &RightOfWayRule,
+) -> (ControllerState, Command) {
+    let mut next = state.clone();
+    let command = step_in_place(&mut next, inputs, params, rule);
+    (next, command)
+}
+
+/// [`step`] updating the state where it lies, for loops that run millions of ticks.
+pub fn step_in_place(
+    state: &mut ControllerState,
+    inputs: &Inputs<'_>,
+    params: &Params,
+    rule: &RightOfWayRule,
+) -> Command {
+    let previous_mode = state.mode;
+    let now_ns = inputs.stamp_ns;
+    let delay_ns = seconds_to_ns(params.brake_delay_s);
+    // Spacing that lets the fixed history span at least twice the delay.
+    let spacing_ns = seconds_to_ns(params.brake_delay_s.max(0.25)) / 64;
+
+    let invalid = if state.last_stamp_ns.is_some_and(|last| now_ns < last) {
+        // A clock that jumps back makes the history meaningless: forget it.
+        state.history.clear();
+        state.tracks.clear();
+        state.estimate = None;
+        Some(Cause::ClockWentBackwards)
+    } else if inputs.input_stale {
+        Some(Cause::StaleInput)
+    } else if let Err(field) = inputs.check() {
+        Some(Cause::InvalidInput(field))
+    } else if rule.validate().is_err() {
+        Some(Cause::InvalidInput(InputField::Rule))
+    } else {
+        None
+    };
+    state.last_stamp_ns = Some(now_ns);
+
+    let accel = if let Some(cause) = invalid {
+        fail_safe(state, now_ns, delay_ns, params, rule, cause)
+    } else {
+        let measured = inputs.kinematics();
+        state.estimate = Some(Estimate {
+            stamp_ns: now_ns,
+            kinematics: measured,
+        });
+        if state.mode == Mode::FailSafe {
+            state.enter(
+                Mode::Driving,
+                Reason::new(Cause::NoRelevantPedestrian, *rule),
+            );
+        }
+        let predicted = state.history.predict(
+            measured,
+            now_ns,
+            now_ns + delay_ns,
+            delay_ns,
+            params.max_accel_mps2,
+        );
+        let scene = Scene::new(&inputs.road, inputs.ego_lane, rule, params);
+        let hold_ns = seconds_to_ns(params.track_hold_s);
+
+        let mut relevant = [PedestrianTrack {
+            id: 0,
+            lateral_position_m: 0.0,
+            lateral_velocity_mps: 0.0,
+        }; 2 * MAX_PEDESTRIANS];
+        let mut relevant_count = 0;
+        for track in inputs.pedestrians.iter().copied().chain(state.tracks.held(
+            inputs.pedestrians,
+            now_ns,
+            hold_ns,
+        )) {
+            if scene.is_relevant(&track) {
+                relevant[relevant_count] = track;
+                relevant_count += 1;
+            }
+        }
+        let relevant = &relevant[..relevant_count];
+
+        transition(state, &scene, measured, predicted, relevant, params, rule);
+        let accel = mode_command(state, measured, predicted, params);
+        state
+            .tracks
+            .update(inputs.pedestrians, now_ns, hold_ns, |t| {
+                scene.is_relevant(t)
+            });
+        // A vehicle that is, or will be, at rest is never told to reverse.
+        if measured.speed_mps <= 0.0 || predicted.speed_mps <= 0.0 {
+            accel.max(0.0)
+        } else {
+            accel
+        }
+    };
+
+    let accel = if accel.is_finite() {
+        accel.clamp(-params.max_accel_mps2, params.max_accel_mps2)
+    } else {
+        -params.comfort_accel_mps2
+    };
+    state.history.push(now_ns, accel, spacing_ns);
+    Command {
+        accel_mps2: accel,
+        mode: state.mode,
+        previous_mode,
+        reason: state.reason,
+    }
+}
+
+/// FAIL_SAFE: brake at `a_cmf`, harder if needed to stop before the stopping point, on
+/// the last valid measurement dead-reckoned through the commands issued since.
+fn fail_safe(
+    state: &mut ControllerState,
+    now_ns: u64,
+    delay_ns: u64,
+    params: &Params,
+    rule: &RightOfWayRule,
+    cause: Cause,
+) -> f64 {
+    let estimate = state.estimate.map(|est| Estimate {
+        stamp_ns: now_ns,
+        kinematics: state.history.predict(
+            est.kinematics,
+            est.stamp_ns,
+            now_ns,
+            delay_ns,
+            params.max_accel_mps2,
+        ),
+    });
+    state.estimate = estimate;
+    if state.mode != Mode::FailSafe || state.reason.cause != cause {
+        let mut reason = Reason::new(cause, *rule);
+        if let Some(est) = estimate {
+            reason.distance_to_stop_m = est.kinematics.distance_to_stop_m;
+            reason.speed_mps = est.kinematics.speed_mps;
+        }
+        state.enter(Mode::FailSafe, reason);
+    }
+    let Some(est) = estimate else {
+        return -params.comfort_accel_mps2;
+    };
+    let Kinematics {
+        distance_to_stop_m: d,
+        speed_mps: v,
+    } = est.kinematics;
+    if v <= 0.0 {
+        return 0.0;
+    }
+    let needed = if d > 0.0 { v * v / (2.0 * d) } else { 0.0 };
+    -needed.max(params.comfort_accel_mps2)
+}
+
+/// The reason record with the numbers of this tick filled in.
+fn reason_at(
+    cause: Cause,
+    rule: &RightOfWayRule,
+    measured: Kinematics,
+    params: &Params,
+    pedestrian: Option<(u64, f64)>,
+) -> Reason {
+    let mut reason = Reason::new(cause, *rule);
+    reason.distance_to_stop_m = measured.distance_to_stop_m;
+    reason.speed_mps = measured.speed_mps;
+    reason.comfort_stop_distance_m = params.comfort_stop_distance_m(measured.speed_mps);
+    reason.max_stop_distance_m = params.max_stop_distance_m(measured.speed_mps);
+    if let Some((id, time_advantage_s)) = pedestrian {
+        reason.pedestrian_id = Some(id);
+        reason.time_advantage_s = time_advantage_s;
+    }
+    reason
+}
+
+/// SPEC 3.2 for the current mode.
+fn transition(
+    state: &mut ControllerState,
+    scene: &Scene,
+    measured: Kinematics,
+    predicted: Kinematics,
+    relevant: &[PedestrianTrack],
+    params: &Params,
+    rule: &RightOfWayRule,
+) {
+    let d = measured.distance_to_stop_m;
+    match state.mode {
+        Mode::Driving => {
+            decide_while_driving(state, scene, measured, predicted, relevant, params, rule)
+        }
+        Mode::Yielding | Mode::HardBraking => {
+            if relevant.is_empty() {
+                state.enter(
+                    Mode::Driving,
+                    reason_at(Cause::PathCleared, rule, measured, params, None),
+                );
+            }
+        }
+        Mode::SpeedUp => {
+            let left = match params.decision {
+                DecisionProfile::Paper => (d < 0.0).then_some(Cause::PassedStoppingPoint),
+                DecisionProfile::Guarded => scene
+                    .has_cleared_crosswalk(d)
+                    .then_some(Cause::ClearedCrosswalk),
+            };
+            if relevant.is_empty() {
+                state.enter(
+                    Mode::Driving,
+                    reason_at(Cause::PathCleared, rule, measured, params, None),
+                );
+            } else if let Some(cause) = left {
+                state.enter(
+                    Mode::Driving,
+                    reason_at(cause, rule, measured, params, None),
+                );
+            }
+        }
+        // Left at the top of the tick on fresh valid input.
+        Mode::FailSafe => {}
+    }
+}
+
+fn decide_while_driving(
+    state: &mut ControllerState,
+    scene: &Scene,
+    measured: Kinematics,
+    predicted: Kinematics,
+    relevant: &[PedestrianTrack],
+    params: &Params,
+    rule: &RightOfWayRule,
+) {
+    let d = measured.distance_to_stop_m;
+    let v = measured.speed_mps;
+    // The most urgent pedestrian: smallest time advantage.
+    let urgent = relevant
+        .iter()
+        .map(|p| (p.id, scene.time_advantage_s(p, d, v)))
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    let Some(urgent) = urgent else {
+        state.reason = reason_at(Cause::NoRelevantPedestrian, rule, measured, params, None);
+        return;
+    };
+    if !scene.blocks(urgent.1, params.max_time_advantage_s) {
+        state.reason = reason_at(Cause::TimeAdvantage, rule, measured, params, Some(urgent));
+        return;
+    }
+    let d_cmf = params.comfort_stop_distance_m(v);
+    let d_max = params.max_stop_distance_m(v);
+    if d > 0.0 && d > d_cmf {
+        let reason = reason_at(
+            Cause::ComfortableStopPossible,
+            rule,
+            measured,
+            params,
+            Some(urgent),
+        );
+        state.enter(Mode::Yielding, reason);
+        return;
+    }
+    if d > 0.0 && d > d_max {
+        let reason = reason_at(Cause::HardStopNeeded, rule, measured, params, Some(urgent));
+        begin_hard_braking(state, predicted, 0.0, reason);
+        return;
+    }
+    match params.decision {
+        DecisionProfile::Paper => {
+            if d > 0.0 {
+                let reason = reason_at(Cause::CannotStop, rule, measured, params, Some(urgent));
+                state.enter(Mode::SpeedUp, reason);
+            } else {
+                state.reason = reason_at(
+                    Cause::PastStoppingPoint,
+                    rule,
+                    measured,
+                    params,
+                    Some(urgent),
+                );
+            }
+        }
+        DecisionProfile::Guarded => {
+            if scene.has_cleared_crosswalk(d) {
+                state.reason = reason_at(
+                    Cause::PastStoppingPoint,
+                    rule,
+                    measured,
+                    params,
+                    Some(urgent),
+                );
+                return;
+            }
+            choose_escape(
+                state, scene, measured, predicted, relevant, params, rule, urgent,
+            );
+        }
+    }
+}
+
+/// `guarded`: the vehicle cannot stop at the stopping point. Speed up if that keeps
+/// `min_clearance_m` from every relevant pedestrian; otherwise brake at up to `a_max`,
+/// into the buffer before the crosswalk, if that keeps farther away.
+#[allow(clippy::too_many_arguments)]
+fn choose_escape(
+    state: &mut ControllerState,
+    scene: &Scene,
+    measured: Kinematics,
+    predicted: Kinematics,
+    relevant: &[PedestrianTrack],
+    params: &Params,
+    rule: &RightOfWayRule,
+    urgent: (u64, f64),
+) {
+    let lead_s = params.brake_delay_s;
+    let speed_up = clearance_m(
+        scene,
+        predicted,
+        params.comfort_accel_mps2,
+        relevant,
+        lead_s,
+    );
+    let brake = clearance_m(scene, predicted, -params.max_accel_mps2, relevant, lead_s);
+    let mut reason = reason_at(Cause::SpeedUpClears, rule, measured, params, Some(urgent));
+    reason.speed_up_clearance_m = speed_up;
+    reason.brake_clearance_m = brake;
+    if speed_up >= params.min_clearance_m {
+        state.enter(Mode::SpeedUp, reason);
+        return;
+    }
+    if brake > speed_up {
+        let v = predicted.speed_mps;
+        let d = predicted.distance_to_stop_m;
+        let stop_distance = v * v / (2.0 * params.max_accel_mps2);
+        let room_m =
+            d + params.stop_offset_m - BUFFER_EDGE_MARGIN_M.min(params.stop_offset_m / 2.0);
+        reason.cause = if stop_distance < d + params.stop_offset_m {
+            Cause::BrakeIntoBuffer
+        } else {
+            Cause::LeastBadEscape
+        };
+        // Aim where 80 % of a_max stops the car, but not past the buffer's edge.
+        let gentle_m = v * v / (2.0 * BUFFER_BRAKE_FRACTION * params.max_accel_mps2);
+        let target = gentle_m.min(room_m).max(MIN_BRAKING_DISTANCE_M);
+        begin_hard_braking(state, predicted, target - d, reason);
+        return;
+    }
+    reason.cause = Cause::LeastBadEscape;
+    state.enter(Mode::SpeedUp, reason);
+}
+
+fn begin_hard_braking(
+    state: &mut ControllerState,
+    predicted: Kinematics,
+    beyond_stop_m: f64,
+    reason: Reason,
+) {
+    state.enter(Mode::HardBraking, reason);
+    state.manoeuvre = Manoeuvre {
+        braking_started: true,
+        start_distance_m: (predicted.distance_to_stop_m + beyond_stop_m)
+            .max(MIN_BRAKING_DISTANCE_M),
+        start_speed_mps: predicted.speed_mps,
+        target_beyond_stop_m: beyond_stop_m,
+    };
+}
+
+/// SPEC 3.3: the command of the (new) mode.
+fn mode_command(
+    state: &mut ControllerState,
+    measured: Kinematics,
+    predicted: Kinematics,
+    params: &Params,
+) -> f64 {
+    let k_s = params.speed_gain_per_s;
+    let a_cmf = params.comfort_accel_mps2;
+    let driving = (-k_s * (measured.speed_mps - params.speed_limit_mps)).clamp(-a_cmf, a_cmf);
+    let d = predicted.distance_to_stop_m;
+    let v = predicted.speed_mps;
+    match state.mode {
+        Mode::Driving => driving,
+        Mode::Yielding => {
+            let m = &mut state.manoeuvre;
+            if !m.braking_started {
+                if d > v * v / (2.0 * a_cmf) {
+                    return driving;
+                }
+                *m = Manoeuvre {
+                    braking_started: true,
+                    start_distance_m: d,
+                    start_speed_mps: v,
+                    target_beyond_stop_m: 0.0,
+                };
+            }
+            let v_des = (2.0 * a_cmf * (d - m.start_distance_m)
+                + m.start_speed_mps * m.start_speed_mps)
+                .max(0.0)
+                .sqrt();
+            -a_cmf - k_s * (v - v_des)
+        }
+        Mode::HardBraking => {
+            let m = &state.manoeuvre;
+            let d_target = d + m.target_beyond_stop_m;
+            let v_des = m.start_speed_mps * (d_target.max(0.0) / m.start_distance_m).sqrt();
+            -v * v / (2.0 * d_target.max(MIN_BRAKING_DISTANCE_M)) - k_s * (v - v_des)
+        }
+        Mode::SpeedUp => a_cmf,
+        // Computed by `fail_safe`; not reached with valid input.
+        Mode::FailSafe => -a_cmf,
+    }
+}

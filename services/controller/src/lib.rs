@@ -1,0 +1,7 @@
+//! crosswalk-controller: the hybrid crosswalk controller of Kapania, Govindarajan,
+//! Borrelli and Gerdes, as a pure control law ([`law`]) with the per-state
+//! right-of-way rules ([`rule_table`]).
+
+pub mod cli;
+pub mod law;
+pub mod rule_table;

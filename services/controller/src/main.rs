@@ -1,0 +1,3 @@
+fn main() {
+    std::process::exit(crosswalk_controller::cli::main());
+}
