@@ -1,1 +1,10 @@
+//! crosswalk-fleet-sim: the crossing simulator of the paper's evaluation (SPEC
+//! section 4) around the same control law the controller service runs.
+
+pub mod cli;
+pub mod paper_trials;
+pub mod pedestrian;
+pub mod plant;
+pub mod scenario;
+pub mod sweep;
 pub mod trial;

@@ -1,1 +1,3 @@
-fn main() {}
+fn main() {
+    std::process::exit(crosswalk_fleet_sim::cli::main());
+}

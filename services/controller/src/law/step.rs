@@ -229,8 +229,10 @@ pub fn step_in_place(
             .update(inputs.pedestrians, now_ns, hold_ns, |t| {
                 scene.is_relevant(t)
             });
-        // A vehicle that is, or will be, at rest is never told to reverse.
-        if measured.speed_mps <= 0.0 || predicted.speed_mps <= 0.0 {
+        // A vehicle at rest is never told to reverse. (One predicted to be at rest when
+        // the command acts may still be told to brake: at rest that holds it, and if
+        // the prediction is wrong it stops it.)
+        if measured.speed_mps <= 0.0 {
             accel.max(0.0)
         } else {
             accel
@@ -487,6 +489,19 @@ fn choose_escape(
     state.enter(Mode::SpeedUp, reason);
 }
 
+/// Once a stopping profile has begun braking it keeps braking, at least at
+/// `a_cmf / 2`, until the vehicle is at rest. Near the target the profile's
+/// feedforward and feedback both fade, so without this floor the vehicle creeps up on
+/// the stopping point; and where the prediction is wrong (the real actuation delay is
+/// shorter than `t_delay`) the profile believes the vehicle stopped while it still rolls.
+fn keep_braking(accel: f64, measured_speed_mps: f64, a_cmf: f64) -> f64 {
+    if measured_speed_mps > 0.0 {
+        accel.min(-0.5 * a_cmf)
+    } else {
+        accel
+    }
+}
+
 fn begin_hard_braking(
     state: &mut ControllerState,
     predicted: Kinematics,
@@ -534,13 +549,14 @@ fn mode_command(
                 + m.start_speed_mps * m.start_speed_mps)
                 .max(0.0)
                 .sqrt();
-            -a_cmf - k_s * (v - v_des)
+            keep_braking(-a_cmf - k_s * (v - v_des), measured.speed_mps, a_cmf)
         }
         Mode::HardBraking => {
             let m = &state.manoeuvre;
             let d_target = d + m.target_beyond_stop_m;
             let v_des = m.start_speed_mps * (d_target.max(0.0) / m.start_distance_m).sqrt();
-            -v * v / (2.0 * d_target.max(MIN_BRAKING_DISTANCE_M)) - k_s * (v - v_des)
+            let profile = -v * v / (2.0 * d_target.max(MIN_BRAKING_DISTANCE_M)) - k_s * (v - v_des);
+            keep_braking(profile, measured.speed_mps, a_cmf)
         }
         Mode::SpeedUp => a_cmf,
         // Computed by `fail_safe`; not reached with valid input.

@@ -1,0 +1,425 @@
+//! The `crosswalk-fleet-sim` command line. Names and JSON fields are an interface:
+//! people and scripts use them.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use serde::Serialize;
+
+use crosswalk_controller::law::{ControllerParams, DecisionProfile, Mode, RightOfWayRule};
+use crosswalk_controller::rule_table::{RuleTable, StateCode};
+
+use crate::paper_trials::replay_all;
+use crate::scenario::{Profile, Side};
+use crate::sweep::{gap_grid, summarise, sweep, SweepRow};
+use crate::trial::{run_trial, TrialConfig};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "crosswalk-fleet-sim",
+    version,
+    about = "Crossing simulator for the crosswalk controller"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum ProfileArg {
+    Simulation,
+    Experimental,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SideArg {
+    Same,
+    Opposite,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum DecisionArg {
+    Paper,
+    Guarded,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+enum SweepDecision {
+    Paper,
+    Guarded,
+    Both,
+}
+
+impl From<DecisionArg> for DecisionProfile {
+    fn from(arg: DecisionArg) -> Self {
+        match arg {
+            DecisionArg::Paper => DecisionProfile::Paper,
+            DecisionArg::Guarded => DecisionProfile::Guarded,
+        }
+    }
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run one crossing.
+    Trial {
+        /// Parameter table (and its lane count).
+        #[arg(long, value_enum)]
+        profile: ProfileArg,
+        /// Lanes across the road (default: the profile's).
+        #[arg(long)]
+        lanes: Option<u8>,
+        /// The ego's lane, 0 = curb lane ("lane A").
+        #[arg(long, default_value_t = 0)]
+        lane: u8,
+        /// The curb the pedestrian starts from.
+        #[arg(long, value_enum, default_value = "same")]
+        side: SideArg,
+        /// The gap the pedestrian accepts, s.
+        #[arg(long)]
+        gap: f64,
+        /// Actuation delay of the plant, s (default: the profile's brake delay).
+        #[arg(long)]
+        plant_delay: Option<f64>,
+        #[arg(long, value_enum, default_value = "guarded")]
+        decision: DecisionArg,
+        /// Jurisdiction whose right-of-way rule applies (USPS code or DC).
+        #[arg(long, default_value = "CA")]
+        state: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay the six trials of the paper's experimental table with a 0.5 s delay.
+    PaperTrials {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Sweep accepted gaps over the paper's four cases with the simulation table.
+    Sweep {
+        #[arg(long, value_enum, default_value = "both")]
+        decision: SweepDecision,
+        /// Gap step, s; gaps run from one step to --max-gap.
+        #[arg(long, default_value_t = 0.25)]
+        gap_step: f64,
+        #[arg(long, default_value_t = 10.0)]
+        max_gap: f64,
+        #[arg(long, default_value = "CA")]
+        state: String,
+        /// Write sweep.csv and summary.json here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Runs the command line; returns the exit code (2 for bad arguments).
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(err) => {
+            let code = if err.use_stderr() { 2 } else { 0 };
+            let _ = err.print();
+            return code;
+        }
+    };
+    match run(cli) {
+        Ok(()) => 0,
+        Err(CliError::Usage(message)) => {
+            eprintln!("error: {message}");
+            2
+        }
+        Err(CliError::Io(message)) => {
+            eprintln!("error: {message}");
+            1
+        }
+    }
+}
+
+enum CliError {
+    Usage(String),
+    Io(String),
+}
+
+fn usage(message: impl Into<String>) -> CliError {
+    CliError::Usage(message.into())
+}
+
+fn io(err: impl std::fmt::Display) -> CliError {
+    CliError::Io(err.to_string())
+}
+
+fn rule_for(state: &str) -> Result<RightOfWayRule, CliError> {
+    let code = StateCode::parse(state).map_err(|e| usage(format!("--state: {e}")))?;
+    RuleTable::shipped()
+        .get(code)
+        .map(|row| row.rule)
+        .ok_or_else(|| usage(format!("--state: no rule for {code}")))
+}
+
+fn check_seconds(flag: &str, value: f64, low: f64, high: f64) -> Result<f64, CliError> {
+    if value.is_finite() && value >= low && value <= high {
+        Ok(value)
+    } else {
+        Err(usage(format!(
+            "{flag} must be a number of seconds in [{low}, {high}], got {value}"
+        )))
+    }
+}
+
+fn modes_text(modes: &[Mode]) -> String {
+    modes
+        .iter()
+        .map(|m| m.as_str())
+        .collect::<Vec<_>>()
+        .join(" > ")
+}
+
+#[derive(Serialize)]
+struct TrialJson<'a> {
+    profile: &'a str,
+    decision: DecisionProfile,
+    state: String,
+    lanes: u8,
+    lane: u8,
+    side: Side,
+    plant_delay_s: f64,
+    #[serde(flatten)]
+    outcome: &'a crate::trial::TrialOutcome,
+}
+
+fn run(cli: Cli) -> Result<(), CliError> {
+    let mut out = std::io::stdout().lock();
+    match cli.command {
+        Command::Trial {
+            profile,
+            lanes,
+            lane,
+            side,
+            gap,
+            plant_delay,
+            decision,
+            state,
+            json,
+        } => {
+            let profile = match profile {
+                ProfileArg::Simulation => Profile::Simulation,
+                ProfileArg::Experimental => Profile::Experimental,
+            };
+            let side = match side {
+                SideArg::Same => Side::Same,
+                SideArg::Opposite => Side::Opposite,
+            };
+            let rule = rule_for(&state)?;
+            let gap = check_seconds("--gap", gap, 0.01, 60.0)?;
+            let plant_delay = check_seconds(
+                "--plant-delay",
+                plant_delay.unwrap_or(profile.plant_delay_s()),
+                0.0,
+                2.0,
+            )?;
+            let mut road = profile.road();
+            if let Some(lanes) = lanes {
+                road.lanes = lanes;
+                road.check()
+                    .map_err(|_| usage(format!("--lanes must be in 1..=16, got {lanes}")))?;
+            }
+            if lane >= road.ego_direction_lanes() {
+                return Err(usage(format!(
+                    "--lane {lane}: the ego's direction has lanes 0..{} on a {}-lane road",
+                    road.ego_direction_lanes() - 1,
+                    road.lanes
+                )));
+            }
+            let params = ControllerParams {
+                decision: decision.into(),
+                ..profile.params()
+            }
+            .validate()
+            .map_err(|e| usage(e.to_string()))?;
+            let mut config = TrialConfig::new(params, rule, road, lane, side, gap);
+            config.plant_delay_s = plant_delay;
+            let outcome = run_trial(&config);
+            if json {
+                let record = TrialJson {
+                    profile: profile.as_str(),
+                    decision: params.decision,
+                    state: state.to_ascii_uppercase(),
+                    lanes: road.lanes,
+                    lane,
+                    side,
+                    plant_delay_s: plant_delay,
+                    outcome: &outcome,
+                };
+                writeln!(out, "{}", serde_json::to_string(&record).map_err(io)?).map_err(io)?;
+            } else {
+                let stop = outcome
+                    .stop_distance_m
+                    .map_or("never".to_owned(), |d| format!("{d:.2} m"));
+                writeln!(out, "modes               {}", modes_text(&outcome.modes)).map_err(io)?;
+                writeln!(out, "accepted gap        {:.2} s", outcome.accepted_gap_s).map_err(io)?;
+                writeln!(out, "min distance        {:.2} m", outcome.min_distance_m).map_err(io)?;
+                writeln!(out, "average speed       {:.2} m/s", outcome.avg_speed_mps)
+                    .map_err(io)?;
+                writeln!(
+                    out,
+                    "peak |accel|        {:.2} m/s^2",
+                    outcome.peak_accel_mps2
+                )
+                .map_err(io)?;
+                writeln!(out, "came to rest at d = {stop}").map_err(io)?;
+                writeln!(out, "collision           {}", outcome.collision).map_err(io)?;
+                writeln!(
+                    out,
+                    "legality violations {} (+{} in speed_up)",
+                    outcome.legality_violations, outcome.legality_violations_speed_up
+                )
+                .map_err(io)?;
+            }
+        }
+        Command::PaperTrials { json } => {
+            let results = replay_all();
+            if json {
+                writeln!(
+                    out,
+                    "{}",
+                    serde_json::to_string_pretty(&results).map_err(io)?
+                )
+                .map_err(io)?;
+            } else {
+                writeln!(
+                    out,
+                    "trial  gap_s  side      paper mode    entered       peak decel  came to rest (d)  modes"
+                )
+                .map_err(io)?;
+                for r in &results {
+                    let stop = r
+                        .stop_distance_m
+                        .map_or("never".to_owned(), |d| format!("{d:+.2} m"));
+                    writeln!(
+                        out,
+                        "{:>5}  {:>5.1}  {:<8}  {:<12}  {:<12}  {:>6.2} m/s2  {:>16}  {}",
+                        r.trial,
+                        r.gap_s,
+                        r.side.as_str(),
+                        r.paper_mode.as_str(),
+                        r.entered_mode.as_str(),
+                        r.peak_decel_mps2,
+                        stop,
+                        modes_text(&r.modes)
+                    )
+                    .map_err(io)?;
+                }
+            }
+        }
+        Command::Sweep {
+            decision,
+            gap_step,
+            max_gap,
+            state,
+            out: out_dir,
+            json,
+        } => {
+            let rule = rule_for(&state)?;
+            let gap_step = check_seconds("--gap-step", gap_step, 0.01, 10.0)?;
+            let max_gap = check_seconds("--max-gap", max_gap, gap_step, 60.0)?;
+            let gaps = gap_grid(gap_step, max_gap);
+            let decisions: &[DecisionProfile] = match decision {
+                SweepDecision::Paper => &[DecisionProfile::Paper],
+                SweepDecision::Guarded => &[DecisionProfile::Guarded],
+                SweepDecision::Both => &[DecisionProfile::Paper, DecisionProfile::Guarded],
+            };
+            let mut rows: Vec<SweepRow> = Vec::new();
+            for &decision in decisions {
+                rows.extend(sweep(decision, rule, &gaps).map_err(|e| usage(e.to_string()))?);
+            }
+            let summaries = summarise(&rows, ControllerParams::SIMULATION.comfort_accel_mps2);
+            if let Some(dir) = &out_dir {
+                write_sweep(dir, &rows, &summaries)?;
+            }
+            if json {
+                writeln!(
+                    out,
+                    "{}",
+                    serde_json::to_string_pretty(&summaries).map_err(io)?
+                )
+                .map_err(io)?;
+            } else {
+                writeln!(
+                    out,
+                    "decision  lane  side      crossings  collisions  min dist  mean speed  max |a|  hard-brake  >a_cmf  illegal (+speed_up)"
+                )
+                .map_err(io)?;
+                for s in &summaries {
+                    writeln!(
+                        out,
+                        "{:<8}  {:<4}  {:<8}  {:>9}  {:>10}  {:>6.2} m  {:>6.2} m/s  {:>7.2}  {:>10}  {:>6}  {} (+{})",
+                        s.decision.as_str(),
+                        s.lane,
+                        s.side.as_str(),
+                        s.crossings,
+                        s.collisions,
+                        s.min_distance_m,
+                        s.mean_avg_speed_mps,
+                        s.max_peak_accel_mps2,
+                        s.hard_braking,
+                        s.above_comfort,
+                        s.legality_violations,
+                        s.legality_violations_speed_up
+                    )
+                    .map_err(io)?;
+                }
+                if let Some(dir) = &out_dir {
+                    writeln!(
+                        out,
+                        "wrote {0}/sweep.csv and {0}/summary.json",
+                        dir.display()
+                    )
+                    .map_err(io)?;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+fn write_sweep(
+    dir: &std::path::Path,
+    rows: &[SweepRow],
+    summaries: &[crate::sweep::CaseSummary],
+) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir).map_err(|e| io(format!("{}: {e}", dir.display())))?;
+    let mut csv = String::from(
+        "decision,lane,side,accepted_gap_s,modes,min_distance_m,avg_speed_mps,peak_accel_mps2,collision,legality_violations,legality_violations_speed_up,stop_distance_m\n",
+    );
+    for row in rows {
+        let o = &row.outcome;
+        csv.push_str(&format!(
+            "{},{},{},{:.3},{},{:.4},{:.4},{:.4},{},{},{},{}\n",
+            row.decision.as_str(),
+            row.lane,
+            row.side.as_str(),
+            o.accepted_gap_s,
+            o.modes
+                .iter()
+                .map(|m| m.as_str())
+                .collect::<Vec<_>>()
+                .join(">"),
+            o.min_distance_m,
+            o.avg_speed_mps,
+            o.peak_accel_mps2,
+            o.collision,
+            o.legality_violations,
+            o.legality_violations_speed_up,
+            o.stop_distance_m
+                .map_or(String::new(), |d| format!("{d:.4}"))
+        ));
+    }
+    let csv_path = dir.join("sweep.csv");
+    std::fs::write(&csv_path, csv).map_err(|e| io(format!("{}: {e}", csv_path.display())))?;
+    let json_path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(summaries).map_err(io)?;
+    std::fs::write(&json_path, text).map_err(|e| io(format!("{}: {e}", json_path.display())))?;
+    Ok(())
+}

@@ -1,0 +1,81 @@
+//! The vehicle: a point mass whose actual acceleration is the commanded one after a
+//! pure delay, clamped to the tyres' limit, never reversing (SPEC section 4).
+
+use std::collections::VecDeque;
+
+#[derive(Debug, Clone)]
+pub struct PointMassPlant {
+    /// Distance to the stopping point, m.
+    pub distance_to_stop_m: f64,
+    /// Speed, m/s, never negative.
+    pub speed_mps: f64,
+    max_accel_mps2: f64,
+    /// Commands on their way to the wheels, oldest first: one per step of delay.
+    in_flight: VecDeque<f64>,
+}
+
+impl PointMassPlant {
+    /// A plant cruising at `speed_mps`; the commands "issued" before the start are 0.
+    pub fn new(
+        distance_to_stop_m: f64,
+        speed_mps: f64,
+        delay_s: f64,
+        step_s: f64,
+        max_accel_mps2: f64,
+    ) -> PointMassPlant {
+        let delay_steps = (delay_s / step_s).round() as usize;
+        PointMassPlant {
+            distance_to_stop_m,
+            speed_mps,
+            max_accel_mps2,
+            in_flight: std::iter::repeat_n(0.0, delay_steps).collect(),
+        }
+    }
+
+    /// Takes this step's command and advances by `step_s`; returns the acceleration
+    /// that actually acted.
+    pub fn advance(&mut self, command_mps2: f64, step_s: f64) -> f64 {
+        self.in_flight.push_back(command_mps2);
+        let commanded = self.in_flight.pop_front().unwrap_or(command_mps2);
+        let mut accel = commanded.clamp(-self.max_accel_mps2, self.max_accel_mps2);
+        let v = self.speed_mps;
+        if accel < 0.0 && v + accel * step_s <= 0.0 {
+            // Comes to rest within the step and stays there.
+            let travelled = if v > 0.0 { v * v / (-2.0 * accel) } else { 0.0 };
+            if v <= 0.0 {
+                accel = 0.0;
+            }
+            self.distance_to_stop_m -= travelled;
+            self.speed_mps = 0.0;
+        } else {
+            self.distance_to_stop_m -= v * step_s + 0.5 * accel * step_s * step_s;
+            self.speed_mps = v + accel * step_s;
+        }
+        accel
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commands_act_after_the_delay() {
+        let mut plant = PointMassPlant::new(50.0, 5.0, 0.05, 0.01, 9.0);
+        let acted: Vec<f64> = (0..7).map(|_| plant.advance(-2.0, 0.01)).collect();
+        assert_eq!(acted, vec![0.0, 0.0, 0.0, 0.0, 0.0, -2.0, -2.0]);
+    }
+
+    #[test]
+    fn never_reverses_and_respects_the_tyre_limit() {
+        let mut plant = PointMassPlant::new(10.0, 1.0, 0.0, 0.01, 9.0);
+        assert_eq!(plant.advance(-50.0, 0.01), -9.0);
+        for _ in 0..100 {
+            plant.advance(-5.0, 0.01);
+        }
+        assert_eq!(plant.speed_mps, 0.0);
+        let rest = plant.distance_to_stop_m;
+        assert_eq!(plant.advance(-5.0, 0.01), 0.0);
+        assert_eq!(plant.distance_to_stop_m, rest);
+    }
+}
