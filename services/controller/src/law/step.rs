@@ -527,7 +527,9 @@ fn mode_command(
 ) -> f64 {
     let k_s = params.speed_gain_per_s;
     let a_cmf = params.comfort_accel_mps2;
-    let driving = (-k_s * (measured.speed_mps - params.speed_limit_mps)).clamp(-a_cmf, a_cmf);
+    // DRIVING also acts on the predicted speed: with a brake delay, feedback on the
+    // measured speed alone oscillates once `k_s * t_delay` nears pi / 2.
+    let driving = (-k_s * (predicted.speed_mps - params.speed_limit_mps)).clamp(-a_cmf, a_cmf);
     let d = predicted.distance_to_stop_m;
     let v = predicted.speed_mps;
     match state.mode {

@@ -1,0 +1,177 @@
+//! Properties of the law over generated inputs (proptest).
+
+use crosswalk_controller::law::{
+    step, step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, Kinematics,
+    Mode, Obligation, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Zone,
+};
+use proptest::prelude::*;
+
+fn decision() -> impl Strategy<Value = DecisionProfile> {
+    prop_oneof![Just(DecisionProfile::Paper), Just(DecisionProfile::Guarded)]
+}
+
+fn params() -> impl Strategy<Value = Params> {
+    (decision(), 0.0..1.0f64, 0.5..20.0f64, 0.5..9.0f64, 0.5..5.0f64).prop_map(
+        |(decision, delay, limit, a_cmf, k_s)| {
+            ControllerParams {
+                decision,
+                brake_delay_s: delay,
+                speed_limit_mps: limit,
+                comfort_accel_mps2: a_cmf,
+                speed_gain_per_s: k_s,
+                ..ControllerParams::SIMULATION
+            }
+            .validate()
+            .unwrap()
+        },
+    )
+}
+
+fn rule() -> impl Strategy<Value = RightOfWayRule> {
+    let obligation = prop_oneof![Just(Obligation::Stop), Just(Obligation::Yield)];
+    let zone = prop_oneof![
+        Just(Zone::FullRoadway),
+        (any::<bool>(), 0.0..5.0f64).prop_map(|(extra_lane, extra_margin_m)| Zone::HalfRoadway {
+            extra_lane,
+            extra_margin_m
+        }),
+        (0u8..3).prop_map(|adjacent| Zone::Lanes { adjacent }),
+    ];
+    (obligation, zone).prop_map(|(obligation, zone)| RightOfWayRule { obligation, zone })
+}
+
+fn pedestrian() -> impl Strategy<Value = PedestrianTrack> {
+    (0u64..6, -3.0..17.0f64, prop_oneof![Just(0.0), -2.0..2.0f64]).prop_map(|(id, y, vy)| {
+        PedestrianTrack {
+            id,
+            lateral_position_m: y,
+            lateral_velocity_mps: vy,
+        }
+    })
+}
+
+#[derive(Debug, Clone)]
+struct Tick {
+    dt_ms: u64,
+    distance_to_stop_m: f64,
+    speed_mps: f64,
+    pedestrians: Vec<PedestrianTrack>,
+    stale: bool,
+}
+
+fn ticks(max: usize) -> impl Strategy<Value = Vec<Tick>> {
+    prop::collection::vec(
+        (
+            0u64..300,
+            -20.0..60.0f64,
+            prop_oneof![Just(0.0), 0.0..20.0f64],
+            prop::collection::vec(pedestrian(), 0..4),
+            prop::bool::weighted(0.05),
+        )
+            .prop_map(|(dt_ms, d, v, pedestrians, stale)| Tick {
+                dt_ms,
+                distance_to_stop_m: d,
+                speed_mps: v,
+                pedestrians,
+                stale,
+            }),
+        1..max,
+    )
+}
+
+fn inputs<'a>(stamp_ns: u64, tick: &'a Tick, ego_lane: u8) -> Inputs<'a> {
+    Inputs {
+        stamp_ns,
+        distance_to_stop_m: tick.distance_to_stop_m,
+        speed_mps: tick.speed_mps,
+        ego_lane,
+        road: RoadGeometry::FOUR_LANES,
+        pedestrians: &tick.pedestrians,
+        input_stale: tick.stale,
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(400))]
+
+    #[test]
+    fn every_command_is_finite_and_within_the_tyre_limit(
+        p in params(), r in rule(), lane in 0u8..2, seq in ticks(40)
+    ) {
+        let mut state = ControllerState::new();
+        let mut stamp = 0u64;
+        for tick in &seq {
+            stamp += tick.dt_ms * 1_000_000;
+            let c = step_in_place(&mut state, &inputs(stamp, tick, lane), &p, &r);
+            prop_assert!(c.accel_mps2.is_finite());
+            prop_assert!(c.accel_mps2.abs() <= p.max_accel_mps2);
+            if !tick.stale && tick.speed_mps == 0.0 {
+                prop_assert!(c.accel_mps2 >= 0.0, "told a stopped vehicle to reverse: {c:?}");
+            }
+            if tick.stale {
+                prop_assert_eq!(c.mode, Mode::FailSafe);
+            }
+        }
+    }
+
+    #[test]
+    fn step_is_deterministic_bit_for_bit(
+        p in params(), r in rule(), lane in 0u8..2, seq in ticks(30)
+    ) {
+        let mut a = ControllerState::new();
+        let mut b = ControllerState::new();
+        let mut stamp = 0u64;
+        for tick in &seq {
+            stamp += tick.dt_ms * 1_000_000;
+            let input = inputs(stamp, tick, lane);
+            let (next_a, ca) = step(&a, &input, &p, &r);
+            let (next_b, cb) = step(&b, &input, &p, &r);
+            prop_assert_eq!(ca.accel_mps2.to_bits(), cb.accel_mps2.to_bits());
+            prop_assert_eq!(ca.mode, cb.mode);
+            prop_assert_eq!(format!("{:?}", ca.reason), format!("{:?}", cb.reason));
+            prop_assert_eq!(format!("{next_a:?}"), format!("{next_b:?}"));
+            // `step` leaves its input state untouched.
+            let (again, cc) = step(&a, &input, &p, &r);
+            prop_assert_eq!(cc.accel_mps2.to_bits(), ca.accel_mps2.to_bits());
+            prop_assert_eq!(format!("{again:?}"), format!("{next_a:?}"));
+            a = next_a;
+            b = next_b;
+        }
+    }
+
+    #[test]
+    fn without_pedestrians_the_speed_converges_to_the_limit_within_comfort(
+        p in params(), v0 in 0.0..30.0f64
+    ) {
+        let mut state = ControllerState::new();
+        let mut car = Kinematics { distance_to_stop_m: 1000.0, speed_mps: v0 };
+        let rule = RightOfWayRule::CONSERVATIVE;
+        let dt = 0.01;
+        // Actuation delay of the plant equal to the law's.
+        let delay_steps = (p.brake_delay_s / dt).round() as usize;
+        let mut in_flight = std::collections::VecDeque::from(vec![0.0; delay_steps]);
+        let seconds = 5.0 + (v0 - p.speed_limit_mps).abs() / p.comfort_accel_mps2 + 10.0 / p.speed_gain_per_s;
+        let steps = (seconds / dt) as u64;
+        for k in 0..steps {
+            let input = Inputs {
+                stamp_ns: k * 10_000_000,
+                distance_to_stop_m: car.distance_to_stop_m,
+                speed_mps: car.speed_mps,
+                ego_lane: 0,
+                road: RoadGeometry::FOUR_LANES,
+                pedestrians: &[],
+                input_stale: false,
+            };
+            let c = step_in_place(&mut state, &input, &p, &rule);
+            prop_assert_eq!(c.mode, Mode::Driving);
+            prop_assert!(c.accel_mps2.abs() <= p.comfort_accel_mps2 + 1e-12);
+            in_flight.push_back(c.accel_mps2);
+            let acting = in_flight.pop_front().unwrap_or(0.0);
+            car = car.advance(acting, dt);
+        }
+        prop_assert!(
+            (car.speed_mps - p.speed_limit_mps).abs() < 0.05,
+            "ended at {} for a limit of {}", car.speed_mps, p.speed_limit_mps
+        );
+    }
+}
