@@ -11,8 +11,14 @@ fn decision() -> impl Strategy<Value = DecisionProfile> {
 }
 
 fn params() -> impl Strategy<Value = Params> {
-    (decision(), 0.0..1.0f64, 0.5..20.0f64, 0.5..9.0f64, 0.5..5.0f64).prop_map(
-        |(decision, delay, limit, a_cmf, k_s)| {
+    (
+        decision(),
+        0.0..1.0f64,
+        0.5..20.0f64,
+        0.5..9.0f64,
+        0.5..5.0f64,
+    )
+        .prop_map(|(decision, delay, limit, a_cmf, k_s)| {
             ControllerParams {
                 decision,
                 brake_delay_s: delay,
@@ -23,8 +29,7 @@ fn params() -> impl Strategy<Value = Params> {
             }
             .validate()
             .unwrap()
-        },
-    )
+        })
 }
 
 fn rule() -> impl Strategy<Value = RightOfWayRule> {

@@ -161,7 +161,10 @@ fn yield_rule_passes_on_time_advantage_stop_rule_does_not() {
     assert_eq!(c.reason.cause, Cause::TimeAdvantage);
     approx(c.reason.time_advantage_s, 11.5 / 1.2 - 20.0 / 4.5);
     let mut stopping = Loop::new(params(DecisionProfile::Paper), STOP_FULL);
-    assert_eq!(stopping.step(&tick(0.0, 20.0, 4.5, &ped)).mode, Mode::Yielding);
+    assert_eq!(
+        stopping.step(&tick(0.0, 20.0, 4.5, &ped)).mode,
+        Mode::Yielding
+    );
 }
 
 #[test]
@@ -275,7 +278,10 @@ fn paper_speed_up_ends_at_the_stopping_point_guarded_holds_until_clear() {
     assert_eq!(c.reason.cause, Cause::SpeedUpClears);
     assert!(c.reason.speed_up_clearance_m >= 1.0);
     // Past the stopping point, still on the crosswalk: holds.
-    assert_eq!(guarded.step(&tick(0.3, -0.5, 5.0, &far)).mode, Mode::SpeedUp);
+    assert_eq!(
+        guarded.step(&tick(0.3, -0.5, 5.0, &far)).mode,
+        Mode::SpeedUp
+    );
     // Rear past the crosswalk's far edge (d < -(5 + 3 + 4.5)): done.
     let c = guarded.step(&tick(2.5, -12.6, 6.0, &far));
     assert_eq!(c.mode, Mode::Driving);
@@ -313,9 +319,19 @@ fn several_pedestrians_the_vehicle_waits_for_the_last_one() {
     let c = l.step(&tick(0.0, 20.0, 4.5, &both));
     assert_eq!(c.mode, Mode::Yielding);
     // One has left; the other is still in the zone.
-    let c = l.step(&tick(0.1, 19.6, 4.4, &[walker(1, 15.0, 1.2), walker(2, 6.0, -1.2)]));
+    let c = l.step(&tick(
+        0.1,
+        19.6,
+        4.4,
+        &[walker(1, 15.0, 1.2), walker(2, 6.0, -1.2)],
+    ));
     assert_eq!(c.mode, Mode::Yielding);
-    let c = l.step(&tick(0.2, 19.2, 4.3, &[walker(1, 15.1, 1.2), walker(2, -1.1, -1.2)]));
+    let c = l.step(&tick(
+        0.2,
+        19.2,
+        4.3,
+        &[walker(1, 15.1, 1.2), walker(2, -1.1, -1.2)],
+    ));
     assert_eq!(c.mode, Mode::Driving);
 }
 
@@ -323,7 +339,12 @@ fn several_pedestrians_the_vehicle_waits_for_the_last_one() {
 fn the_most_urgent_pedestrian_decides_and_is_named() {
     let mut l = Loop::new(params(DecisionProfile::Paper), YIELD_FULL);
     // #1 far on the other side with plenty of time advantage, #2 stepping off here.
-    let c = l.step(&tick(0.0, 20.0, 4.5, &[walker(1, 15.0, -1.2), walker(2, -1.0, 1.2)]));
+    let c = l.step(&tick(
+        0.0,
+        20.0,
+        4.5,
+        &[walker(1, 15.0, -1.2), walker(2, -1.0, 1.2)],
+    ));
     assert_eq!(c.mode, Mode::Yielding);
     assert_eq!(c.reason.pedestrian_id, Some(2));
 }
@@ -335,7 +356,12 @@ fn a_new_blocking_pedestrian_while_driving_triggers_the_decision() {
         l.step(&tick(0.0, 20.0, 4.5, &[walker(1, 15.0, -1.2)])).mode,
         Mode::Driving
     );
-    let c = l.step(&tick(0.1, 19.55, 4.5, &[walker(1, 14.9, -1.2), walker(2, -1.0, 1.2)]));
+    let c = l.step(&tick(
+        0.1,
+        19.55,
+        4.5,
+        &[walker(1, 14.9, -1.2), walker(2, -1.0, 1.2)],
+    ));
     assert_eq!(c.mode, Mode::Yielding);
     assert_eq!(c.reason.pedestrian_id, Some(2));
 }
@@ -396,7 +422,10 @@ fn invalid_input_fails_safe_naming_the_field_and_recovers_on_valid_input() {
     let cases: Vec<(Inputs<'static>, InputField)> = vec![
         (tick(0.1, 30.0, f64::NAN, &[]), InputField::SpeedMps),
         (tick(0.2, 30.0, -1.0, &[]), InputField::SpeedMps),
-        (tick(0.3, f64::INFINITY, 4.5, &[]), InputField::DistanceToStopM),
+        (
+            tick(0.3, f64::INFINITY, 4.5, &[]),
+            InputField::DistanceToStopM,
+        ),
         (
             Inputs {
                 ego_lane: 2,
@@ -427,9 +456,14 @@ fn invalid_input_fails_safe_naming_the_field_and_recovers_on_valid_input() {
         c.reason.cause,
         Cause::InvalidInput(InputField::PedestrianLateralPositionM)
     );
-    let crowd: Vec<_> = (0..=MAX_PEDESTRIANS as u64).map(|i| walker(i, -1.0, 0.0)).collect();
+    let crowd: Vec<_> = (0..=MAX_PEDESTRIANS as u64)
+        .map(|i| walker(i, -1.0, 0.0))
+        .collect();
     let c = l.step(&tick(0.7, 30.0, 4.5, &crowd));
-    assert_eq!(c.reason.cause, Cause::InvalidInput(InputField::PedestrianCount));
+    assert_eq!(
+        c.reason.cause,
+        Cause::InvalidInput(InputField::PedestrianCount)
+    );
 
     let c = l.step(&tick(0.8, 30.0, 4.5, &[]));
     assert_eq!(c.mode, Mode::Driving);
