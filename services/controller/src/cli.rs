@@ -103,7 +103,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     let text = std::fs::read_to_string(&path)
                         .map_err(|e| format!("{}: {e}", path.display()))?;
                     let raw: ControllerParams = serde_json::from_str(&text)
-                        .map_err(|e| format!("{}: {e}", path.display()))?;
+                        .map_err(|e| format!("{}: {e}{}", path.display(), near(&text, &e)))?;
                     raw.validate()
                         .map_err(|e| format!("{}: {e}", path.display()))?;
                     raw
@@ -118,4 +118,23 @@ fn run(cli: Cli) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// The text around a JSON error, so the message names the field: serde_json reports only
+/// a line and column for values it cannot read as numbers (`NaN`, `1e999`, `null`).
+fn near(text: &str, err: &serde_json::Error) -> String {
+    let Some(line) = err.line().checked_sub(1).and_then(|i| text.lines().nth(i)) else {
+        return String::new();
+    };
+    let chars: Vec<char> = line.chars().collect();
+    let column = err.column().min(chars.len());
+    let start = column.saturating_sub(60);
+    let end = (column + 20).min(chars.len());
+    let snippet: String = chars[start..end].iter().collect();
+    let snippet = snippet.trim();
+    if snippet.is_empty() {
+        String::new()
+    } else {
+        format!(", near `{snippet}`")
+    }
 }

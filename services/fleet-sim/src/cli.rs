@@ -68,19 +68,21 @@ enum Command {
         #[arg(long, value_enum)]
         profile: ProfileArg,
         /// Lanes across the road (default: the profile's).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         lanes: Option<u8>,
         /// The ego's lane, 0 = curb lane ("lane A").
-        #[arg(long, default_value_t = 0)]
+        #[arg(long, default_value_t = 0, allow_negative_numbers = true)]
         lane: u8,
         /// The curb the pedestrian starts from.
         #[arg(long, value_enum, default_value = "same")]
         side: SideArg,
         /// The gap the pedestrian accepts, s.
-        #[arg(long)]
+        // Numeric flags take negative values so the range checks in `run`, not the
+        // parser ("unexpected argument '-1'"), report them.
+        #[arg(long, allow_negative_numbers = true)]
         gap: f64,
         /// Actuation delay of the plant, s (default: the profile's brake delay).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true)]
         plant_delay: Option<f64>,
         #[arg(long, value_enum, default_value = "guarded")]
         decision: DecisionArg,
@@ -100,9 +102,9 @@ enum Command {
         #[arg(long, value_enum, default_value = "both")]
         decision: SweepDecision,
         /// Gap step, s; gaps run from one step to --max-gap.
-        #[arg(long, default_value_t = 0.25)]
+        #[arg(long, default_value_t = 0.25, allow_negative_numbers = true)]
         gap_step: f64,
-        #[arg(long, default_value_t = 10.0)]
+        #[arg(long, default_value_t = 10.0, allow_negative_numbers = true)]
         max_gap: f64,
         #[arg(long, default_value = "CA")]
         state: String,

@@ -123,8 +123,10 @@ mod tests {
         let mean = gaps.iter().sum::<f64>() / gaps.len() as f64;
         let var = gaps.iter().map(|g| (g - mean).powi(2)).sum::<f64>() / gaps.len() as f64;
         assert!(gaps.iter().all(|&g| g >= 0.1));
-        assert!((mean - 4.0).abs() < 0.05, "mean {mean}");
-        assert!((var - 2.5).abs() < 0.1, "variance {var}");
+        // N(4, 2.5) cut at 0.1 s (z = -2.47): the mean rises by sigma phi(z) / (1 - Phi(z))
+        // = 0.03 s and the variance falls by about 5 %, to 2.38 s^2.
+        assert!((mean - 4.03).abs() < 0.04, "mean {mean}");
+        assert!((var - 2.38).abs() < 0.08, "variance {var}");
     }
 
     #[test]

@@ -1,0 +1,257 @@
+//! The `crosswalk-controller` command line as operators use it: the real binary, its
+//! exit codes, stdout and stderr.
+
+use std::collections::BTreeSet;
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use serde_json::Value;
+
+fn controller<S: AsRef<OsStr>>(args: &[S]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_crosswalk-controller"))
+        .args(args)
+        .output()
+        .expect("run crosswalk-controller")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+fn stdout_ok<S: AsRef<OsStr> + std::fmt::Debug>(args: &[S]) -> String {
+    let out = controller(args);
+    assert!(
+        out.status.success(),
+        "{args:?} exited with {:?}; stderr:\n{}",
+        out.status.code(),
+        text(&out.stderr)
+    );
+    text(&out.stdout)
+}
+
+fn json_ok<S: AsRef<OsStr> + std::fmt::Debug>(args: &[S]) -> Value {
+    let stdout = stdout_ok(args);
+    serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("{args:?}: stdout is not one JSON value ({e}):\n{stdout}"))
+}
+
+/// Asserts exit code 2, nothing on stdout, and stderr containing every one of `needles`.
+fn assert_refused<S: AsRef<OsStr> + std::fmt::Debug>(args: &[S], needles: &[&str]) {
+    let out = controller(args);
+    let stderr = text(&out.stderr);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{args:?} should exit 2; stderr:\n{stderr}"
+    );
+    assert!(
+        out.stdout.is_empty(),
+        "{args:?} printed on stdout:\n{}",
+        text(&out.stdout)
+    );
+    for needle in needles {
+        assert!(
+            stderr.contains(needle),
+            "{args:?}: stderr should mention {needle:?}:\n{stderr}"
+        );
+    }
+}
+
+/// A fresh directory under the system temp dir, removed on drop.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(label: &str) -> TempDir {
+        let nanos = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        let path = std::env::temp_dir().join(format!(
+            "crosswalk-controller-{label}-{}-{nanos}",
+            std::process::id()
+        ));
+        std::fs::create_dir_all(&path).expect("create temp dir");
+        TempDir(path)
+    }
+
+    fn write(&self, name: &str, contents: &str) -> PathBuf {
+        let path = self.0.join(name);
+        std::fs::write(&path, contents).expect("write temp file");
+        path
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn check_file(path: &Path) -> Output {
+    controller(&[
+        OsStr::new("params"),
+        OsStr::new("--check"),
+        path.as_os_str(),
+    ])
+}
+
+/// The experimental table as `params` prints it: a valid parameter file.
+fn experimental_params_text() -> String {
+    stdout_ok(&["params", "--profile", "experimental"])
+}
+
+/// The experimental table with `comfort_accel_mps2` replaced by `value` (raw JSON text).
+fn with_comfort_accel(value: &str) -> String {
+    let valid = experimental_params_text();
+    let field = "\"comfort_accel_mps2\": 2.0";
+    assert!(valid.contains(field), "unexpected params layout:\n{valid}");
+    valid.replace(field, &format!("\"comfort_accel_mps2\": {value}"))
+}
+
+// ---- rules --------------------------------------------------------------------------
+
+#[test]
+fn rules_json_lists_the_51_jurisdictions() {
+    let rules = json_ok(&["rules", "--json"]);
+    let rows = rules.as_array().expect("rules --json is an array");
+    assert_eq!(rows.len(), 51);
+    let codes: BTreeSet<&str> = rows
+        .iter()
+        .map(|r| r["state_code"].as_str().expect("state_code string"))
+        .collect();
+    assert_eq!(codes.len(), 51, "state codes are unique");
+    assert!(codes.contains("DC") && codes.contains("CA") && codes.contains("WY"));
+    for row in rows {
+        assert!(row["state_name"].is_string(), "{row}");
+        let obligation = &row["rule"]["obligation"];
+        assert!(obligation == "stop" || obligation == "yield", "{row}");
+        assert!(row["rule"]["zone"]["kind"].is_string(), "{row}");
+        assert!(row["verified"].is_boolean(), "{row}");
+    }
+}
+
+#[test]
+fn rules_text_prints_one_line_per_jurisdiction() {
+    let stdout = stdout_ok(&["rules"]);
+    assert_eq!(stdout.lines().count(), 51, "{stdout}");
+}
+
+#[test]
+fn rules_state_lowercase_gives_california_yield() {
+    let rules = json_ok(&["rules", "--state", "ca", "--json"]);
+    let rows = rules.as_array().expect("array");
+    assert_eq!(rows.len(), 1, "{rules}");
+    assert_eq!(rows[0]["state_code"], "CA");
+    assert_eq!(rows[0]["state_name"], "California");
+    assert_eq!(rows[0]["rule"]["obligation"], "yield");
+    assert_eq!(rows[0]["verified"], true);
+}
+
+#[test]
+fn rules_state_without_statute_is_flagged_unverified() {
+    let rules = json_ok(&["rules", "--state", "ND", "--json"]);
+    assert_eq!(rules[0]["state_code"], "ND");
+    assert_eq!(rules[0]["verified"], false, "{rules}");
+    // Unverified rows carry the conservative default: stop, full roadway.
+    assert_eq!(rules[0]["rule"]["obligation"], "stop");
+    assert_eq!(rules[0]["rule"]["zone"]["kind"], "full_roadway");
+
+    let stdout = stdout_ok(&["rules", "--state", "ND"]);
+    assert!(stdout.contains("UNVERIFIED"), "{stdout}");
+}
+
+#[test]
+fn rules_unknown_state_is_refused() {
+    assert_refused(&["rules", "--state", "ZZ"], &["ZZ"]);
+}
+
+#[test]
+fn rules_malformed_state_code_is_refused() {
+    assert_refused(&["rules", "--state", "C1"], &["C1", "two-letter"]);
+}
+
+// ---- params -------------------------------------------------------------------------
+
+#[test]
+fn params_experimental_profile_has_half_second_brake_delay() {
+    let params = json_ok(&["params", "--profile", "experimental"]);
+    assert_eq!(params["brake_delay_s"], 0.5, "{params}");
+    assert_eq!(params["speed_limit_mps"], 7.0, "{params}");
+}
+
+#[test]
+fn params_default_profile_is_simulation() {
+    let params = json_ok(&["params"]);
+    assert_eq!(params["brake_delay_s"], 0.0, "{params}");
+    assert_eq!(params, json_ok(&["params", "--profile", "simulation"]));
+}
+
+#[test]
+fn params_check_accepts_a_valid_file_and_echoes_it() {
+    let dir = TempDir::new("params-valid");
+    let valid = experimental_params_text();
+    let path = dir.write("valid.json", &valid);
+    let out = check_file(&path);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let echoed: Value = serde_json::from_slice(&out.stdout).expect("JSON on stdout");
+    assert_eq!(echoed, serde_json::from_str::<Value>(&valid).unwrap());
+}
+
+#[test]
+fn params_check_out_of_range_value_is_refused_naming_the_field() {
+    let dir = TempDir::new("params-range");
+    let path = dir.write("comfort50.json", &with_comfort_accel("50"));
+    let out = check_file(&path);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    assert!(out.stdout.is_empty());
+    let stderr = text(&out.stderr);
+    assert!(stderr.contains("comfort_accel_mps2"), "{stderr}");
+    assert!(stderr.contains("50"), "{stderr}");
+}
+
+#[test]
+fn params_check_non_numeric_value_is_refused_naming_the_field() {
+    // NaN is not JSON, 1e999 overflows f64, and null is what serde_json writes for NaN.
+    let dir = TempDir::new("params-nan");
+    for (name, value) in [("nan", "NaN"), ("huge", "1e999"), ("null", "null")] {
+        let path = dir.write(&format!("{name}.json"), &with_comfort_accel(value));
+        let out = check_file(&path);
+        let stderr = text(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{value}: {stderr}");
+        assert!(out.stdout.is_empty(), "{value}");
+        assert!(stderr.contains("comfort_accel_mps2"), "{value}: {stderr}");
+    }
+}
+
+#[test]
+fn params_check_unknown_field_is_refused() {
+    let dir = TempDir::new("params-unknown");
+    let mut params: Value = serde_json::from_str(&experimental_params_text()).unwrap();
+    params["brake_lag_s"] = Value::from(0.5);
+    let path = dir.write("unknown.json", &params.to_string());
+    let out = check_file(&path);
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(out.stdout.is_empty());
+    assert!(stderr.contains("brake_lag_s"), "{stderr}");
+}
+
+#[test]
+fn params_check_missing_file_is_refused() {
+    let dir = TempDir::new("params-missing");
+    let path = dir.0.join("absent.json");
+    let out = check_file(&path);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("absent.json"));
+}
+
+#[test]
+fn params_unknown_profile_is_refused() {
+    assert_refused(&["params", "--profile", "bogus"], &["--profile", "bogus"]);
+}
+
+#[test]
+fn unknown_subcommand_is_refused() {
+    assert_refused(&["frobnicate"], &["frobnicate", "subcommand"]);
+}

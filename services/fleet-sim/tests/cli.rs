@@ -1,0 +1,609 @@
+//! The `crosswalk-fleet-sim` command line as people and scripts use it: the real binary,
+//! its exit codes, its stdout and stderr, and the files it writes.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use serde_json::Value;
+
+const MODE_NAMES: [&str; 5] = [
+    "driving",
+    "yielding",
+    "hard_braking",
+    "speed_up",
+    "fail_safe",
+];
+
+fn sim(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_crosswalk-fleet-sim"))
+        .args(args)
+        .output()
+        .expect("run crosswalk-fleet-sim")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+/// Runs a command that must succeed and returns its stdout.
+fn stdout_ok(args: &[&str]) -> String {
+    let out = sim(args);
+    assert!(
+        out.status.success(),
+        "{args:?} exited with {:?}; stderr:\n{}",
+        out.status.code(),
+        text(&out.stderr)
+    );
+    text(&out.stdout)
+}
+
+/// Runs a command that must succeed and print exactly one JSON value on stdout.
+fn json_ok(args: &[&str]) -> Value {
+    let stdout = stdout_ok(args);
+    serde_json::from_str(&stdout)
+        .unwrap_or_else(|e| panic!("{args:?}: stdout is not one JSON value ({e}):\n{stdout}"))
+}
+
+/// Runs a one-crossing trial with `--json` and returns its object.
+fn trial(args: &[&str]) -> Value {
+    let mut full = vec!["trial"];
+    full.extend_from_slice(args);
+    full.push("--json");
+    let value = json_ok(&full);
+    assert!(
+        value.is_object(),
+        "{full:?}: expected an object, got {value}"
+    );
+    value
+}
+
+fn modes(value: &Value) -> Vec<String> {
+    value["modes"]
+        .as_array()
+        .unwrap_or_else(|| panic!("`modes` is not an array in {value}"))
+        .iter()
+        .map(|m| {
+            m.as_str()
+                .unwrap_or_else(|| panic!("mode {m} is not a string"))
+                .to_owned()
+        })
+        .collect()
+}
+
+fn number(value: &Value, field: &str) -> f64 {
+    value[field]
+        .as_f64()
+        .unwrap_or_else(|| panic!("`{field}` is not a number in {value}"))
+}
+
+/// Asserts the command is refused as bad usage: exit code 2, nothing on stdout, and a
+/// message on stderr containing every one of `needles`.
+fn assert_usage_error(args: &[&str], needles: &[&str]) {
+    let out = sim(args);
+    let stderr = text(&out.stderr);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{args:?} should exit 2; stderr:\n{stderr}"
+    );
+    assert!(
+        out.stdout.is_empty(),
+        "{args:?} printed on stdout:\n{}",
+        text(&out.stdout)
+    );
+    for needle in needles {
+        assert!(
+            stderr.contains(needle),
+            "{args:?}: stderr should mention {needle:?}:\n{stderr}"
+        );
+    }
+}
+
+/// A fresh directory under the system temp dir, removed on drop.
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(label: &str) -> TempDir {
+        let nanos = SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        let path = std::env::temp_dir().join(format!(
+            "crosswalk-fleet-sim-{label}-{}-{nanos}",
+            std::process::id()
+        ));
+        assert!(!path.exists(), "{} already exists", path.display());
+        TempDir(path)
+    }
+
+    fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+// ---- trial --------------------------------------------------------------------------
+
+#[test]
+fn trial_json_is_one_object_with_the_documented_fields() {
+    let out = sim(&[
+        "trial",
+        "--profile",
+        "experimental",
+        "--gap",
+        "4.0",
+        "--decision",
+        "paper",
+        "--json",
+    ]);
+    assert!(out.status.success(), "stderr:\n{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    assert_eq!(
+        stdout.trim().lines().count(),
+        1,
+        "one JSON line expected:\n{stdout}"
+    );
+    let value: Value = serde_json::from_str(&stdout).expect("one JSON value");
+    assert!(value.is_object());
+
+    let modes = modes(&value);
+    assert_eq!(modes.first().map(String::as_str), Some("driving"));
+    for mode in &modes {
+        assert!(MODE_NAMES.contains(&mode.as_str()), "unknown mode {mode:?}");
+    }
+    for field in [
+        "min_distance_m",
+        "avg_speed_mps",
+        "peak_accel_mps2",
+        "accepted_gap_s",
+    ] {
+        assert!(number(&value, field).is_finite(), "{field} is not finite");
+    }
+    assert!(value["collision"].is_boolean(), "collision: {value}");
+    assert!(
+        value["legality_violations"].is_u64(),
+        "legality_violations: {value}"
+    );
+}
+
+#[test]
+fn trial_accepted_gap_echoes_the_gap_flag() {
+    for gap in ["0.75", "2.5", "4", "9"] {
+        let value = trial(&["--profile", "experimental", "--gap", gap]);
+        assert_eq!(
+            number(&value, "accepted_gap_s"),
+            gap.parse::<f64>().unwrap(),
+            "--gap {gap}"
+        );
+    }
+}
+
+#[test]
+fn trial_experimental_paper_gap_4_yields() {
+    let value = trial(&[
+        "--profile",
+        "experimental",
+        "--gap",
+        "4.0",
+        "--decision",
+        "paper",
+    ]);
+    assert_eq!(modes(&value)[1], "yielding", "{value}");
+    assert_eq!(value["collision"], false);
+}
+
+#[test]
+fn trial_experimental_paper_gap_1_speeds_up() {
+    let value = trial(&[
+        "--profile",
+        "experimental",
+        "--gap",
+        "1.0",
+        "--decision",
+        "paper",
+    ]);
+    assert_eq!(modes(&value)[1], "speed_up", "{value}");
+}
+
+#[test]
+fn trial_experimental_paper_gap_2_5_brakes_hard() {
+    let value = trial(&[
+        "--profile",
+        "experimental",
+        "--gap",
+        "2.5",
+        "--decision",
+        "paper",
+    ]);
+    assert_eq!(modes(&value)[1], "hard_braking", "{value}");
+    assert_eq!(value["collision"], false);
+}
+
+#[test]
+fn trial_gap_longer_than_the_available_gap_keeps_driving() {
+    // The simulation table leaves an 8 s gap; a pedestrian waiting 9 s never makes the
+    // vehicle react.
+    let value = trial(&[
+        "--profile",
+        "simulation",
+        "--lane",
+        "0",
+        "--side",
+        "same",
+        "--gap",
+        "9",
+    ]);
+    assert_eq!(modes(&value), ["driving"], "{value}");
+    assert_eq!(value["collision"], false);
+}
+
+#[test]
+fn trial_stop_state_yields_where_a_yield_state_passes_ahead() {
+    // Four lanes, pedestrian from the far curb: under California's yield rule the vehicle
+    // is far enough ahead to pass; DC's stop rule makes it yield and come to rest.
+    let base = [
+        "--profile",
+        "experimental",
+        "--lanes",
+        "4",
+        "--side",
+        "opposite",
+        "--gap",
+        "4.0",
+    ];
+    let ca = trial(&base);
+    let mut with_dc = base.to_vec();
+    with_dc.extend_from_slice(&["--state", "DC"]);
+    let dc = trial(&with_dc);
+
+    assert_eq!(ca["state"], "CA", "CA is the default state");
+    assert_eq!(dc["state"], "DC");
+    assert_eq!(modes(&ca), ["driving"], "CA: {ca}");
+    assert_eq!(modes(&dc)[1], "yielding", "DC: {dc}");
+    assert!(dc["stop_distance_m"].is_number(), "DC should stop: {dc}");
+    assert!(ca["stop_distance_m"].is_null(), "CA should not stop: {ca}");
+}
+
+#[test]
+fn trial_state_code_is_case_insensitive() {
+    let args = |state: &'static str| {
+        [
+            "--profile",
+            "experimental",
+            "--lanes",
+            "4",
+            "--side",
+            "opposite",
+            "--gap",
+            "4.0",
+            "--state",
+            state,
+        ]
+    };
+    let lower = trial(&args("dc"));
+    let upper = trial(&args("DC"));
+    assert_eq!(lower, upper);
+}
+
+#[test]
+fn trial_defaults_come_from_the_profile() {
+    let experimental = trial(&["--profile", "experimental", "--gap", "3"]);
+    assert_eq!(experimental["lanes"], 2);
+    assert_eq!(experimental["lane"], 0);
+    assert_eq!(experimental["side"], "same");
+    assert_eq!(experimental["decision"], "guarded");
+    assert_eq!(experimental["state"], "CA");
+    assert_eq!(number(&experimental, "plant_delay_s"), 0.5);
+
+    let simulation = trial(&["--profile", "simulation", "--gap", "3"]);
+    assert_eq!(simulation["lanes"], 4);
+    assert_eq!(number(&simulation, "plant_delay_s"), 0.0);
+}
+
+#[test]
+fn trial_flags_are_echoed_in_the_json() {
+    let value = trial(&[
+        "--profile",
+        "simulation",
+        "--lanes",
+        "6",
+        "--lane",
+        "2",
+        "--side",
+        "opposite",
+        "--gap",
+        "3",
+        "--plant-delay",
+        "0.25",
+        "--decision",
+        "paper",
+        "--state",
+        "tx",
+    ]);
+    assert_eq!(value["lanes"], 6);
+    assert_eq!(value["lane"], 2);
+    assert_eq!(value["side"], "opposite");
+    assert_eq!(value["decision"], "paper");
+    assert_eq!(value["state"], "TX");
+    assert_eq!(number(&value, "plant_delay_s"), 0.25);
+}
+
+#[test]
+fn trial_without_json_prints_a_readable_table() {
+    let stdout = stdout_ok(&[
+        "trial",
+        "--profile",
+        "experimental",
+        "--gap",
+        "4.0",
+        "--decision",
+        "paper",
+    ]);
+    assert!(
+        serde_json::from_str::<Value>(&stdout).is_err(),
+        "not JSON:\n{stdout}"
+    );
+    for label in [
+        "modes",
+        "accepted gap",
+        "min distance",
+        "average speed",
+        "collision",
+    ] {
+        assert!(stdout.contains(label), "missing {label:?}:\n{stdout}");
+    }
+    assert!(
+        stdout.contains("driving > yielding"),
+        "modes line:\n{stdout}"
+    );
+}
+
+// ---- paper-trials -------------------------------------------------------------------
+
+fn paper_trials() -> Vec<Value> {
+    let value = json_ok(&["paper-trials", "--json"]);
+    value
+        .as_array()
+        .unwrap_or_else(|| panic!("paper-trials --json is not an array: {value}"))
+        .clone()
+}
+
+fn paper_trial(trials: &[Value], number: u64) -> &Value {
+    trials
+        .iter()
+        .find(|t| t["trial"] == number)
+        .unwrap_or_else(|| panic!("no trial {number}"))
+}
+
+#[test]
+fn paper_trials_json_lists_six_trials_with_the_documented_fields() {
+    let trials = paper_trials();
+    assert_eq!(trials.len(), 6);
+    let numbers: Vec<u64> = trials.iter().filter_map(|t| t["trial"].as_u64()).collect();
+    assert_eq!(numbers, [1, 2, 3, 4, 5, 6]);
+    for t in &trials {
+        assert!(number(t, "gap_s") > 0.0, "{t}");
+        assert!(
+            t["side"] == "same" || t["side"] == "opposite",
+            "side in {t}"
+        );
+        let paper_mode = t["paper_mode"].as_str().expect("paper_mode string");
+        assert!(MODE_NAMES.contains(&paper_mode), "{t}");
+        assert!(!modes(t).is_empty(), "{t}");
+        assert!(number(t, "peak_decel_mps2").is_finite(), "{t}");
+        assert!(
+            t["stop_distance_m"].is_number() || t["stop_distance_m"].is_null(),
+            "stop_distance_m in {t}"
+        );
+    }
+}
+
+#[test]
+fn paper_trials_enter_the_modes_the_paper_reports() {
+    for t in paper_trials() {
+        let modes = modes(&t);
+        assert_eq!(modes[0], "driving", "{t}");
+        assert_eq!(modes[1], t["paper_mode"].as_str().unwrap(), "{t}");
+    }
+}
+
+#[test]
+fn paper_trial_3_slows_without_stopping() {
+    let trials = paper_trials();
+    let t3 = paper_trial(&trials, 3);
+    assert!(t3["stop_distance_m"].is_null(), "{t3}");
+}
+
+#[test]
+fn paper_trials_1_and_5_stop_within_0_3_m_of_the_stopping_point() {
+    let trials = paper_trials();
+    for n in [1, 5] {
+        let t = paper_trial(&trials, n);
+        let d = number(t, "stop_distance_m");
+        assert!(d.abs() <= 0.3, "trial {n} came to rest at d = {d}");
+    }
+}
+
+#[test]
+fn paper_trials_without_json_prints_a_header_and_six_rows() {
+    let stdout = stdout_ok(&["paper-trials"]);
+    let lines: Vec<&str> = stdout.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 7, "header + 6 rows:\n{stdout}");
+    assert!(lines[0].contains("trial"), "header:\n{stdout}");
+    assert!(lines[0].contains("paper mode"), "header:\n{stdout}");
+    for (i, row) in lines[1..].iter().enumerate() {
+        let first = row.split_whitespace().next().unwrap_or_default();
+        assert_eq!(first, (i + 1).to_string(), "row {row:?}");
+    }
+}
+
+// ---- sweep --------------------------------------------------------------------------
+
+#[test]
+fn sweep_out_writes_one_csv_row_per_crossing_and_the_summary() {
+    let dir = TempDir::new("sweep");
+    let out_dir = dir.path().join("nested");
+    let summary = json_ok(&[
+        "sweep",
+        "--gap-step",
+        "1",
+        "--max-gap",
+        "4",
+        "--json",
+        "--out",
+        out_dir.to_str().expect("utf-8 temp path"),
+    ]);
+
+    // stdout: the per-case summary, 2 decisions x 4 cases, 4 crossings each.
+    let cases = summary.as_array().expect("summary array");
+    assert_eq!(cases.len(), 8, "{summary}");
+    assert!(cases.iter().all(|c| c["crossings"] == 4), "{summary}");
+
+    // sweep.csv: header + 32 rows, every row as wide as the header.
+    let csv = std::fs::read_to_string(out_dir.join("sweep.csv")).expect("sweep.csv");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    assert_eq!(
+        &header[..5],
+        ["decision", "lane", "side", "accepted_gap_s", "modes"]
+    );
+    let gap_col = header.iter().position(|h| *h == "accepted_gap_s").unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 32, "2 decisions x 4 cases x 4 gaps:\n{csv}");
+    let mut per_case: BTreeMap<(String, String, String), Vec<f64>> = BTreeMap::new();
+    for row in &rows {
+        assert_eq!(row.len(), header.len(), "row {row:?}");
+        let gap: f64 = row[gap_col].parse().expect("gap is a number");
+        per_case
+            .entry((row[0].to_owned(), row[1].to_owned(), row[2].to_owned()))
+            .or_default()
+            .push(gap);
+    }
+    assert_eq!(per_case.len(), 8, "{per_case:?}");
+    for (case, gaps) in &per_case {
+        assert_eq!(gaps, &[1.0, 2.0, 3.0, 4.0], "{case:?}");
+    }
+
+    // summary.json: the same summary as stdout.
+    let file = std::fs::read_to_string(out_dir.join("summary.json")).expect("summary.json");
+    let file: Value = serde_json::from_str(&file).expect("summary.json is JSON");
+    assert_eq!(file, summary);
+}
+
+#[test]
+fn sweep_without_json_prints_a_table_row_per_case() {
+    let stdout = stdout_ok(&["sweep", "--gap-step", "1", "--max-gap", "4"]);
+    let lines: Vec<&str> = stdout.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 9, "header + 8 cases:\n{stdout}");
+    assert!(lines[0].contains("collisions"), "header:\n{stdout}");
+}
+
+// ---- bad arguments: exit 2, a message naming the problem, nothing on stdout ----------
+
+const EXPERIMENTAL: [&str; 3] = ["trial", "--profile", "experimental"];
+
+fn experimental<'a>(extra: &[&'a str]) -> Vec<&'a str> {
+    let mut args: Vec<&'a str> = EXPERIMENTAL.to_vec();
+    args.extend_from_slice(extra);
+    args
+}
+
+#[test]
+fn trial_without_gap_is_refused() {
+    assert_usage_error(&EXPERIMENTAL, &["--gap"]);
+}
+
+#[test]
+fn trial_negative_gap_is_refused() {
+    assert_usage_error(&experimental(&["--gap", "-1"]), &["--gap", "-1"]);
+}
+
+#[test]
+fn trial_nan_gap_is_refused() {
+    assert_usage_error(&experimental(&["--gap", "NaN"]), &["--gap", "NaN"]);
+}
+
+#[test]
+fn trial_non_numeric_gap_is_refused() {
+    assert_usage_error(&experimental(&["--gap", "abc"]), &["--gap", "abc"]);
+}
+
+#[test]
+fn trial_zero_lanes_is_refused() {
+    assert_usage_error(
+        &experimental(&["--gap", "2", "--lanes", "0"]),
+        &["--lanes", "0"],
+    );
+}
+
+#[test]
+fn trial_lane_outside_the_road_is_refused() {
+    assert_usage_error(
+        &experimental(&["--gap", "2", "--lanes", "4", "--lane", "5"]),
+        &["--lane 5", "4-lane"],
+    );
+}
+
+#[test]
+fn trial_unknown_side_is_refused() {
+    assert_usage_error(
+        &experimental(&["--gap", "2", "--side", "sideways"]),
+        &["--side", "sideways"],
+    );
+}
+
+#[test]
+fn trial_unknown_decision_is_refused() {
+    assert_usage_error(
+        &experimental(&["--gap", "2", "--decision", "foo"]),
+        &["--decision", "foo"],
+    );
+}
+
+#[test]
+fn trial_state_without_a_rule_is_refused() {
+    assert_usage_error(
+        &experimental(&["--gap", "2", "--state", "ZZ"]),
+        &["--state", "ZZ"],
+    );
+}
+
+#[test]
+fn trial_malformed_state_code_is_refused() {
+    assert_usage_error(
+        &experimental(&["--gap", "2", "--state", "C1"]),
+        &["--state", "C1", "two-letter"],
+    );
+}
+
+#[test]
+fn trial_plant_delay_out_of_range_is_refused() {
+    assert_usage_error(
+        &experimental(&["--gap", "2", "--plant-delay", "9"]),
+        &["--plant-delay", "9"],
+    );
+}
+
+#[test]
+fn trial_negative_plant_delay_is_refused() {
+    assert_usage_error(
+        &experimental(&["--gap", "2", "--plant-delay", "-0.1"]),
+        &["--plant-delay", "-0.1"],
+    );
+}
+
+#[test]
+fn sweep_zero_gap_step_is_refused() {
+    assert_usage_error(&["sweep", "--gap-step", "0"], &["--gap-step", "0"]);
+}
+
+#[test]
+fn unknown_subcommand_is_refused() {
+    assert_usage_error(&["frobnicate"], &["frobnicate", "subcommand"]);
+}
