@@ -93,6 +93,7 @@ fn inputs<'a>(stamp_ns: u64, tick: &'a Tick, ego_lane: u8) -> Inputs<'a> {
         road: RoadGeometry::FOUR_LANES,
         pedestrians: &tick.pedestrians,
         input_stale: tick.stale,
+        rejected: None,
     }
 }
 
@@ -166,6 +167,7 @@ proptest! {
                 road: RoadGeometry::FOUR_LANES,
                 pedestrians: &[],
                 input_stale: false,
+                rejected: None,
             };
             let c = step_in_place(&mut state, &input, &p, &rule);
             prop_assert_eq!(c.mode, Mode::Driving);

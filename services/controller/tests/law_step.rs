@@ -49,6 +49,7 @@ fn tick<'a>(t_s: f64, d: f64, v: f64, peds: &'a [PedestrianTrack]) -> Inputs<'a>
         road: RoadGeometry::FOUR_LANES,
         pedestrians: peds,
         input_stale: false,
+        rejected: None,
     }
 }
 
@@ -517,6 +518,19 @@ fn a_clock_that_jumps_back_fails_safe_once() {
     assert_eq!(c.mode, Mode::FailSafe);
     assert_eq!(c.reason.cause, Cause::ClockWentBackwards);
     assert_eq!(l.step(&tick(5.01, 29.0, 4.5, &[])).mode, Mode::Driving);
+}
+
+#[test]
+fn a_message_the_service_rejected_fails_safe_naming_why() {
+    let mut l = Loop::new(params(DecisionProfile::Guarded), YIELD_FULL);
+    l.step(&tick(0.0, 30.0, 4.5, &[]));
+    let c = l.step(&Inputs {
+        rejected: Some(InputField::Payload),
+        ..tick(0.02, 30.0, 4.5, &[])
+    });
+    assert_eq!(c.mode, Mode::FailSafe);
+    assert_eq!(c.reason.cause, Cause::InvalidInput(InputField::Payload));
+    approx(c.accel_mps2, -2.0);
 }
 
 #[test]

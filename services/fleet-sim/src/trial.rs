@@ -199,6 +199,7 @@ fn run(config: &TrialConfig, mut trace: Option<&mut Vec<TraceSample>>) -> TrialO
             road,
             pedestrians: if visible { &tracks } else { &[] },
             input_stale: false,
+            rejected: None,
         };
         let command = step_in_place(&mut state, &inputs, params, &config.rule);
         if command.mode != *outcome.modes.last().unwrap_or(&Mode::Driving) {

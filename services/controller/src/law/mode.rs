@@ -52,7 +52,12 @@ impl std::fmt::Display for Mode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum InputField {
-    StampNs,
+    /// The message could not be decoded.
+    Payload,
+    /// The message names another vehicle than its key.
+    VehicleId,
+    /// The jurisdiction is not a known state code.
+    StateCode,
     DistanceToStopM,
     SpeedMps,
     EgoLane,
@@ -69,7 +74,9 @@ impl InputField {
     /// The field's name as it appears on the wire.
     pub fn as_str(self) -> &'static str {
         match self {
-            InputField::StampNs => "stamp_ns",
+            InputField::Payload => "payload",
+            InputField::VehicleId => "vehicle_id",
+            InputField::StateCode => "state_code",
             InputField::DistanceToStopM => "distance_to_stop_m",
             InputField::SpeedMps => "speed_mps",
             InputField::EgoLane => "lane",

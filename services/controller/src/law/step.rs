@@ -39,6 +39,9 @@ pub struct Inputs<'a> {
     pub pedestrians: &'a [PedestrianTrack],
     /// Set by the service when no fresh perception arrived within its stale timeout.
     pub input_stale: bool,
+    /// Set by the service when it refused the message before the law saw its numbers
+    /// (undecodable, wrong vehicle, unknown jurisdiction): the law fails safe naming it.
+    pub rejected: Option<InputField>,
 }
 
 impl Inputs<'_> {
@@ -171,6 +174,8 @@ pub fn step_in_place(
         Some(Cause::ClockWentBackwards)
     } else if inputs.input_stale {
         Some(Cause::StaleInput)
+    } else if let Some(field) = inputs.rejected {
+        Some(Cause::InvalidInput(field))
     } else if let Err(field) = inputs.check() {
         Some(Cause::InvalidInput(field))
     } else if rule.validate().is_err() {
