@@ -1,0 +1,545 @@
+//! Every vehicle this instance controls: its law state, sequence checking, the stale
+//! watchdog, and the translation between wire messages and the law.
+//!
+//! One perception's path: [`Fleet::on_perception`] decodes and checks it, finds the
+//! rule for its jurisdiction in the [`Settings`] snapshot, steps the law, and returns
+//! the command (and mode change) to publish. Nothing here does I/O or reads a clock:
+//! the caller passes [`Now`], so the service's behaviour is testable tick by tick.
+
+use std::collections::hash_map::DefaultHasher;
+use std::collections::HashMap;
+use std::hash::{Hash, Hasher};
+use std::sync::{Mutex, MutexGuard};
+
+use crosswalk_proto::{self as wire, Message};
+
+use crate::law::{
+    step_in_place, Cause, ControllerState, InputField, Inputs, Mode, PedestrianTrack, Reason,
+    RightOfWayRule, RoadGeometry, Zone, MAX_PEDESTRIANS,
+};
+use crate::rule_table::StateCode;
+use crate::settings::Settings;
+
+/// The service's two clocks at one instant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Now {
+    /// Monotonic, ns since the service started: drives the law and the watchdog.
+    pub mono_ns: u64,
+    /// Wall clock, ns since the Unix epoch: stamps outgoing messages.
+    pub wall_ns: u64,
+}
+
+/// Bounds on what the fleet keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FleetLimits {
+    /// Most vehicles tracked at once; perceptions from more are refused.
+    pub max_vehicles: usize,
+    /// No fresh valid perception for this long puts a vehicle in FAIL_SAFE, ns.
+    pub stale_after_ns: u64,
+    /// A vehicle silent this long is forgotten (its fail-safe commands stop), ns.
+    pub forget_after_ns: u64,
+    /// Rejections are logged at most once per vehicle per this interval, ns.
+    pub log_interval_ns: u64,
+}
+
+impl Default for FleetLimits {
+    fn default() -> Self {
+        FleetLimits {
+            max_vehicles: 20_000,
+            stale_after_ns: 200_000_000,
+            forget_after_ns: 60_000_000_000,
+            log_interval_ns: 1_000_000_000,
+        }
+    }
+}
+
+/// What to publish for one vehicle.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    pub vehicle_id: String,
+    pub command: wire::AccelerationCommand,
+    /// Present when the mode changed on this tick.
+    pub mode_change: Option<wire::ModeChange>,
+}
+
+/// What became of one perception message.
+#[derive(Debug, Clone, PartialEq)]
+pub enum PerceptionOutcome {
+    /// Valid: the law stepped on it.
+    Applied(Decision),
+    /// Refused; the vehicle is put in FAIL_SAFE. `log` is true at most once per
+    /// vehicle per `log_interval_ns`.
+    Rejected {
+        decision: Decision,
+        field: InputField,
+        log: bool,
+    },
+    /// Older than (or the same as) the last applied sequence: dropped.
+    OutOfOrder { last_applied: u64, received: u64 },
+    /// A new vehicle while the fleet is full: dropped, no state created.
+    OverCapacity,
+}
+
+/// What the service remembers of one vehicle.
+#[derive(Debug, Clone)]
+struct Vehicle {
+    law: ControllerState,
+    last_sequence: Option<u64>,
+    last_fresh_mono_ns: Option<u64>,
+    last_heard_mono_ns: u64,
+    /// Geometry and jurisdiction of the last valid perception, for fail-safe ticks.
+    context: Option<(u8, RoadGeometry, StateCode)>,
+    command_sequence: u64,
+    last_command: Option<wire::AccelerationCommand>,
+    last_rejection_log_mono_ns: Option<u64>,
+}
+
+impl Vehicle {
+    fn new(now: Now) -> Vehicle {
+        Vehicle {
+            law: ControllerState::new(),
+            last_sequence: None,
+            last_fresh_mono_ns: None,
+            last_heard_mono_ns: now.mono_ns,
+            context: None,
+            command_sequence: 0,
+            last_command: None,
+            last_rejection_log_mono_ns: None,
+        }
+    }
+
+    fn should_log(&mut self, now: Now, interval_ns: u64) -> bool {
+        let due = self
+            .last_rejection_log_mono_ns
+            .is_none_or(|last| now.mono_ns.saturating_sub(last) >= interval_ns);
+        if due {
+            self.last_rejection_log_mono_ns = Some(now.mono_ns);
+        }
+        due
+    }
+}
+
+/// A vehicle as the operator API shows it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct VehicleSummary {
+    pub vehicle_id: String,
+    pub mode: Mode,
+    pub reason: Reason,
+    /// Time since the last valid perception, s (`None`: never had one).
+    pub perception_age_s: Option<f64>,
+    pub last_sequence: Option<u64>,
+    pub last_accel_mps2: Option<f64>,
+    pub state_code: Option<String>,
+}
+
+const SHARDS: usize = 16;
+
+/// All vehicles, in shards so that perceptions of different vehicles rarely contend.
+#[derive(Debug)]
+pub struct Fleet {
+    shards: Vec<Mutex<HashMap<String, Vehicle>>>,
+    limits: FleetLimits,
+    count: std::sync::atomic::AtomicUsize,
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    // A panic while holding a shard cannot leave a vehicle half-updated in a way the
+    // law cannot recover from (every tick rewrites it), so keep serving.
+    match mutex.lock() {
+        Ok(guard) => guard,
+        Err(poisoned) => poisoned.into_inner(),
+    }
+}
+
+pub fn wire_mode(mode: Mode) -> wire::Mode {
+    match mode {
+        Mode::Driving => wire::Mode::Driving,
+        Mode::Yielding => wire::Mode::Yielding,
+        Mode::HardBraking => wire::Mode::HardBraking,
+        Mode::SpeedUp => wire::Mode::SpeedUp,
+        Mode::FailSafe => wire::Mode::FailSafe,
+    }
+}
+
+fn zone_text(zone: &Zone) -> String {
+    match *zone {
+        Zone::FullRoadway => "full_roadway".to_owned(),
+        Zone::HalfRoadway {
+            extra_lane,
+            extra_margin_m,
+        } => {
+            let mut text = "half_roadway".to_owned();
+            if extra_lane {
+                text.push_str("+lane");
+            }
+            if extra_margin_m > 0.0 {
+                text.push_str(&format!("+{extra_margin_m}m"));
+            }
+            text
+        }
+        Zone::Lanes { adjacent } => format!("lanes(adjacent={adjacent})"),
+    }
+}
+
+pub fn wire_reason(reason: &Reason, state_code: Option<StateCode>) -> wire::Reason {
+    wire::Reason {
+        cause: reason.cause.as_str().to_owned(),
+        invalid_field: match reason.cause {
+            Cause::InvalidInput(field) => field.as_str().to_owned(),
+            _ => String::new(),
+        },
+        pedestrian_id: reason.pedestrian_id,
+        state_code: state_code
+            .map(|c| c.as_str().to_owned())
+            .unwrap_or_default(),
+        obligation: match reason.rule.obligation {
+            crate::law::Obligation::Stop => "stop".to_owned(),
+            crate::law::Obligation::Yield => "yield".to_owned(),
+        },
+        zone: zone_text(&reason.rule.zone),
+        distance_to_stop_m: reason.distance_to_stop_m,
+        speed_mps: reason.speed_mps,
+        comfort_stop_distance_m: reason.comfort_stop_distance_m,
+        max_stop_distance_m: reason.max_stop_distance_m,
+        time_advantage_s: reason.time_advantage_s,
+        speed_up_clearance_m: reason.speed_up_clearance_m,
+        brake_clearance_m: reason.brake_clearance_m,
+    }
+}
+
+/// Placeholder geometry for ticks where the law ignores it (stale or rejected input).
+const NO_ROAD: RoadGeometry = RoadGeometry::TWO_LANES;
+
+impl Fleet {
+    pub fn new(limits: FleetLimits) -> Fleet {
+        Fleet {
+            shards: (0..SHARDS).map(|_| Mutex::new(HashMap::new())).collect(),
+            limits,
+            count: std::sync::atomic::AtomicUsize::new(0),
+        }
+    }
+
+    pub fn limits(&self) -> FleetLimits {
+        self.limits
+    }
+
+    pub fn len(&self) -> usize {
+        self.count.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn shard(&self, vehicle_id: &str) -> &Mutex<HashMap<String, Vehicle>> {
+        let mut hasher = DefaultHasher::new();
+        vehicle_id.hash(&mut hasher);
+        &self.shards[(hasher.finish() as usize) % SHARDS]
+    }
+
+    /// Handles one perception message received on `vehicle_id`'s key.
+    pub fn on_perception(
+        &self,
+        vehicle_id: &str,
+        payload: &[u8],
+        settings: &Settings,
+        now: Now,
+    ) -> PerceptionOutcome {
+        let mut shard = lock(self.shard(vehicle_id));
+        if !shard.contains_key(vehicle_id) {
+            if self.len() >= self.limits.max_vehicles {
+                return PerceptionOutcome::OverCapacity;
+            }
+            shard.insert(vehicle_id.to_owned(), Vehicle::new(now));
+            self.count
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+        let Some(vehicle) = shard.get_mut(vehicle_id) else {
+            return PerceptionOutcome::OverCapacity;
+        };
+        vehicle.last_heard_mono_ns = now.mono_ns;
+
+        let perception = match wire::Perception::decode(payload) {
+            Ok(perception) => perception,
+            Err(_) => {
+                return self.reject(
+                    vehicle_id,
+                    vehicle,
+                    settings,
+                    now,
+                    InputField::Payload,
+                    None,
+                )
+            }
+        };
+        if perception.vehicle_id != vehicle_id {
+            return self.reject(
+                vehicle_id,
+                vehicle,
+                settings,
+                now,
+                InputField::VehicleId,
+                None,
+            );
+        }
+        if let Some(last) = vehicle.last_sequence {
+            if perception.sequence <= last {
+                return PerceptionOutcome::OutOfOrder {
+                    last_applied: last,
+                    received: perception.sequence,
+                };
+            }
+        }
+        vehicle.last_sequence = Some(perception.sequence);
+        let Some((code, rule)) = StateCode::parse(&perception.state_code)
+            .ok()
+            .and_then(|code| settings.rule_only(code).map(|rule| (code, rule)))
+        else {
+            return self.reject(
+                vehicle_id,
+                vehicle,
+                settings,
+                now,
+                InputField::StateCode,
+                None,
+            );
+        };
+        if perception.pedestrians.len() > MAX_PEDESTRIANS {
+            return self.reject(
+                vehicle_id,
+                vehicle,
+                settings,
+                now,
+                InputField::PedestrianCount,
+                Some(code),
+            );
+        }
+        let Some(road) = perception.road else {
+            return self.reject(
+                vehicle_id,
+                vehicle,
+                settings,
+                now,
+                InputField::RoadLanes,
+                Some(code),
+            );
+        };
+        let road = RoadGeometry {
+            lanes: u8::try_from(road.lanes).unwrap_or(u8::MAX),
+            lane_width_m: road.lane_width_m,
+            crosswalk_width_m: road.crosswalk_width_m,
+        };
+        let mut tracks = [PedestrianTrack {
+            id: 0,
+            lateral_position_m: 0.0,
+            lateral_velocity_mps: 0.0,
+        }; MAX_PEDESTRIANS];
+        for (slot, track) in tracks.iter_mut().zip(&perception.pedestrians) {
+            *slot = PedestrianTrack {
+                id: track.id,
+                lateral_position_m: track.lateral_position_m,
+                lateral_velocity_mps: track.lateral_velocity_mps,
+            };
+        }
+        let lane = u8::try_from(perception.lane).unwrap_or(u8::MAX);
+        let inputs = Inputs {
+            stamp_ns: now.mono_ns,
+            distance_to_stop_m: perception.distance_to_stop_m,
+            speed_mps: perception.speed_mps,
+            ego_lane: lane,
+            road,
+            pedestrians: &tracks[..perception.pedestrians.len()],
+            input_stale: false,
+            rejected: None,
+        };
+        let (decision, cause) = Self::decide(
+            vehicle_id,
+            vehicle,
+            &inputs,
+            settings,
+            &rule,
+            Some(code),
+            now,
+        );
+        match cause {
+            Cause::InvalidInput(field) => {
+                let log = vehicle.should_log(now, self.limits.log_interval_ns);
+                PerceptionOutcome::Rejected {
+                    decision,
+                    field,
+                    log,
+                }
+            }
+            _ => {
+                vehicle.last_fresh_mono_ns = Some(now.mono_ns);
+                vehicle.context = Some((lane, road, code));
+                PerceptionOutcome::Applied(decision)
+            }
+        }
+    }
+
+    fn reject(
+        &self,
+        vehicle_id: &str,
+        vehicle: &mut Vehicle,
+        settings: &Settings,
+        now: Now,
+        field: InputField,
+        code: Option<StateCode>,
+    ) -> PerceptionOutcome {
+        let (lane, road, last_code) = vehicle
+            .context
+            .map_or((0, NO_ROAD, None), |(lane, road, code)| {
+                (lane, road, Some(code))
+            });
+        let code = code.or(last_code);
+        let rule = code
+            .and_then(|c| settings.rule_only(c))
+            .unwrap_or(RightOfWayRule::CONSERVATIVE);
+        let inputs = Inputs {
+            stamp_ns: now.mono_ns,
+            distance_to_stop_m: 0.0,
+            speed_mps: 0.0,
+            ego_lane: lane,
+            road,
+            pedestrians: &[],
+            input_stale: false,
+            rejected: Some(field),
+        };
+        let (decision, _) = Self::decide(vehicle_id, vehicle, &inputs, settings, &rule, code, now);
+        let log = vehicle.should_log(now, self.limits.log_interval_ns);
+        PerceptionOutcome::Rejected {
+            decision,
+            field,
+            log,
+        }
+    }
+
+    fn decide(
+        vehicle_id: &str,
+        vehicle: &mut Vehicle,
+        inputs: &Inputs<'_>,
+        settings: &Settings,
+        rule: &RightOfWayRule,
+        code: Option<StateCode>,
+        now: Now,
+    ) -> (Decision, Cause) {
+        let command = step_in_place(&mut vehicle.law, inputs, settings.params(), rule);
+        vehicle.command_sequence += 1;
+        let wire_command = wire::AccelerationCommand {
+            vehicle_id: vehicle_id.to_owned(),
+            sequence: vehicle.command_sequence,
+            stamp_ns: now.wall_ns,
+            perception_sequence: vehicle.last_sequence.unwrap_or(0),
+            accel_mps2: command.accel_mps2,
+            mode: wire_mode(command.mode) as i32,
+        };
+        vehicle.last_command = Some(wire_command.clone());
+        let mode_change = command.mode_changed().then(|| wire::ModeChange {
+            vehicle_id: vehicle_id.to_owned(),
+            from_mode: wire_mode(command.previous_mode) as i32,
+            to_mode: wire_mode(command.mode) as i32,
+            reason: Some(wire_reason(&command.reason, code)),
+            stamp_ns: now.wall_ns,
+        });
+        let decision = Decision {
+            vehicle_id: vehicle_id.to_owned(),
+            command: wire_command,
+            mode_change,
+        };
+        (decision, command.reason.cause)
+    }
+
+    /// The watchdog: every vehicle with no fresh valid perception for `stale_after_ns`
+    /// gets a FAIL_SAFE command now; vehicles silent past `forget_after_ns` are dropped.
+    /// Returns the decisions to publish and how many vehicles were forgotten.
+    pub fn on_tick(&self, settings: &Settings, now: Now) -> (Vec<Decision>, usize) {
+        let mut decisions = Vec::new();
+        let mut forgotten = 0;
+        for shard in &self.shards {
+            let mut shard = lock(shard);
+            let before = shard.len();
+            shard.retain(|_, v| {
+                now.mono_ns.saturating_sub(v.last_heard_mono_ns) < self.limits.forget_after_ns
+            });
+            forgotten += before - shard.len();
+            for (vehicle_id, vehicle) in shard.iter_mut() {
+                let fresh = vehicle
+                    .last_fresh_mono_ns
+                    .is_some_and(|at| now.mono_ns.saturating_sub(at) < self.limits.stale_after_ns);
+                if fresh {
+                    continue;
+                }
+                let (lane, road, code) = vehicle
+                    .context
+                    .map_or((0, NO_ROAD, None), |(lane, road, code)| {
+                        (lane, road, Some(code))
+                    });
+                let rule = code
+                    .and_then(|c| settings.rule_only(c))
+                    .unwrap_or(RightOfWayRule::CONSERVATIVE);
+                let inputs = Inputs {
+                    stamp_ns: now.mono_ns,
+                    distance_to_stop_m: 0.0,
+                    speed_mps: 0.0,
+                    ego_lane: lane,
+                    road,
+                    pedestrians: &[],
+                    input_stale: true,
+                    rejected: None,
+                };
+                let (decision, _) =
+                    Self::decide(vehicle_id, vehicle, &inputs, settings, &rule, code, now);
+                decisions.push(decision);
+            }
+        }
+        if forgotten > 0 {
+            self.count
+                .fetch_sub(forgotten, std::sync::atomic::Ordering::Relaxed);
+        }
+        (decisions, forgotten)
+    }
+
+    /// The status a queryable answers for one vehicle.
+    pub fn status(&self, vehicle_id: &str, now: Now) -> Option<wire::VehicleStatus> {
+        let shard = lock(self.shard(vehicle_id));
+        let vehicle = shard.get(vehicle_id)?;
+        let code = vehicle.context.map(|(_, _, code)| code);
+        Some(wire::VehicleStatus {
+            vehicle_id: vehicle_id.to_owned(),
+            mode: wire_mode(vehicle.law.mode()) as i32,
+            last_command: vehicle.last_command.clone(),
+            reason: Some(wire_reason(vehicle.law.reason(), code)),
+            perception_age_ns: vehicle
+                .last_fresh_mono_ns
+                .map_or(u64::MAX, |at| now.mono_ns.saturating_sub(at)),
+        })
+    }
+
+    /// Every vehicle, sorted by id, for the operator API.
+    pub fn summaries(&self, now: Now) -> Vec<VehicleSummary> {
+        let mut all: Vec<VehicleSummary> = self
+            .shards
+            .iter()
+            .flat_map(|shard| {
+                let shard = lock(shard);
+                shard
+                    .iter()
+                    .map(|(id, v)| VehicleSummary {
+                        vehicle_id: id.clone(),
+                        mode: v.law.mode(),
+                        reason: *v.law.reason(),
+                        perception_age_s: v
+                            .last_fresh_mono_ns
+                            .map(|at| now.mono_ns.saturating_sub(at) as f64 * 1e-9),
+                        last_sequence: v.last_sequence,
+                        last_accel_mps2: v.last_command.as_ref().map(|c| c.accel_mps2),
+                        state_code: v.context.map(|(_, _, c)| c.as_str().to_owned()),
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        all.sort_by(|a, b| a.vehicle_id.cmp(&b.vehicle_id));
+        all
+    }
+}

@@ -1,0 +1,194 @@
+//! Counters the service exposes (Prometheus text on `/metrics`, and in logs).
+
+use std::fmt::Write;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use crate::law::InputField;
+
+/// Why a perception was refused, as a metric label.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rejection {
+    /// A field failed validation (decode, vehicle id, state code or the law's checks).
+    Invalid(InputField),
+    /// The instance tracks as many vehicles as it may.
+    Capacity,
+}
+
+impl Rejection {
+    pub fn label(self) -> &'static str {
+        match self {
+            Rejection::Invalid(field) => field.as_str(),
+            Rejection::Capacity => "capacity",
+        }
+    }
+}
+
+const REJECTION_LABELS: [&str; 15] = [
+    "payload",
+    "vehicle_id",
+    "state_code",
+    "distance_to_stop_m",
+    "speed_mps",
+    "lane",
+    "road.lanes",
+    "road.lane_width_m",
+    "road.crosswalk_width_m",
+    "pedestrians",
+    "pedestrians.lateral_position_m",
+    "pedestrians.lateral_velocity_mps",
+    "rule",
+    "capacity",
+    "other",
+];
+
+#[derive(Debug, Default)]
+pub struct Metrics {
+    pub perceptions_received: AtomicU64,
+    pub perceptions_applied: AtomicU64,
+    pub perceptions_out_of_order: AtomicU64,
+    rejections: [AtomicU64; REJECTION_LABELS.len()],
+    pub commands_published: AtomicU64,
+    pub fail_safe_commands: AtomicU64,
+    pub mode_changes_published: AtomicU64,
+    pub publish_errors: AtomicU64,
+    pub vehicles_forgotten: AtomicU64,
+}
+
+impl Metrics {
+    pub fn count_rejection(&self, rejection: Rejection) {
+        let label = rejection.label();
+        let index = REJECTION_LABELS
+            .iter()
+            .position(|known| *known == label)
+            .unwrap_or(REJECTION_LABELS.len() - 1);
+        self.rejections[index].fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn rejections(&self, label: &str) -> u64 {
+        REJECTION_LABELS
+            .iter()
+            .position(|known| *known == label)
+            .map_or(0, |i| self.rejections[i].load(Ordering::Relaxed))
+    }
+
+    pub fn total_rejections(&self) -> u64 {
+        self.rejections
+            .iter()
+            .map(|c| c.load(Ordering::Relaxed))
+            .sum()
+    }
+
+    /// The Prometheus text exposition format.
+    pub fn render(&self, vehicles: usize) -> String {
+        let mut out = String::new();
+        let counter = |out: &mut String, name: &str, help: &str, value: u64| {
+            let _ = writeln!(out, "# HELP crosswalk_{name} {help}");
+            let _ = writeln!(out, "# TYPE crosswalk_{name} counter");
+            let _ = writeln!(out, "crosswalk_{name} {value}");
+        };
+        let load = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        counter(
+            &mut out,
+            "perceptions_received_total",
+            "Perception messages received.",
+            load(&self.perceptions_received),
+        );
+        counter(
+            &mut out,
+            "perceptions_applied_total",
+            "Valid perceptions the law stepped on.",
+            load(&self.perceptions_applied),
+        );
+        counter(
+            &mut out,
+            "perceptions_out_of_order_total",
+            "Perceptions older than the last applied, dropped.",
+            load(&self.perceptions_out_of_order),
+        );
+        let _ = writeln!(out, "# HELP crosswalk_perceptions_rejected_total Perceptions refused, by the field that failed.");
+        let _ = writeln!(out, "# TYPE crosswalk_perceptions_rejected_total counter");
+        for (label, value) in REJECTION_LABELS.iter().zip(&self.rejections) {
+            let _ = writeln!(
+                out,
+                "crosswalk_perceptions_rejected_total{{field=\"{label}\"}} {}",
+                load(value)
+            );
+        }
+        counter(
+            &mut out,
+            "commands_published_total",
+            "Acceleration commands published.",
+            load(&self.commands_published),
+        );
+        counter(
+            &mut out,
+            "fail_safe_commands_total",
+            "Commands published in FAIL_SAFE.",
+            load(&self.fail_safe_commands),
+        );
+        counter(
+            &mut out,
+            "mode_changes_published_total",
+            "Mode changes published.",
+            load(&self.mode_changes_published),
+        );
+        counter(
+            &mut out,
+            "publish_errors_total",
+            "Publications Zenoh refused.",
+            load(&self.publish_errors),
+        );
+        counter(
+            &mut out,
+            "vehicles_forgotten_total",
+            "Vehicles dropped after a long silence.",
+            load(&self.vehicles_forgotten),
+        );
+        let _ = writeln!(
+            out,
+            "# HELP crosswalk_vehicles Vehicles this instance controls."
+        );
+        let _ = writeln!(out, "# TYPE crosswalk_vehicles gauge");
+        let _ = writeln!(out, "crosswalk_vehicles {vehicles}");
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_input_field_has_its_own_label() {
+        for field in [
+            InputField::Payload,
+            InputField::VehicleId,
+            InputField::StateCode,
+            InputField::DistanceToStopM,
+            InputField::SpeedMps,
+            InputField::EgoLane,
+            InputField::RoadLanes,
+            InputField::RoadLaneWidthM,
+            InputField::RoadCrosswalkWidthM,
+            InputField::PedestrianCount,
+            InputField::PedestrianLateralPositionM,
+            InputField::PedestrianLateralVelocityMps,
+            InputField::Rule,
+        ] {
+            assert!(REJECTION_LABELS.contains(&field.as_str()), "{field:?}");
+        }
+    }
+
+    #[test]
+    fn rejections_are_counted_by_field_and_rendered() {
+        let m = Metrics::default();
+        m.count_rejection(Rejection::Invalid(InputField::SpeedMps));
+        m.count_rejection(Rejection::Invalid(InputField::SpeedMps));
+        m.count_rejection(Rejection::Capacity);
+        assert_eq!(m.rejections("speed_mps"), 2);
+        assert_eq!(m.total_rejections(), 3);
+        let text = m.render(4);
+        assert!(text.contains("crosswalk_perceptions_rejected_total{field=\"speed_mps\"} 2"));
+        assert!(text.contains("crosswalk_vehicles 4"));
+    }
+}

@@ -1,0 +1,391 @@
+//! The service's per-vehicle logic without the network: wire bytes in, the command and
+//! mode change to publish out, with the clocks driven by the test.
+
+use std::sync::Arc;
+
+use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
+use crosswalk_controller::law::{ControllerParams, InputField, Obligation, RightOfWayRule, Zone};
+use crosswalk_controller::rule_table::{RuleTable, StateCode};
+use crosswalk_controller::settings::Settings;
+use crosswalk_proto::{self as wire, Message};
+
+const MS: u64 = 1_000_000;
+
+fn settings() -> Settings {
+    Settings::new(
+        Arc::new(RuleTable::shipped()),
+        ControllerParams::SIMULATION.validate().unwrap(),
+    )
+}
+
+fn now(ms: u64) -> Now {
+    Now {
+        mono_ns: ms * MS,
+        wall_ns: 1_800_000_000_000_000_000 + ms * MS,
+    }
+}
+
+fn perception(vehicle: &str, seq: u64, d: f64, v: f64, peds: &[(f64, f64)]) -> wire::Perception {
+    wire::Perception {
+        vehicle_id: vehicle.into(),
+        sequence: seq,
+        stamp_ns: 1_800_000_000_000_000_000 + seq * 20 * MS,
+        distance_to_stop_m: d,
+        speed_mps: v,
+        lane: 0,
+        road: Some(wire::RoadGeometry {
+            lanes: 4,
+            lane_width_m: 3.5,
+            crosswalk_width_m: 3.0,
+        }),
+        state_code: "CA".into(),
+        pedestrians: peds
+            .iter()
+            .enumerate()
+            .map(|(i, &(y, vy))| wire::PedestrianTrack {
+                id: i as u64 + 1,
+                lateral_position_m: y,
+                lateral_velocity_mps: vy,
+            })
+            .collect(),
+    }
+}
+
+fn applied(outcome: PerceptionOutcome) -> crosswalk_controller::fleet::Decision {
+    match outcome {
+        PerceptionOutcome::Applied(decision) => decision,
+        other => panic!("expected Applied, got {other:?}"),
+    }
+}
+
+fn mode(decision: &crosswalk_controller::fleet::Decision) -> wire::Mode {
+    decision.command.mode()
+}
+
+#[test]
+fn a_perception_is_answered_with_a_command_for_every_mode() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    let cases = [
+        ("drive", 30.0, 4.5, vec![], wire::Mode::Driving),
+        ("yield", 20.0, 4.5, vec![(-1.0, 1.2)], wire::Mode::Yielding),
+        (
+            "brake",
+            3.0,
+            4.5,
+            vec![(-1.0, 1.2)],
+            wire::Mode::HardBraking,
+        ),
+        // Guarded, far-side pedestrian, too close to stop: speeding up clears it.
+        ("speed", 1.0, 4.5, vec![(7.0, -1.2)], wire::Mode::SpeedUp),
+    ];
+    for (id, d, v, peds, expected) in cases {
+        let bytes = perception(id, 1, d, v, &peds).encode_to_vec();
+        let decision = applied(fleet.on_perception(id, &bytes, &s, now(0)));
+        assert_eq!(decision.vehicle_id, id);
+        assert_eq!(decision.command.vehicle_id, id);
+        assert_eq!(decision.command.perception_sequence, 1);
+        assert_eq!(decision.command.sequence, 1);
+        assert_eq!(mode(&decision), expected, "{id}");
+        let change = decision.mode_change.as_ref();
+        if expected == wire::Mode::Driving {
+            assert!(change.is_none());
+        } else {
+            let change = change.expect("mode change");
+            assert_eq!(change.from_mode(), wire::Mode::Driving);
+            assert_eq!(change.to_mode(), expected);
+            let reason = change.reason.as_ref().unwrap();
+            assert_eq!(reason.state_code, "CA");
+            assert_eq!(reason.obligation, "yield");
+            assert_eq!(reason.zone, "full_roadway");
+            assert_eq!(reason.pedestrian_id, Some(1));
+            assert!(!reason.cause.is_empty());
+        }
+    }
+    assert_eq!(fleet.len(), 4);
+}
+
+#[test]
+fn older_and_repeated_sequences_are_dropped_without_a_command() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    applied(fleet.on_perception(
+        "v",
+        &perception("v", 5, 30.0, 4.5, &[]).encode_to_vec(),
+        &s,
+        now(0),
+    ));
+    for seq in [5, 4, 0] {
+        let outcome = fleet.on_perception(
+            "v",
+            &perception("v", seq, 30.0, 4.5, &[]).encode_to_vec(),
+            &s,
+            now(10),
+        );
+        assert_eq!(
+            outcome,
+            PerceptionOutcome::OutOfOrder {
+                last_applied: 5,
+                received: seq
+            }
+        );
+    }
+    let decision = applied(fleet.on_perception(
+        "v",
+        &perception("v", 6, 30.0, 4.5, &[]).encode_to_vec(),
+        &s,
+        now(20),
+    ));
+    assert_eq!(decision.command.sequence, 2);
+    assert_eq!(decision.command.perception_sequence, 6);
+}
+
+fn rejected(
+    outcome: PerceptionOutcome,
+) -> (crosswalk_controller::fleet::Decision, InputField, bool) {
+    match outcome {
+        PerceptionOutcome::Rejected {
+            decision,
+            field,
+            log,
+        } => (decision, field, log),
+        other => panic!("expected Rejected, got {other:?}"),
+    }
+}
+
+#[test]
+fn bad_messages_put_the_vehicle_in_fail_safe_naming_the_field() {
+    let s = settings();
+    let good = perception("v", 1, 30.0, 4.5, &[]);
+    let mut nan = good.clone();
+    nan.speed_mps = f64::NAN;
+    let mut negative = good.clone();
+    negative.speed_mps = -3.0;
+    let mut infinite = good.clone();
+    infinite.distance_to_stop_m = f64::INFINITY;
+    let mut other_vehicle = good.clone();
+    other_vehicle.vehicle_id = "someone-else".into();
+    let mut unknown_state = good.clone();
+    unknown_state.state_code = "ZZ".into();
+    let mut crowd = good.clone();
+    crowd.pedestrians = (0..33)
+        .map(|i| wire::PedestrianTrack {
+            id: i,
+            lateral_position_m: -1.0,
+            lateral_velocity_mps: 0.0,
+        })
+        .collect();
+    let mut no_road = good.clone();
+    no_road.road = None;
+    let mut huge_lane = good.clone();
+    huge_lane.lane = 70_000;
+    let cases: Vec<(Vec<u8>, InputField)> = vec![
+        (vec![0xff, 0xff, 0xff], InputField::Payload),
+        (b"{\"speed_mps\": 3}".to_vec(), InputField::Payload),
+        (nan.encode_to_vec(), InputField::SpeedMps),
+        (negative.encode_to_vec(), InputField::SpeedMps),
+        (infinite.encode_to_vec(), InputField::DistanceToStopM),
+        (other_vehicle.encode_to_vec(), InputField::VehicleId),
+        (unknown_state.encode_to_vec(), InputField::StateCode),
+        (crowd.encode_to_vec(), InputField::PedestrianCount),
+        (no_road.encode_to_vec(), InputField::RoadLanes),
+        (huge_lane.encode_to_vec(), InputField::EgoLane),
+    ];
+    for (i, (bytes, expected)) in cases.into_iter().enumerate() {
+        let fleet = Fleet::new(FleetLimits::default());
+        applied(fleet.on_perception(
+            "v",
+            &perception("v", 0, 30.0, 4.5, &[]).encode_to_vec(),
+            &s,
+            now(0),
+        ));
+        let mut bytes = bytes;
+        // Give every decodable case a fresh sequence so it is not dropped as old.
+        if let Ok(mut p) = wire::Perception::decode(bytes.as_slice()) {
+            p.sequence = 10 + i as u64;
+            bytes = p.encode_to_vec();
+        }
+        let (decision, field, log) = rejected(fleet.on_perception("v", &bytes, &s, now(20)));
+        assert_eq!(field, expected);
+        assert!(log);
+        assert_eq!(mode(&decision), wire::Mode::FailSafe);
+        assert!(decision.command.accel_mps2 <= -2.0);
+        let change = decision.mode_change.expect("mode change to fail_safe");
+        let reason = change.reason.unwrap();
+        assert_eq!(reason.cause, "invalid_input");
+        assert_eq!(reason.invalid_field, expected.as_str());
+    }
+}
+
+#[test]
+fn rejections_are_logged_at_most_once_per_vehicle_per_second() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    let logs: Vec<bool> = (0..30)
+        .map(|i| rejected(fleet.on_perception("v", b"garbage", &s, now(i * 100))).2)
+        .collect();
+    assert_eq!(logs.iter().filter(|&&l| l).count(), 3);
+    assert!(logs[0] && logs[10] && logs[20]);
+}
+
+#[test]
+fn stale_input_fails_safe_within_one_tick_and_keeps_commanding_until_fresh_input() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    applied(fleet.on_perception(
+        "v",
+        &perception("v", 1, 30.0, 4.5, &[]).encode_to_vec(),
+        &s,
+        now(0),
+    ));
+    // Within the 200 ms timeout the watchdog has nothing to say.
+    assert!(fleet.on_tick(&s, now(180)).0.is_empty());
+    let (decisions, _) = fleet.on_tick(&s, now(200));
+    assert_eq!(decisions.len(), 1);
+    assert_eq!(mode(&decisions[0]), wire::Mode::FailSafe);
+    let reason = decisions[0]
+        .mode_change
+        .as_ref()
+        .unwrap()
+        .reason
+        .as_ref()
+        .unwrap();
+    assert_eq!(reason.cause, "stale_input");
+    // Fail-safe commands keep flowing, without repeating the mode change.
+    let (decisions, _) = fleet.on_tick(&s, now(220));
+    assert_eq!(mode(&decisions[0]), wire::Mode::FailSafe);
+    assert!(decisions[0].mode_change.is_none());
+    assert!(decisions[0].command.accel_mps2 < 0.0);
+    // Fresh valid input brings it back.
+    let decision = applied(fleet.on_perception(
+        "v",
+        &perception("v", 2, 29.0, 4.0, &[]).encode_to_vec(),
+        &s,
+        now(240),
+    ));
+    assert_eq!(mode(&decision), wire::Mode::Driving);
+    assert_eq!(
+        decision.mode_change.unwrap().from_mode(),
+        wire::Mode::FailSafe
+    );
+    assert!(fleet.on_tick(&s, now(260)).0.is_empty());
+}
+
+#[test]
+fn a_vehicle_that_only_ever_sent_garbage_is_held_in_fail_safe_by_the_watchdog() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    rejected(fleet.on_perception("v", b"\x08", &s, now(0)));
+    let (decisions, _) = fleet.on_tick(&s, now(20));
+    assert_eq!(decisions.len(), 1);
+    assert_eq!(mode(&decisions[0]), wire::Mode::FailSafe);
+}
+
+#[test]
+fn silent_vehicles_are_forgotten_and_a_full_fleet_refuses_new_ones() {
+    let limits = FleetLimits {
+        max_vehicles: 2,
+        forget_after_ns: 1_000 * MS,
+        ..FleetLimits::default()
+    };
+    let fleet = Fleet::new(limits);
+    let s = settings();
+    for id in ["a", "b"] {
+        applied(fleet.on_perception(
+            id,
+            &perception(id, 1, 30.0, 4.5, &[]).encode_to_vec(),
+            &s,
+            now(0),
+        ));
+    }
+    assert_eq!(
+        fleet.on_perception(
+            "c",
+            &perception("c", 1, 30.0, 4.5, &[]).encode_to_vec(),
+            &s,
+            now(0)
+        ),
+        PerceptionOutcome::OverCapacity
+    );
+    applied(fleet.on_perception(
+        "a",
+        &perception("a", 2, 30.0, 4.5, &[]).encode_to_vec(),
+        &s,
+        now(900),
+    ));
+    let (_, forgotten) = fleet.on_tick(&s, now(1_000));
+    assert_eq!(forgotten, 1);
+    assert_eq!(fleet.len(), 1);
+    assert!(fleet.status("b", now(1_000)).is_none());
+    applied(fleet.on_perception(
+        "c",
+        &perception("c", 1, 30.0, 4.5, &[]).encode_to_vec(),
+        &s,
+        now(1_000),
+    ));
+}
+
+#[test]
+fn a_rule_change_changes_the_next_command() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let base = settings();
+    // Opposite side, far: California (yield) passes on time advantage.
+    let far = perception("v", 1, 20.0, 4.5, &[(15.0, -1.2)]);
+    assert_eq!(
+        mode(&applied(fleet.on_perception(
+            "v",
+            &far.encode_to_vec(),
+            &base,
+            now(0)
+        ))),
+        wire::Mode::Driving
+    );
+    let stop = base.with_rule(
+        StateCode::parse("CA").unwrap(),
+        RightOfWayRule {
+            obligation: Obligation::Stop,
+            zone: Zone::FullRoadway,
+        },
+        1,
+    );
+    let mut next = far.clone();
+    next.sequence = 2;
+    let decision = applied(fleet.on_perception("v", &next.encode_to_vec(), &stop, now(20)));
+    assert_eq!(mode(&decision), wire::Mode::Yielding);
+    assert_eq!(
+        decision.mode_change.unwrap().reason.unwrap().obligation,
+        "stop"
+    );
+}
+
+#[test]
+fn status_and_summaries_report_mode_age_and_last_command() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    applied(fleet.on_perception(
+        "b",
+        &perception("b", 1, 20.0, 4.5, &[(-1.0, 1.2)]).encode_to_vec(),
+        &s,
+        now(0),
+    ));
+    applied(fleet.on_perception(
+        "a",
+        &perception("a", 1, 30.0, 4.5, &[]).encode_to_vec(),
+        &s,
+        now(0),
+    ));
+    let status = fleet.status("b", now(50)).unwrap();
+    assert_eq!(status.mode(), wire::Mode::Yielding);
+    assert_eq!(status.perception_age_ns, 50 * MS);
+    assert_eq!(status.last_command.unwrap().perception_sequence, 1);
+    assert_eq!(status.reason.unwrap().cause, "comfortable_stop_possible");
+    let all = fleet.summaries(now(50));
+    assert_eq!(
+        all.iter()
+            .map(|v| v.vehicle_id.as_str())
+            .collect::<Vec<_>>(),
+        ["a", "b"]
+    );
+    assert_eq!(all[1].state_code.as_deref(), Some("CA"));
+    assert!(fleet.status("nobody", now(50)).is_none());
+}
