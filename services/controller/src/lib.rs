@@ -3,5 +3,10 @@
 //! right-of-way rules ([`rule_table`]).
 
 pub mod cli;
+pub mod config;
+pub mod fleet;
 pub mod law;
+pub mod metrics;
 pub mod rule_table;
+pub mod settings;
+pub mod store;

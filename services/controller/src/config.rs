@@ -1,0 +1,301 @@
+//! The controller service's configuration, parsed and validated in one place.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+
+/// Zenoh session role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ZenohMode {
+    Peer,
+    Client,
+    Router,
+}
+
+impl ZenohMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ZenohMode::Peer => "peer",
+            ZenohMode::Client => "client",
+            ZenohMode::Router => "router",
+        }
+    }
+}
+
+/// `crosswalk-controller serve` flags.
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// Key-expression prefix of every key the service uses.
+    #[arg(long, default_value = "crosswalk/v1")]
+    pub prefix: String,
+    /// Which vehicle ids this instance controls: one key-expression chunk, e.g. `*`
+    /// (all) or `shard-a-$*` (ids starting `shard-a-`), so a fleet shards across instances.
+    #[arg(long, default_value = "*")]
+    pub vehicles: String,
+    /// Zenoh configuration file (JSON5), as for any Zenoh application.
+    #[arg(long, env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Zenoh endpoint to connect to (repeatable), e.g. `tcp/127.0.0.1:7447`.
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Zenoh endpoint to listen on (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Zenoh mode (overrides the file).
+    #[arg(long, value_enum)]
+    pub mode: Option<ZenohMode>,
+    /// Disable Zenoh multicast scouting (tests and explicit deployments).
+    #[arg(long)]
+    pub no_multicast_scouting: bool,
+    /// Without a fresh valid perception for this long a vehicle is in FAIL_SAFE, ms.
+    #[arg(long, default_value_t = 200)]
+    pub stale_after_ms: u64,
+    /// Rate at which the watchdog runs and fail-safe commands flow, Hz.
+    #[arg(long, default_value_t = 50.0)]
+    pub control_rate_hz: f64,
+    /// Most vehicles this instance tracks.
+    #[arg(long, default_value_t = 20_000)]
+    pub max_vehicles: usize,
+    /// A vehicle silent this long is forgotten and its fail-safe commands stop, s.
+    #[arg(long, default_value_t = 60)]
+    pub forget_after_s: u64,
+    /// Name of this instance in its liveliness token (default: host name and process id).
+    #[arg(long)]
+    pub instance_id: Option<String>,
+    /// Log format.
+    #[arg(long, value_enum, default_value = "text")]
+    pub log_format: LogFormat,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
+}
+
+/// A configuration value that cannot work.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("--{flag}: {message}")]
+pub struct ConfigError {
+    pub flag: &'static str,
+    pub message: String,
+}
+
+fn error(flag: &'static str, message: impl Into<String>) -> ConfigError {
+    ConfigError {
+        flag,
+        message: message.into(),
+    }
+}
+
+/// The validated configuration.
+#[derive(Debug, Clone)]
+pub struct ServiceConfig {
+    pub prefix: String,
+    pub vehicles: String,
+    pub zenoh_config: Option<PathBuf>,
+    pub connect: Vec<String>,
+    pub listen: Vec<String>,
+    pub mode: Option<ZenohMode>,
+    pub multicast_scouting: bool,
+    pub stale_after: Duration,
+    pub control_period: Duration,
+    pub max_vehicles: usize,
+    pub forget_after: Duration,
+    pub instance_id: String,
+    pub log_format: LogFormat,
+}
+
+/// Characters a key-expression chunk may not hold literally (Zenoh reserves them).
+fn bad_chunk_char(c: char) -> bool {
+    matches!(c, '/' | '#' | '?' | '[' | ']') || c.is_whitespace() || c.is_control()
+}
+
+fn check_prefix(prefix: &str) -> Result<(), ConfigError> {
+    let chunks: Vec<&str> = prefix.split('/').collect();
+    if prefix.is_empty()
+        || chunks
+            .iter()
+            .any(|c| c.is_empty() || c.contains(['*', '$']) || c.chars().any(bad_chunk_char))
+    {
+        return Err(error(
+            "prefix",
+            format!("{prefix:?} is not a key expression of literal chunks (like crosswalk/v1)"),
+        ));
+    }
+    Ok(())
+}
+
+fn check_vehicle_filter(filter: &str) -> Result<(), ConfigError> {
+    let ok = !filter.is_empty()
+        && !filter.chars().any(bad_chunk_char)
+        && !filter.contains("**")
+        && (filter == "*" || !filter.replace("$*", "").contains(['*', '$']));
+    if ok {
+        Ok(())
+    } else {
+        Err(error(
+            "vehicles",
+            format!("{filter:?} is not one key-expression chunk (use *, an id, or a pattern with $* like shard-a-$*)"),
+        ))
+    }
+}
+
+impl ServeArgs {
+    pub fn validate(self) -> Result<ServiceConfig, ConfigError> {
+        check_prefix(&self.prefix)?;
+        check_vehicle_filter(&self.vehicles)?;
+        if !(self.stale_after_ms >= 10 && self.stale_after_ms <= 60_000) {
+            return Err(error("stale-after-ms", "must be between 10 and 60000"));
+        }
+        if !(self.control_rate_hz.is_finite() && (1.0..=1000.0).contains(&self.control_rate_hz)) {
+            return Err(error("control-rate-hz", "must be between 1 and 1000"));
+        }
+        if self.max_vehicles == 0 || self.max_vehicles > 1_000_000 {
+            return Err(error("max-vehicles", "must be between 1 and 1000000"));
+        }
+        if self.forget_after_s == 0 || self.forget_after_s > 86_400 {
+            return Err(error("forget-after-s", "must be between 1 and 86400"));
+        }
+        let stale_after = Duration::from_millis(self.stale_after_ms);
+        let forget_after = Duration::from_secs(self.forget_after_s);
+        if forget_after <= stale_after {
+            return Err(error(
+                "forget-after-s",
+                "must be longer than --stale-after-ms",
+            ));
+        }
+        for (flag, endpoints) in [("connect", &self.connect), ("listen", &self.listen)] {
+            if let Some(bad) = endpoints
+                .iter()
+                .find(|e| !e.contains('/') || e.chars().any(char::is_whitespace))
+            {
+                return Err(error(
+                    flag,
+                    format!("{bad:?} is not a Zenoh endpoint like tcp/127.0.0.1:7447"),
+                ));
+            }
+        }
+        let instance_id = match self.instance_id {
+            Some(id)
+                if id.is_empty() || id.chars().any(bad_chunk_char) || id.contains(['*', '$']) =>
+            {
+                return Err(error(
+                    "instance-id",
+                    format!("{id:?} is not a key-expression chunk"),
+                ));
+            }
+            Some(id) => id,
+            None => default_instance_id(),
+        };
+        Ok(ServiceConfig {
+            prefix: self.prefix,
+            vehicles: self.vehicles,
+            zenoh_config: self.zenoh_config,
+            connect: self.connect,
+            listen: self.listen,
+            mode: self.mode,
+            multicast_scouting: !self.no_multicast_scouting,
+            stale_after,
+            control_period: Duration::from_secs_f64(1.0 / self.control_rate_hz),
+            max_vehicles: self.max_vehicles,
+            forget_after,
+            instance_id,
+            log_format: self.log_format,
+        })
+    }
+}
+
+fn default_instance_id() -> String {
+    let host = std::fs::read_to_string("/etc/hostname")
+        .ok()
+        .map(|h| h.trim().to_owned())
+        .filter(|h| !h.is_empty() && !h.chars().any(bad_chunk_char) && !h.contains(['*', '$']))
+        .unwrap_or_else(|| "controller".to_owned());
+    format!("{host}-{}", std::process::id())
+}
+
+impl ServiceConfig {
+    pub fn perception_keyexpr(&self) -> String {
+        format!("{}/vehicle/{}/perception", self.prefix, self.vehicles)
+    }
+
+    pub fn status_keyexpr(&self) -> String {
+        format!("{}/vehicle/{}/status", self.prefix, self.vehicles)
+    }
+
+    pub fn command_key(&self, vehicle_id: &str) -> String {
+        format!("{}/vehicle/{vehicle_id}/command", self.prefix)
+    }
+
+    pub fn mode_key(&self, vehicle_id: &str) -> String {
+        format!("{}/vehicle/{vehicle_id}/mode", self.prefix)
+    }
+
+    pub fn liveliness_key(&self) -> String {
+        format!("{}/controller/{}", self.prefix, self.instance_id)
+    }
+
+    /// The vehicle id in a perception or status key of this prefix.
+    pub fn vehicle_id_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/vehicle/")?;
+        let (id, _) = rest.split_once('/')?;
+        (!id.is_empty()).then_some(id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        serve: ServeArgs,
+    }
+
+    fn parse(args: &[&str]) -> Result<ServiceConfig, ConfigError> {
+        let mut all = vec!["test"];
+        all.extend_from_slice(args);
+        Cli::try_parse_from(all).unwrap().serve.validate()
+    }
+
+    #[test]
+    fn defaults_are_a_working_configuration() {
+        let config = parse(&["--instance-id", "c1"]).unwrap();
+        assert_eq!(
+            config.perception_keyexpr(),
+            "crosswalk/v1/vehicle/*/perception"
+        );
+        assert_eq!(config.command_key("v7"), "crosswalk/v1/vehicle/v7/command");
+        assert_eq!(config.liveliness_key(), "crosswalk/v1/controller/c1");
+        assert_eq!(config.stale_after, Duration::from_millis(200));
+        assert_eq!(config.control_period, Duration::from_millis(20));
+        assert!(config.multicast_scouting);
+        assert_eq!(
+            config.vehicle_id_of("crosswalk/v1/vehicle/v7/perception"),
+            Some("v7")
+        );
+        assert_eq!(config.vehicle_id_of("other/vehicle/v7/perception"), None);
+    }
+
+    #[test]
+    fn bad_values_name_their_flag() {
+        for (args, flag) in [
+            (&["--prefix", "a//b"][..], "prefix"),
+            (&["--prefix", "a/*"][..], "prefix"),
+            (&["--vehicles", "a/b"][..], "vehicles"),
+            (&["--vehicles", "**"][..], "vehicles"),
+            (&["--stale-after-ms", "1"][..], "stale-after-ms"),
+            (&["--control-rate-hz", "0"][..], "control-rate-hz"),
+            (&["--control-rate-hz", "NaN"][..], "control-rate-hz"),
+            (&["--connect", "nowhere"][..], "connect"),
+            (&["--instance-id", "a b"][..], "instance-id"),
+        ] {
+            assert_eq!(parse(args).unwrap_err().flag, flag, "{args:?}");
+        }
+        assert!(parse(&["--vehicles", "shard-a-$*"]).is_ok());
+    }
+}
