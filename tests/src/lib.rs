@@ -1,1 +1,226 @@
-//! Behaviour tests live in `tests/tests/`; this crate has no code of its own.
+//! Helpers for the behaviour tests in `tests/tests/`: a controller started in-process on
+//! an explicit loopback endpoint, and a test peer that talks to it, with multicast
+//! scouting off so parallel tests never see each other.
+
+use std::time::Duration;
+
+use clap::Parser;
+use crosswalk_controller::bus::Controller;
+use crosswalk_controller::config::{ServeArgs, ServiceConfig};
+use crosswalk_controller::law::ControllerParams;
+use crosswalk_proto::{self as wire, Message};
+use tokio::sync::{mpsc, oneshot};
+use tokio::task::JoinHandle;
+use zenoh::sample::Sample;
+use zenoh::{Config, Session};
+
+/// A free TCP port on 127.0.0.1 (the OS picks it; the listener is closed again).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap_or_else(|e| panic!("no free port: {e}"))
+}
+
+#[derive(Parser)]
+struct Flags {
+    #[command(flatten)]
+    serve: ServeArgs,
+}
+
+/// A service configuration listening on `endpoint`, from command-line style flags.
+pub fn service_config(endpoint: &str, extra: &[&str]) -> ServiceConfig {
+    let mut args = vec![
+        "controller",
+        "--listen",
+        endpoint,
+        "--no-multicast-scouting",
+    ];
+    args.extend_from_slice(extra);
+    Flags::try_parse_from(args)
+        .unwrap_or_else(|e| panic!("flags: {e}"))
+        .serve
+        .validate()
+        .unwrap_or_else(|e| panic!("config: {e}"))
+}
+
+/// A controller running in this process.
+pub struct RunningController {
+    pub controller: Controller,
+    pub endpoint: String,
+    stop: Option<oneshot::Sender<()>>,
+    task: Option<JoinHandle<()>>,
+}
+
+impl RunningController {
+    /// Starts a controller listening on a fresh loopback port.
+    pub async fn start(extra: &[&str]) -> RunningController {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        RunningController::start_on(&endpoint, extra).await
+    }
+
+    pub async fn start_on(endpoint: &str, extra: &[&str]) -> RunningController {
+        let config = service_config(endpoint, extra);
+        let params = ControllerParams::default()
+            .validate()
+            .unwrap_or_else(|e| panic!("{e}"));
+        let controller = crosswalk_controller::service::controller(&config, params);
+        let (stop, stopped) = oneshot::channel::<()>();
+        let (ready_tx, ready_rx) = oneshot::channel::<()>();
+        let shared = controller.clone();
+        let task = tokio::spawn(async move {
+            let shutdown = async move {
+                let _ = ready_tx.send(());
+                let _ = stopped.await;
+            };
+            if let Err(err) = crosswalk_controller::service::run(config, shared, shutdown).await {
+                panic!("controller failed: {err}");
+            }
+        });
+        let _ = ready_rx.await;
+        RunningController {
+            controller,
+            endpoint: endpoint.to_owned(),
+            stop: Some(stop),
+            task: Some(task),
+        }
+    }
+
+    /// Stops the controller and waits until its session is closed.
+    pub async fn stop(mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        if let Some(task) = self.task.take() {
+            let _ = task.await;
+        }
+    }
+}
+
+/// A peer session connected to `endpoints`, listening nowhere, no scouting.
+pub async fn peer(endpoints: &[&str]) -> Session {
+    let mut config = Config::default();
+    let list: Vec<String> = endpoints.iter().map(|e| format!("{e:?}")).collect();
+    let set = |config: &mut Config, key: &str, value: &str| {
+        config
+            .insert_json5(key, value)
+            .unwrap_or_else(|e| panic!("{key}: {e}"));
+    };
+    set(&mut config, "mode", r#""peer""#);
+    set(
+        &mut config,
+        "connect/endpoints",
+        &format!("[{}]", list.join(",")),
+    );
+    set(&mut config, "listen/endpoints", "[]");
+    set(&mut config, "scouting/multicast/enabled", "false");
+    let session = zenoh::open(config)
+        .await
+        .unwrap_or_else(|e| panic!("open: {e}"));
+    // Wait until connected to every endpoint's peer.
+    for _ in 0..250 {
+        if session.info().peers_zid().await.count() >= endpoints.len() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    session
+}
+
+/// Subscribes to `key` and forwards each sample's key and payload.
+pub async fn listen(
+    session: &Session,
+    key: &str,
+) -> (
+    zenoh::pubsub::Subscriber<()>,
+    mpsc::UnboundedReceiver<(String, Vec<u8>)>,
+) {
+    let (tx, rx) = mpsc::unbounded_channel();
+    let subscriber = session
+        .declare_subscriber(key.to_owned())
+        .callback(move |sample: Sample| {
+            let _ = tx.send((
+                sample.key_expr().as_str().to_owned(),
+                sample.payload().to_bytes().into_owned(),
+            ));
+        })
+        .await
+        .unwrap_or_else(|e| panic!("subscribe {key}: {e}"));
+    (subscriber, rx)
+}
+
+/// Receives until `pick` returns something, or panics after `within`.
+pub async fn next_matching<T>(
+    rx: &mut mpsc::UnboundedReceiver<(String, Vec<u8>)>,
+    within: Duration,
+    mut pick: impl FnMut(&str, &[u8]) -> Option<T>,
+) -> T {
+    let deadline = tokio::time::Instant::now() + within;
+    loop {
+        match tokio::time::timeout_at(deadline, rx.recv()).await {
+            Ok(Some((key, payload))) => {
+                if let Some(found) = pick(&key, &payload) {
+                    return found;
+                }
+            }
+            Ok(None) => panic!("channel closed"),
+            Err(_) => panic!("nothing matching within {within:?}"),
+        }
+    }
+}
+
+/// A perception on the paper's four-lane road, California, ego in lane 0.
+pub fn perception(
+    vehicle: &str,
+    sequence: u64,
+    d: f64,
+    v: f64,
+    pedestrians: &[(f64, f64)],
+) -> wire::Perception {
+    wire::Perception {
+        vehicle_id: vehicle.into(),
+        sequence,
+        stamp_ns: sequence * 20_000_000,
+        distance_to_stop_m: d,
+        speed_mps: v,
+        lane: 0,
+        road: Some(wire::RoadGeometry {
+            lanes: 4,
+            lane_width_m: 3.5,
+            crosswalk_width_m: 3.0,
+        }),
+        state_code: "CA".into(),
+        pedestrians: pedestrians
+            .iter()
+            .enumerate()
+            .map(|(i, &(y, vy))| wire::PedestrianTrack {
+                id: i as u64 + 1,
+                lateral_position_m: y,
+                lateral_velocity_mps: vy,
+            })
+            .collect(),
+    }
+}
+
+/// Publishes a perception for `vehicle` under the default prefix.
+pub async fn send(session: &Session, perception: &wire::Perception) {
+    let key = format!("crosswalk/v1/vehicle/{}/perception", perception.vehicle_id);
+    session
+        .put(key, perception.encode_to_vec())
+        .await
+        .unwrap_or_else(|e| panic!("put: {e}"));
+}
+
+pub async fn send_raw(session: &Session, vehicle: &str, payload: Vec<u8>) {
+    session
+        .put(
+            format!("crosswalk/v1/vehicle/{vehicle}/perception"),
+            payload,
+        )
+        .await
+        .unwrap_or_else(|e| panic!("put: {e}"));
+}
+
+pub fn decode_command(payload: &[u8]) -> wire::AccelerationCommand {
+    wire::AccelerationCommand::decode(payload).unwrap_or_else(|e| panic!("command: {e}"))
+}

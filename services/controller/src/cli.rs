@@ -28,6 +28,15 @@ enum Profile {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the controller service on Zenoh.
+    Serve {
+        #[command(flatten)]
+        args: Box<crate::config::ServeArgs>,
+        /// Controller parameters (JSON, every field): validated as a whole. Default: the
+        /// paper's simulation table with the guarded profile.
+        #[arg(long)]
+        params: Option<std::path::PathBuf>,
+    },
     /// Print the shipped right-of-way rule table (or one state's row).
     Rules {
         /// Two-letter state code (USPS, or DC).
@@ -65,9 +74,55 @@ pub fn main() -> i32 {
     }
 }
 
+fn read_params(path: &std::path::Path) -> Result<ControllerParams, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let raw: ControllerParams = serde_json::from_str(&text)
+        .map_err(|e| format!("{}: {e}{}", path.display(), near(&text, &e)))?;
+    raw.validate()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(raw)
+}
+
+fn serve(args: crate::config::ServeArgs, params: Option<std::path::PathBuf>) -> Result<(), String> {
+    let config = args.validate().map_err(|e| e.to_string())?;
+    let params = match params {
+        Some(path) => read_params(&path)?,
+        None => ControllerParams::default(),
+    }
+    .validate()
+    .map_err(|e| e.to_string())?;
+    init_tracing(config.log_format);
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("tokio runtime: {e}"))?;
+    runtime.block_on(async move {
+        let controller = crate::service::controller(&config, params);
+        crate::service::run(config, controller, crate::service::signal())
+            .await
+            .map_err(|e| e.to_string())
+    })
+}
+
+fn init_tracing(format: crate::config::LogFormat) {
+    use tracing_subscriber::EnvFilter;
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    let _ = match format {
+        crate::config::LogFormat::Text => builder.try_init(),
+        crate::config::LogFormat::Json => builder.json().try_init(),
+    };
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     let mut out = std::io::stdout().lock();
     match cli.command {
+        Command::Serve { args, params } => {
+            drop(out);
+            return serve(*args, params);
+        }
         Command::Rules { state, json } => {
             let table = RuleTable::shipped();
             let rows: Vec<_> = match state {
@@ -99,15 +154,7 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Params { profile, check } => {
             let params = match check {
-                Some(path) => {
-                    let text = std::fs::read_to_string(&path)
-                        .map_err(|e| format!("{}: {e}", path.display()))?;
-                    let raw: ControllerParams = serde_json::from_str(&text)
-                        .map_err(|e| format!("{}: {e}{}", path.display(), near(&text, &e)))?;
-                    raw.validate()
-                        .map_err(|e| format!("{}: {e}", path.display()))?;
-                    raw
-                }
+                Some(path) => read_params(&path)?,
                 None => match profile {
                     Profile::Simulation => ControllerParams::SIMULATION,
                     Profile::Experimental => ControllerParams::EXPERIMENTAL,

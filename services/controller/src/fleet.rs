@@ -452,17 +452,20 @@ impl Fleet {
 
     /// The watchdog: every vehicle with no fresh valid perception for `stale_after_ns`
     /// gets a FAIL_SAFE command now; vehicles silent past `forget_after_ns` are dropped.
-    /// Returns the decisions to publish and how many vehicles were forgotten.
-    pub fn on_tick(&self, settings: &Settings, now: Now) -> (Vec<Decision>, usize) {
+    /// Returns the decisions to publish and the vehicles forgotten.
+    pub fn on_tick(&self, settings: &Settings, now: Now) -> (Vec<Decision>, Vec<String>) {
         let mut decisions = Vec::new();
-        let mut forgotten = 0;
+        let mut forgotten = Vec::new();
+        let forget_after_ns = self.limits.forget_after_ns;
         for shard in &self.shards {
             let mut shard = lock(shard);
-            let before = shard.len();
-            shard.retain(|_, v| {
-                now.mono_ns.saturating_sub(v.last_heard_mono_ns) < self.limits.forget_after_ns
+            shard.retain(|id, v| {
+                let keep = now.mono_ns.saturating_sub(v.last_heard_mono_ns) < forget_after_ns;
+                if !keep {
+                    forgotten.push(id.clone());
+                }
+                keep
             });
-            forgotten += before - shard.len();
             for (vehicle_id, vehicle) in shard.iter_mut() {
                 let fresh = vehicle
                     .last_fresh_mono_ns
@@ -493,9 +496,9 @@ impl Fleet {
                 decisions.push(decision);
             }
         }
-        if forgotten > 0 {
+        if !forgotten.is_empty() {
             self.count
-                .fetch_sub(forgotten, std::sync::atomic::Ordering::Relaxed);
+                .fetch_sub(forgotten.len(), std::sync::atomic::Ordering::Relaxed);
         }
         (decisions, forgotten)
     }

@@ -2,11 +2,14 @@
 //! Borrelli and Gerdes, as a pure control law ([`law`]) with the per-state
 //! right-of-way rules ([`rule_table`]).
 
+pub mod bus;
 pub mod cli;
+pub mod clock;
 pub mod config;
 pub mod fleet;
 pub mod law;
 pub mod metrics;
 pub mod rule_table;
+pub mod service;
 pub mod settings;
 pub mod store;

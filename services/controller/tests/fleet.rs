@@ -314,7 +314,7 @@ fn silent_vehicles_are_forgotten_and_a_full_fleet_refuses_new_ones() {
         now(900),
     ));
     let (_, forgotten) = fleet.on_tick(&s, now(1_000));
-    assert_eq!(forgotten, 1);
+    assert_eq!(forgotten, vec!["b".to_owned()]);
     assert_eq!(fleet.len(), 1);
     assert!(fleet.status("b", now(1_000)).is_none());
     applied(fleet.on_perception(

@@ -1,0 +1,407 @@
+//! The Zenoh shell around the fleet: perception in, commands and mode changes out,
+//! a liveliness token, a status queryable and the stale-input watchdog.
+//!
+//! A perception's path: the subscriber callback hands the payload to
+//! [`Fleet::on_perception`] and publishes the command it returns straight from the
+//! callback (express, real-time priority, dropped on congestion: a late command is worse
+//! than none). Mode changes, rarer and meant to be reliable, go through a channel to a
+//! task that owns one cached `AdvancedPublisher` per vehicle, so a late subscriber learns
+//! the current mode.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use crosswalk_proto::Message;
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+use zenoh::key_expr::KeyExpr;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Subscriber;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::{Query, Queryable};
+use zenoh::sample::Sample;
+use zenoh::{Config, Session, Wait};
+use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
+
+use crate::clock::Clock;
+use crate::config::ServiceConfig;
+use crate::fleet::{Decision, Fleet, PerceptionOutcome};
+use crate::metrics::{Metrics, Rejection};
+use crate::settings::LiveSettings;
+
+/// A failure to start or stop the bus.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("zenoh configuration: {0}")]
+    Config(String),
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zenoh_error(err: zenoh::Error) -> BusError {
+    BusError::Zenoh(err.to_string())
+}
+
+fn json_array(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+/// The Zenoh configuration: the integrator's JSON5 file (or defaults), then the
+/// command-line overrides.
+pub fn zenoh_config(config: &ServiceConfig) -> Result<Config, BusError> {
+    let bad = |err: zenoh::Error| BusError::Config(err.to_string());
+    let mut zenoh = match &config.zenoh_config {
+        Some(path) => Config::from_file(path)
+            .map_err(|err| BusError::Config(format!("{}: {err}", path.display())))?,
+        None => Config::default(),
+    };
+    if let Some(mode) = config.mode {
+        zenoh
+            .insert_json5("mode", &format!("{:?}", mode.as_str()))
+            .map_err(bad)?;
+    }
+    if !config.connect.is_empty() {
+        zenoh
+            .insert_json5("connect/endpoints", &json_array(&config.connect))
+            .map_err(bad)?;
+    }
+    if !config.listen.is_empty() {
+        zenoh
+            .insert_json5("listen/endpoints", &json_array(&config.listen))
+            .map_err(bad)?;
+    }
+    if !config.multicast_scouting {
+        zenoh
+            .insert_json5("scouting/multicast/enabled", "false")
+            .map_err(bad)?;
+    }
+    Ok(zenoh)
+}
+
+/// The state the bus shares with the HTTP API.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    pub settings: Arc<LiveSettings>,
+    pub fleet: Arc<Fleet>,
+    pub metrics: Arc<Metrics>,
+    pub clock: Clock,
+}
+
+enum ModeEvent {
+    Changed {
+        vehicle_id: String,
+        payload: Vec<u8>,
+    },
+    Forgotten {
+        vehicle_id: String,
+    },
+    /// Everything sent before this is published; then the task ends.
+    Stop,
+}
+
+struct Shared {
+    controller: Controller,
+    session: Session,
+    config: ServiceConfig,
+    modes: mpsc::UnboundedSender<ModeEvent>,
+}
+
+impl Shared {
+    /// Publishes one decision: the command now, the mode change through the mode task.
+    fn publish(&self, decision: &Decision) {
+        let metrics = &self.controller.metrics;
+        let key = self.config.command_key(&decision.vehicle_id);
+        let sent = self
+            .session
+            .put(key, decision.command.encode_to_vec())
+            .priority(Priority::RealTime)
+            .express(true)
+            .congestion_control(CongestionControl::Drop)
+            .wait();
+        match sent {
+            Ok(()) => {
+                metrics
+                    .commands_published
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if decision.command.mode() == crosswalk_proto::Mode::FailSafe {
+                    metrics
+                        .fail_safe_commands
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
+            }
+            Err(err) => {
+                metrics
+                    .publish_errors
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                tracing::warn!(vehicle = %decision.vehicle_id, error = %err, "command not published");
+            }
+        }
+        if let Some(change) = &decision.mode_change {
+            tracing::info!(
+                vehicle = %decision.vehicle_id,
+                from = change.from_mode().as_str_name(),
+                to = change.to_mode().as_str_name(),
+                cause = change.reason.as_ref().map_or("", |r| r.cause.as_str()),
+                "mode change"
+            );
+            let _ = self.modes.send(ModeEvent::Changed {
+                vehicle_id: decision.vehicle_id.clone(),
+                payload: change.encode_to_vec(),
+            });
+        }
+    }
+
+    fn on_sample(&self, sample: &Sample) {
+        let controller = &self.controller;
+        controller
+            .metrics
+            .perceptions_received
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let Some(vehicle_id) = self.config.vehicle_id_of(sample.key_expr().as_str()) else {
+            return;
+        };
+        let payload = sample.payload().to_bytes();
+        let settings = controller.settings.snapshot();
+        let now = controller.clock.now();
+        match controller
+            .fleet
+            .on_perception(vehicle_id, &payload, &settings, now)
+        {
+            PerceptionOutcome::Applied(decision) => {
+                controller
+                    .metrics
+                    .perceptions_applied
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                self.publish(&decision);
+            }
+            PerceptionOutcome::Rejected {
+                decision,
+                field,
+                log,
+            } => {
+                controller
+                    .metrics
+                    .count_rejection(Rejection::Invalid(field));
+                if log {
+                    tracing::warn!(vehicle = %vehicle_id, field = field.as_str(), "perception rejected: vehicle in FAIL_SAFE");
+                }
+                self.publish(&decision);
+            }
+            PerceptionOutcome::OutOfOrder {
+                last_applied,
+                received,
+            } => {
+                controller
+                    .metrics
+                    .perceptions_out_of_order
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                tracing::debug!(vehicle = %vehicle_id, last_applied, received, "out-of-order perception dropped");
+            }
+            PerceptionOutcome::OverCapacity => {
+                controller.metrics.count_rejection(Rejection::Capacity);
+                tracing::debug!(vehicle = %vehicle_id, "fleet full: perception dropped");
+            }
+        }
+    }
+
+    fn on_query(&self, query: &Query) {
+        let now = self.controller.clock.now();
+        let fleet = &self.controller.fleet;
+        let asked = query.key_expr();
+        let ids: Vec<String> = match self.config.vehicle_id_of(asked.as_str()) {
+            Some(id) if !id.contains('*') && !id.contains('$') => vec![id.to_owned()],
+            _ => fleet
+                .summaries(now)
+                .into_iter()
+                .map(|v| v.vehicle_id)
+                .collect(),
+        };
+        for id in ids {
+            let Ok(key) = KeyExpr::try_from(format!("{}/vehicle/{id}/status", self.config.prefix))
+            else {
+                continue;
+            };
+            if !asked.intersects(&key) {
+                continue;
+            }
+            if let Some(status) = fleet.status(&id, now) {
+                if let Err(err) = query.reply(key, status.encode_to_vec()).wait() {
+                    tracing::debug!(vehicle = %id, error = %err, "status reply failed");
+                }
+            }
+        }
+    }
+}
+
+/// The running bus; [`BusHandle::shutdown`] stops it cleanly.
+pub struct BusHandle {
+    shared: Arc<Shared>,
+    token: LivelinessToken,
+    subscriber: Subscriber<()>,
+    queryable: Queryable<()>,
+    stop: watch::Sender<bool>,
+    watchdog: JoinHandle<()>,
+    mode_task: JoinHandle<()>,
+}
+
+impl std::fmt::Debug for BusHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BusHandle")
+            .field("zid", &self.shared.session.zid())
+            .finish()
+    }
+}
+
+/// Opens the Zenoh session and starts serving the fleet on it.
+pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<BusHandle, BusError> {
+    let session = zenoh::open(zenoh_config(config)?)
+        .await
+        .map_err(zenoh_error)?;
+    let (modes_tx, modes_rx) = mpsc::unbounded_channel();
+    let shared = Arc::new(Shared {
+        controller,
+        session: session.clone(),
+        config: config.clone(),
+        modes: modes_tx,
+    });
+
+    let mode_task = tokio::spawn(publish_modes(session.clone(), config.clone(), modes_rx));
+    let on_sample = Arc::clone(&shared);
+    let subscriber = session
+        .declare_subscriber(config.perception_keyexpr())
+        .callback(move |sample: Sample| on_sample.on_sample(&sample))
+        .await
+        .map_err(zenoh_error)?;
+    let on_query = Arc::clone(&shared);
+    let queryable = session
+        .declare_queryable(config.status_keyexpr())
+        .callback(move |query: Query| on_query.on_query(&query))
+        .await
+        .map_err(zenoh_error)?;
+    let token = session
+        .liveliness()
+        .declare_token(config.liveliness_key())
+        .await
+        .map_err(zenoh_error)?;
+
+    let (stop, stopped) = watch::channel(false);
+    let watchdog = tokio::spawn(run_watchdog(Arc::clone(&shared), stopped));
+    tracing::info!(
+        zid = %session.zid(),
+        perception = %config.perception_keyexpr(),
+        liveliness = %config.liveliness_key(),
+        "controller on the bus"
+    );
+    Ok(BusHandle {
+        shared,
+        token,
+        subscriber,
+        queryable,
+        stop,
+        watchdog,
+        mode_task,
+    })
+}
+
+/// Every control period: fail-safe commands for vehicles whose input went stale.
+async fn run_watchdog(shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
+    let mut interval = tokio::time::interval(shared.config.control_period);
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    loop {
+        tokio::select! {
+            _ = interval.tick() => {}
+            _ = stopped.changed() => return,
+        }
+        let controller = &shared.controller;
+        let settings = controller.settings.snapshot();
+        let (decisions, forgotten) = controller.fleet.on_tick(&settings, controller.clock.now());
+        for decision in &decisions {
+            shared.publish(decision);
+        }
+        for vehicle_id in forgotten {
+            controller
+                .metrics
+                .vehicles_forgotten
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            tracing::info!(vehicle = %vehicle_id, "vehicle silent too long: forgotten");
+            let _ = shared.modes.send(ModeEvent::Forgotten { vehicle_id });
+        }
+    }
+}
+
+/// Owns the per-vehicle mode publishers; ends on [`ModeEvent::Stop`], after publishing
+/// what was queued before it.
+async fn publish_modes(
+    session: Session,
+    config: ServiceConfig,
+    mut events: mpsc::UnboundedReceiver<ModeEvent>,
+) {
+    let mut publishers: HashMap<String, AdvancedPublisher<'static>> = HashMap::new();
+    while let Some(event) = events.recv().await {
+        match event {
+            ModeEvent::Changed {
+                vehicle_id,
+                payload,
+            } => {
+                if !publishers.contains_key(&vehicle_id) {
+                    let declared = session
+                        .declare_publisher(config.mode_key(&vehicle_id))
+                        .cache(CacheConfig::default().max_samples(1))
+                        .sample_miss_detection(MissDetectionConfig::default())
+                        .publisher_detection()
+                        .congestion_control(CongestionControl::Block)
+                        .priority(Priority::InteractiveHigh)
+                        .await;
+                    match declared {
+                        Ok(publisher) => {
+                            publishers.insert(vehicle_id.clone(), publisher);
+                        }
+                        Err(err) => {
+                            tracing::warn!(vehicle = %vehicle_id, error = %err, "mode publisher not declared");
+                            continue;
+                        }
+                    }
+                }
+                if let Some(publisher) = publishers.get(&vehicle_id) {
+                    if let Err(err) = publisher.put(payload).await {
+                        tracing::warn!(vehicle = %vehicle_id, error = %err, "mode change not published");
+                    }
+                }
+            }
+            ModeEvent::Forgotten { vehicle_id } => {
+                publishers.remove(&vehicle_id);
+            }
+            ModeEvent::Stop => return,
+        }
+    }
+}
+
+impl BusHandle {
+    pub fn session(&self) -> &Session {
+        &self.shared.session
+    }
+
+    /// Stops taking perceptions, withdraws the liveliness token, publishes the mode
+    /// changes still queued, and closes the session.
+    pub async fn shutdown(self) -> Result<(), BusError> {
+        let BusHandle {
+            shared,
+            token,
+            subscriber,
+            queryable,
+            stop,
+            watchdog,
+            mode_task,
+        } = self;
+        let _ = stop.send(true);
+        let _ = watchdog.await;
+        subscriber.undeclare().await.map_err(zenoh_error)?;
+        queryable.undeclare().await.map_err(zenoh_error)?;
+        token.undeclare().await.map_err(zenoh_error)?;
+        let _ = shared.modes.send(ModeEvent::Stop);
+        let _ = mode_task.await;
+        shared.session.close().await.map_err(zenoh_error)?;
+        Ok(())
+    }
+}
