@@ -1,0 +1,132 @@
+//! One law step, and the whole path of a perception through the service without the
+//! network: decode, validate, step, encode the command.
+//!
+//! `cargo bench -p crosswalk-controller --bench law`
+
+use std::hint::black_box;
+use std::sync::Arc;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
+use crosswalk_controller::law::{
+    step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, PedestrianTrack,
+    RightOfWayRule, RoadGeometry,
+};
+use crosswalk_controller::rule_table::RuleTable;
+use crosswalk_controller::settings::Settings;
+use crosswalk_proto::{self as wire, Message};
+
+fn inputs(stamp_ns: u64, pedestrians: &[PedestrianTrack]) -> Inputs<'_> {
+    Inputs {
+        stamp_ns,
+        distance_to_stop_m: 20.0,
+        speed_mps: 4.5,
+        ego_lane: 0,
+        road: RoadGeometry::FOUR_LANES,
+        pedestrians,
+        input_stale: false,
+        rejected: None,
+    }
+}
+
+fn law_step(c: &mut Criterion) {
+    let rule = RightOfWayRule::CONSERVATIVE;
+    let walker = [PedestrianTrack {
+        id: 1,
+        lateral_position_m: -1.0,
+        lateral_velocity_mps: 1.2,
+    }];
+    for (name, params, peds) in [
+        (
+            "law_step/driving_no_pedestrian",
+            ControllerParams::SIMULATION,
+            &[][..],
+        ),
+        (
+            "law_step/yielding_one_pedestrian",
+            ControllerParams::SIMULATION,
+            &walker[..],
+        ),
+        (
+            "law_step/yielding_with_0.5s_delay",
+            ControllerParams::EXPERIMENTAL,
+            &walker[..],
+        ),
+    ] {
+        let params = ControllerParams {
+            decision: DecisionProfile::Guarded,
+            ..params
+        }
+        .validate()
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mut state = ControllerState::new();
+        let mut stamp = 0u64;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                stamp += 20_000_000;
+                black_box(step_in_place(
+                    &mut state,
+                    black_box(&inputs(stamp, peds)),
+                    &params,
+                    &rule,
+                ))
+            })
+        });
+    }
+}
+
+fn perception_to_command(c: &mut Criterion) {
+    let settings = Settings::new(
+        Arc::new(RuleTable::shipped()),
+        ControllerParams::default()
+            .validate()
+            .unwrap_or_else(|e| panic!("{e}")),
+    );
+    let fleet = Fleet::new(FleetLimits::default());
+    let mut perception = wire::Perception {
+        vehicle_id: "veh-0042".into(),
+        sequence: 0,
+        stamp_ns: 0,
+        distance_to_stop_m: 20.0,
+        speed_mps: 4.5,
+        lane: 0,
+        road: Some(wire::RoadGeometry {
+            lanes: 4,
+            lane_width_m: 3.5,
+            crosswalk_width_m: 3.0,
+        }),
+        state_code: "CA".into(),
+        pedestrians: vec![wire::PedestrianTrack {
+            id: 7,
+            lateral_position_m: -1.0,
+            lateral_velocity_mps: 1.2,
+        }],
+    };
+    let mut t = 0u64;
+    c.bench_function("perception_to_command/decode_step_encode", |b| {
+        b.iter_batched(
+            || {
+                perception.sequence += 1;
+                t += 20_000_000;
+                let now = Now {
+                    mono_ns: t,
+                    wall_ns: t,
+                };
+                (perception.encode_to_vec(), now)
+            },
+            |(payload, now)| match fleet.on_perception(
+                "veh-0042",
+                black_box(&payload),
+                &settings,
+                now,
+            ) {
+                PerceptionOutcome::Applied(decision) => black_box(decision.command.encode_to_vec()),
+                other => panic!("{other:?}"),
+            },
+            criterion::BatchSize::SmallInput,
+        )
+    });
+}
+
+criterion_group!(benches, law_step, perception_to_command);
+criterion_main!(benches);
