@@ -44,43 +44,79 @@ pub fn service_config(endpoint: &str, extra: &[&str]) -> ServiceConfig {
         .unwrap_or_else(|e| panic!("config: {e}"))
 }
 
-/// A controller running in this process.
+/// A fresh, empty directory under the system's temp dir.
+pub fn temp_dir(tag: &str) -> std::path::PathBuf {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let dir = std::env::temp_dir().join(format!(
+        "crosswalk-test-{tag}-{}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// A controller running in this process, with its HTTP API on 127.0.0.1.
 pub struct RunningController {
     pub controller: Controller,
     pub endpoint: String,
+    pub http: std::net::SocketAddr,
+    pub data_dir: std::path::PathBuf,
     stop: Option<oneshot::Sender<()>>,
     task: Option<JoinHandle<()>>,
 }
 
+/// The API token the test controllers accept.
+pub const TOKEN: &str = "test-operator-token-0123456789";
+
 impl RunningController {
-    /// Starts a controller listening on a fresh loopback port.
+    /// Starts a controller listening on a fresh loopback port, with a fresh data dir.
     pub async fn start(extra: &[&str]) -> RunningController {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        RunningController::start_on(&endpoint, extra).await
+        RunningController::start_on(&endpoint, &temp_dir("controller"), extra).await
     }
 
-    pub async fn start_on(endpoint: &str, extra: &[&str]) -> RunningController {
-        let config = service_config(endpoint, extra);
-        let params = ControllerParams::default()
-            .validate()
-            .unwrap_or_else(|e| panic!("{e}"));
-        let controller = crosswalk_controller::service::controller(&config, params);
+    pub async fn start_on(
+        endpoint: &str,
+        data_dir: &std::path::Path,
+        extra: &[&str],
+    ) -> RunningController {
+        let dir = data_dir.to_string_lossy().into_owned();
+        let token = format!("ops:{TOKEN}");
+        let mut args = vec!["--data-dir", dir.as_str(), "--api-tokens", token.as_str()];
+        args.extend_from_slice(extra);
+        let config = service_config(endpoint, &args);
+        let instance = crosswalk_controller::service::open(&config, ControllerParams::default())
+            .unwrap_or_else(|e| panic!("open: {e}"));
+        let controller = instance.controller.clone();
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .unwrap_or_else(|e| panic!("bind: {e}"));
+        let http = listener.local_addr().unwrap_or_else(|e| panic!("{e}"));
+        let ready = std::sync::Arc::clone(&instance.ready);
         let (stop, stopped) = oneshot::channel::<()>();
-        let (ready_tx, ready_rx) = oneshot::channel::<()>();
-        let shared = controller.clone();
         let task = tokio::spawn(async move {
             let shutdown = async move {
-                let _ = ready_tx.send(());
                 let _ = stopped.await;
             };
-            if let Err(err) = crosswalk_controller::service::run(config, shared, shutdown).await {
+            if let Err(err) =
+                crosswalk_controller::service::run(config, instance, Some(listener), shutdown).await
+            {
                 panic!("controller failed: {err}");
             }
         });
-        let _ = ready_rx.await;
+        for _ in 0..500 {
+            if ready.load(std::sync::atomic::Ordering::SeqCst) {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
         RunningController {
             controller,
             endpoint: endpoint.to_owned(),
+            http,
+            data_dir: data_dir.to_owned(),
             stop: Some(stop),
             task: Some(task),
         }

@@ -1,4 +1,7 @@
 //! Perception in, command out, over a real Zenoh session on loopback.
+//!
+//! These tests are not about staleness: a long stale timeout keeps a slow, loaded CI
+//! machine from putting a vehicle in FAIL_SAFE between two of their messages.
 
 use std::sync::atomic::Ordering;
 use std::time::Duration;
@@ -12,7 +15,8 @@ const WAIT: Duration = Duration::from_secs(5);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_mode_is_commanded_over_the_bus() {
-    let controller = RunningController::start(&["--instance-id", "modes"]).await;
+    let controller =
+        RunningController::start(&["--instance-id", "modes", "--stale-after-ms", "30000"]).await;
     let vehicle = peer(&[&controller.endpoint]).await;
     let (_sub, mut commands) = listen(&vehicle, "crosswalk/v1/vehicle/*/command").await;
     tokio::time::sleep(Duration::from_millis(200)).await;
@@ -46,7 +50,8 @@ async fn every_mode_is_commanded_over_the_bus() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_vehicles_each_get_their_own_answers_and_old_sequences_are_dropped() {
-    let controller = RunningController::start(&["--instance-id", "two"]).await;
+    let controller =
+        RunningController::start(&["--instance-id", "two", "--stale-after-ms", "30000"]).await;
     let vehicle = peer(&[&controller.endpoint]).await;
     let (_sub, mut commands) = listen(&vehicle, "crosswalk/v1/vehicle/*/command").await;
     tokio::time::sleep(Duration::from_millis(200)).await;
@@ -96,7 +101,8 @@ async fn two_vehicles_each_get_their_own_answers_and_old_sequences_are_dropped()
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn garbage_and_nan_put_the_vehicle_in_fail_safe_and_are_counted() {
-    let controller = RunningController::start(&["--instance-id", "garbage"]).await;
+    let controller =
+        RunningController::start(&["--instance-id", "garbage", "--stale-after-ms", "30000"]).await;
     let vehicle = peer(&[&controller.endpoint]).await;
     let (_sub, mut commands) = listen(&vehicle, "crosswalk/v1/vehicle/*/command").await;
     let (_modes, mut modes) = listen(&vehicle, "crosswalk/v1/vehicle/*/mode").await;

@@ -112,6 +112,7 @@ async fn the_liveliness_token_comes_and_goes_with_the_instance() {
     let port = crosswalk_tests::free_port();
     let controller = crosswalk_tests::RunningController::start_on(
         &format!("tcp/127.0.0.1:{port}"),
+        &crosswalk_tests::temp_dir("alive"),
         &["--instance-id", "alive-1", "--connect", &endpoint],
     )
     .await;

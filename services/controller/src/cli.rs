@@ -88,17 +88,18 @@ fn serve(args: crate::config::ServeArgs, params: Option<std::path::PathBuf>) -> 
     let params = match params {
         Some(path) => read_params(&path)?,
         None => ControllerParams::default(),
-    }
-    .validate()
-    .map_err(|e| e.to_string())?;
+    };
     init_tracing(config.log_format);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .map_err(|e| format!("tokio runtime: {e}"))?;
     runtime.block_on(async move {
-        let controller = crate::service::controller(&config, params);
-        crate::service::run(config, controller, crate::service::signal())
+        let instance = crate::service::open(&config, params).map_err(|e| e.to_string())?;
+        let http = crate::service::bind_http(&config)
+            .await
+            .map_err(|e| e.to_string())?;
+        crate::service::run(config, instance, http, crate::service::signal())
             .await
             .map_err(|e| e.to_string())
     })

@@ -66,6 +66,18 @@ pub struct ServeArgs {
     /// Log format.
     #[arg(long, value_enum, default_value = "text")]
     pub log_format: LogFormat,
+    /// Address of the operator HTTP API, or `off`.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: String,
+    /// Where the rules, parameters and audit log are kept (SQLite).
+    #[arg(long, default_value = "crosswalk-data")]
+    pub data_dir: PathBuf,
+    /// File of API tokens for writes, one `name:token` (or bare token) per line.
+    #[arg(long, env = "CROSSWALK_API_TOKENS_FILE")]
+    pub api_tokens_file: Option<PathBuf>,
+    /// API tokens for writes, comma separated (`name:token,...`).
+    #[arg(long, env = "CROSSWALK_API_TOKENS", hide_env_values = true)]
+    pub api_tokens: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -105,6 +117,11 @@ pub struct ServiceConfig {
     pub forget_after: Duration,
     pub instance_id: String,
     pub log_format: LogFormat,
+    /// `None`: the HTTP API is off.
+    pub http: Option<std::net::SocketAddr>,
+    pub data_dir: PathBuf,
+    pub api_tokens_file: Option<PathBuf>,
+    pub api_tokens: Option<String>,
 }
 
 /// Characters a key-expression chunk may not hold literally (Zenoh reserves them).
@@ -177,6 +194,15 @@ impl ServeArgs {
                 ));
             }
         }
+        let http = match self.http.as_str() {
+            "off" => None,
+            text => Some(text.parse().map_err(|_| {
+                error(
+                    "http",
+                    format!("{text:?} is not an address like 127.0.0.1:8080 (or off)"),
+                )
+            })?),
+        };
         let instance_id = match self.instance_id {
             Some(id)
                 if id.is_empty() || id.chars().any(bad_chunk_char) || id.contains(['*', '$']) =>
@@ -203,6 +229,10 @@ impl ServeArgs {
             forget_after,
             instance_id,
             log_format: self.log_format,
+            http,
+            data_dir: self.data_dir,
+            api_tokens_file: self.api_tokens_file,
+            api_tokens: self.api_tokens,
         })
     }
 }
@@ -293,6 +323,7 @@ mod tests {
             (&["--control-rate-hz", "NaN"][..], "control-rate-hz"),
             (&["--connect", "nowhere"][..], "connect"),
             (&["--instance-id", "a b"][..], "instance-id"),
+            (&["--http", "localhost"][..], "http"),
         ] {
             assert_eq!(parse(args).unwrap_err().flag, flag, "{args:?}");
         }

@@ -1,37 +1,81 @@
-//! `crosswalk-controller serve`: the control law as a Zenoh service.
+//! `crosswalk-controller serve`: the control law as a Zenoh service with its operator
+//! HTTP API.
 //!
-//! [`run`] takes a validated configuration and a shutdown future, mini-redis style, so
-//! tests start the real service in-process and stop it when they are done.
+//! [`open`] builds an instance from its configuration (store, settings, tokens); [`run`]
+//! serves it until a shutdown future resolves, mini-redis style, so tests start the real
+//! service in-process on `127.0.0.1:0` and stop it when they are done.
 
 use std::future::Future;
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use tokio::sync::{mpsc, watch};
 
 use crate::bus::{self, BusError, Controller};
 use crate::clock::Clock;
 use crate::config::ServiceConfig;
 use crate::fleet::{Fleet, FleetLimits};
-use crate::law::Params;
+use crate::http::{self, ApiState, Tokens};
+use crate::law::ControllerParams;
 use crate::metrics::Metrics;
 use crate::rule_table::RuleTable;
-use crate::settings::{LiveSettings, Settings};
+use crate::settings::LiveSettings;
+use crate::store::Store;
+use crate::sync::{self, SyncContext};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
     #[error(transparent)]
     Bus(#[from] BusError),
+    #[error("store: {0}")]
+    Store(#[from] crate::store::StoreError),
+    #[error("stored configuration: {0}")]
+    Stored(#[from] http::ApplyError),
+    #[error("API tokens: {0}")]
+    Tokens(#[from] http::TokensError),
+    #[error("HTTP API on {addr}: {source}")]
+    Http {
+        addr: String,
+        source: std::io::Error,
+    },
+    #[error("configuration sync: {0}")]
+    Sync(String),
 }
 
 fn duration_ns(d: std::time::Duration) -> u64 {
     u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
-/// The shared state of one controller instance.
-pub fn controller(config: &ServiceConfig, params: Params) -> Controller {
-    Controller {
-        settings: Arc::new(LiveSettings::new(Settings::new(
-            Arc::new(RuleTable::shipped()),
-            params,
-        ))),
+/// One controller instance, before it is on the network.
+pub struct Instance {
+    pub controller: Controller,
+    pub store: Arc<Mutex<Store>>,
+    pub tokens: Arc<Tokens>,
+    pub ready: Arc<AtomicBool>,
+}
+
+/// Opens the store under `--data-dir`, loads the rules and parameters it holds (else
+/// `default_params`), and reads the API tokens.
+pub fn open(
+    config: &ServiceConfig,
+    default_params: ControllerParams,
+) -> Result<Instance, ServiceError> {
+    let store = Store::open(&config.data_dir)?;
+    let stored = store.load()?;
+    let settings =
+        http::settings_from_store(Arc::new(RuleTable::shipped()), &stored, default_params)?;
+    let mut tokens = Tokens::none();
+    if let Some(path) = &config.api_tokens_file {
+        tokens = tokens.merged(Tokens::from_file(path)?)?;
+    }
+    if let Some(value) = &config.api_tokens {
+        tokens = tokens.merged(Tokens::from_env_value(value)?)?;
+    }
+    if tokens.is_empty() {
+        tracing::warn!("no API tokens configured: the operator API refuses every write");
+    }
+    let controller = Controller {
+        settings: Arc::new(LiveSettings::new(settings)),
         fleet: Arc::new(Fleet::new(FleetLimits {
             max_vehicles: config.max_vehicles,
             stale_after_ns: duration_ns(config.stale_after),
@@ -40,21 +84,103 @@ pub fn controller(config: &ServiceConfig, params: Params) -> Controller {
         })),
         metrics: Arc::new(Metrics::default()),
         clock: Clock::new(),
-    }
+    };
+    Ok(Instance {
+        controller,
+        store: Arc::new(Mutex::new(store)),
+        tokens: Arc::new(tokens),
+        ready: Arc::new(AtomicBool::new(false)),
+    })
 }
 
-/// Serves until `shutdown` resolves, then stops cleanly: no new perceptions, the
-/// liveliness token withdrawn, queued mode changes published, the session closed.
+/// Serves until `shutdown` resolves, then stops cleanly: readiness withdrawn, the API
+/// drained, no new perceptions, the liveliness token withdrawn, queued mode changes
+/// published, the session closed. `http` is the API's listener (`None`: no API).
 pub async fn run(
     config: ServiceConfig,
-    controller: Controller,
+    instance: Instance,
+    http: Option<tokio::net::TcpListener>,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), ServiceError> {
-    let bus = bus::start(&config, controller).await?;
+    let Instance {
+        controller,
+        store,
+        tokens,
+        ready,
+    } = instance;
+    let bus = bus::start(&config, controller.clone()).await?;
+
+    let stamps = {
+        let guard = match store.lock() {
+            Ok(guard) => guard,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        sync::stamps_from_store(&guard, &config.instance_id)
+    };
+    let context = SyncContext {
+        prefix: config.prefix.clone(),
+        instance_id: config.instance_id.clone(),
+        settings: Arc::clone(&controller.settings),
+        store: Arc::clone(&store),
+        stamps,
+        clock: controller.clock,
+    };
+    let (outbox_tx, outbox_rx) = mpsc::unbounded_channel();
+    let on_change = sync::local_change_hook(&context, outbox_tx);
+    let sync = sync::start(bus.session(), context, outbox_rx)
+        .await
+        .map_err(|e| ServiceError::Sync(e.to_string()))?;
+
+    let (stop_http, http_stopped) = watch::channel(false);
+    let api = http.map(|listener| {
+        let clock = controller.clock;
+        let state = ApiState {
+            settings: Arc::clone(&controller.settings),
+            store: Arc::clone(&store),
+            fleet: Arc::clone(&controller.fleet),
+            metrics: Arc::clone(&controller.metrics),
+            tokens: Arc::clone(&tokens),
+            now: Arc::new(move || clock.now()),
+            on_change,
+            ready: Arc::clone(&ready),
+        };
+        let mut stopped = http_stopped;
+        tokio::spawn(http::serve(listener, state, async move {
+            let _ = stopped.changed().await;
+        }))
+    });
+    ready.store(true, Ordering::SeqCst);
+
     shutdown.await;
     tracing::info!("shutting down");
+    ready.store(false, Ordering::SeqCst);
+    let _ = stop_http.send(true);
+    if let Some(api) = api {
+        match api.await {
+            Ok(Err(err)) => tracing::warn!(error = %err, "HTTP API stopped with an error"),
+            Err(err) => tracing::warn!(error = %err, "HTTP API task failed"),
+            Ok(Ok(())) => {}
+        }
+    }
+    sync.shutdown().await;
     bus.shutdown().await?;
     Ok(())
+}
+
+/// Binds the API's address from the configuration.
+pub async fn bind_http(
+    config: &ServiceConfig,
+) -> Result<Option<tokio::net::TcpListener>, ServiceError> {
+    match config.http {
+        None => Ok(None),
+        Some(addr) => tokio::net::TcpListener::bind(addr)
+            .await
+            .map(Some)
+            .map_err(|source| ServiceError::Http {
+                addr: addr.to_string(),
+                source,
+            }),
+    }
 }
 
 /// Resolves on SIGINT or SIGTERM.

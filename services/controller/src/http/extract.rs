@@ -1,0 +1,321 @@
+//! Request extractors whose failures are [`ApiError`]s: the JSON body, `If-Match`, and
+//! the mapping of axum's own path and query rejections.
+
+use axum::body::Bytes;
+use axum::extract::rejection::{PathRejection, QueryRejection};
+use axum::extract::{FromRequest, FromRequestParts, Request};
+use axum::http::request::Parts;
+use axum::http::{header, HeaderMap, StatusCode};
+use serde::de::DeserializeOwned;
+
+use super::error::ApiError;
+
+/// Largest request body accepted, bytes. A whole parameter set is under 1 KiB; the
+/// limit only keeps one request from holding much memory.
+pub const MAX_BODY_BYTES: usize = 64 * 1024;
+
+/// A JSON request body. Unlike `axum::Json`, every failure is an [`ApiError`]:
+/// 415 without a JSON content type, 413 over [`MAX_BODY_BYTES`], 400 for text that is
+/// not JSON, 422 naming the field for JSON of the wrong shape.
+#[derive(Debug)]
+pub struct JsonBody<T>(pub T);
+
+impl<T, S> FromRequest<S> for JsonBody<T>
+where
+    T: DeserializeOwned,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
+        if !is_json(req.headers()) {
+            return Err(ApiError::new(
+                StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                "unsupported_media_type",
+                "the body must be JSON: send it with Content-Type: application/json",
+            ));
+        }
+        // `Bytes` honours the router's `DefaultBodyLimit`.
+        let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
+            if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::new(
+                    StatusCode::PAYLOAD_TOO_LARGE,
+                    "payload_too_large",
+                    format!("the body is larger than {MAX_BODY_BYTES} bytes"),
+                )
+            } else {
+                ApiError::bad_request(
+                    "bad_request",
+                    format!("the body could not be read: {rejection}"),
+                )
+            }
+        })?;
+        parse_json(&bytes).map(JsonBody)
+    }
+}
+
+/// `application/json` or any `application/*+json`, parameters (charset) allowed.
+fn is_json(headers: &HeaderMap) -> bool {
+    let Some(value) = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+    else {
+        return false;
+    };
+    let essence = value
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    essence == "application/json"
+        || (essence.starts_with("application/") && essence.ends_with("+json"))
+}
+
+/// Parses a whole JSON document into `T`, classifying the failure: text that is not
+/// JSON is 400 `malformed_json`; JSON of the wrong shape (a wrong type, an unknown or
+/// missing field, an unknown variant, a number too large for an f64) is 422 `invalid`
+/// with the field's JSON path.
+///
+/// Two stages, because serde_json reports some shape errors (a number where an enum's
+/// name belongs) as syntax errors when it parses straight into `T`: first the text into
+/// a JSON value (only real syntax errors fail here), then the value into `T`.
+pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    let value: serde_json::Value = match serde_json::from_slice(bytes) {
+        Ok(value) => value,
+        // 1e999 is well-formed JSON with a value out of range, which serde_json reports
+        // as a syntax error: a validation error of its field, which parsing the text
+        // straight into `T` locates.
+        Err(err) if err.to_string().starts_with("number out of range") => {
+            let mut de = serde_json::Deserializer::from_slice(bytes);
+            let path = match serde_path_to_error::deserialize::<_, T>(&mut de) {
+                Err(located) => located.path().to_string(),
+                Ok(_) => String::new(),
+            };
+            return Err(ApiError::invalid(
+                err.to_string(),
+                field_of(&path, "").as_deref(),
+            ));
+        }
+        Err(err) => {
+            return Err(ApiError::bad_request(
+                "malformed_json",
+                format!("the body is not valid JSON: {err}"),
+            ))
+        }
+    };
+    serde_path_to_error::deserialize::<_, T>(value).map_err(|err| {
+        let path = err.path().to_string();
+        let message = err.into_inner().to_string();
+        let field = field_of(&path, &message);
+        ApiError::invalid(message, field.as_deref())
+    })
+}
+
+/// The field a data error is about: the path where it happened, plus the name serde
+/// quotes for a missing field (reported at the enclosing object) or an unknown one.
+fn field_of(path: &str, message: &str) -> Option<String> {
+    let base = if path == "." { "" } else { path };
+    let named = ["unknown field `", "missing field `"]
+        .iter()
+        .find_map(|prefix| message.strip_prefix(prefix))
+        .and_then(|rest| rest.split('`').next());
+    match (base, named) {
+        ("", None) => None,
+        ("", Some(name)) => Some(name.to_owned()),
+        (base, None) => Some(base.to_owned()),
+        // Some deserializers already put the unknown key on the path.
+        (base, Some(name)) if base == name || base.ends_with(&format!(".{name}")) => {
+            Some(base.to_owned())
+        }
+        (base, Some(name)) => Some(format!("{base}.{name}")),
+    }
+}
+
+/// A request's `If-Match` precondition (RFC 9110 section 13.1.1).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum IfMatch {
+    /// No header: the write is unconditional.
+    Absent,
+    /// `*`: every rule and the params always have a current representation (the shipped
+    /// row, the defaults), so this never fails.
+    Any,
+    /// The revisions named by strong ETags. Weak and non-numeric ETags can never match
+    /// (If-Match uses strong comparison, and ours are numbers), so they are left out; a
+    /// list left empty therefore always fails.
+    Revisions(Vec<u64>),
+}
+
+impl IfMatch {
+    pub fn from_headers(headers: &HeaderMap) -> Result<IfMatch, ApiError> {
+        let mut revisions = Vec::new();
+        let mut any = false;
+        let mut seen = false;
+        for value in headers.get_all(header::IF_MATCH) {
+            let text = value.to_str().map_err(|_| bad_if_match())?;
+            for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+                seen = true;
+                if item == "*" {
+                    any = true;
+                } else if let Some(tag) = item.strip_prefix("W/") {
+                    // Weak: well-formed but never a strong match.
+                    quoted(tag).ok_or_else(bad_if_match)?;
+                } else {
+                    let tag = quoted(item).ok_or_else(bad_if_match)?;
+                    if let Ok(revision) = tag.parse::<u64>() {
+                        revisions.push(revision);
+                    }
+                }
+            }
+        }
+        match (seen, any) {
+            (false, _) => Ok(IfMatch::Absent),
+            (true, true) if revisions.is_empty() => Ok(IfMatch::Any),
+            (true, true) => Err(bad_if_match()),
+            (true, false) => Ok(IfMatch::Revisions(revisions)),
+        }
+    }
+
+    /// The revision to hand the store as its expected revision. `current` reads the
+    /// resource's current revision; it is called only for a list of several ETags,
+    /// where the store's single expected revision has to be the one that matches (the
+    /// store still checks it atomically with the write).
+    pub fn expected(
+        &self,
+        current: impl FnOnce() -> Result<u64, ApiError>,
+    ) -> Result<Option<u64>, ApiError> {
+        match self {
+            IfMatch::Absent | IfMatch::Any => Ok(None),
+            IfMatch::Revisions(revisions) => match revisions.as_slice() {
+                [only] => Ok(Some(*only)),
+                many => {
+                    let current = current()?;
+                    if many.contains(&current) {
+                        Ok(Some(current))
+                    } else {
+                        Err(ApiError::precondition_failed(current))
+                    }
+                }
+            },
+        }
+    }
+}
+
+impl<S: Send + Sync> FromRequestParts<S> for IfMatch {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _state: &S) -> Result<Self, ApiError> {
+        IfMatch::from_headers(&parts.headers)
+    }
+}
+
+/// The text between the double quotes of an entity tag.
+fn quoted(tag: &str) -> Option<&str> {
+    let inner = tag.strip_prefix('"')?.strip_suffix('"')?;
+    (!inner.contains('"')).then_some(inner)
+}
+
+fn bad_if_match() -> ApiError {
+    ApiError::bad_request(
+        "bad_if_match",
+        "If-Match must be * or a list of quoted ETags, e.g. If-Match: \"3\"",
+    )
+}
+
+impl From<PathRejection> for ApiError {
+    fn from(rejection: PathRejection) -> ApiError {
+        ApiError::bad_request(
+            "bad_request",
+            format!("bad path parameter: {}", rejection.body_text()),
+        )
+    }
+}
+
+impl From<QueryRejection> for ApiError {
+    fn from(rejection: QueryRejection) -> ApiError {
+        ApiError::bad_request(
+            "bad_request",
+            format!("bad query string: {}", rejection.body_text()),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::http::HeaderValue;
+
+    fn if_match(values: &[&str]) -> Result<IfMatch, ApiError> {
+        let mut headers = HeaderMap::new();
+        for value in values {
+            headers.append(header::IF_MATCH, HeaderValue::from_str(value).unwrap());
+        }
+        IfMatch::from_headers(&headers)
+    }
+
+    #[test]
+    fn if_match_forms() {
+        assert_eq!(if_match(&[]).unwrap(), IfMatch::Absent);
+        assert_eq!(if_match(&["*"]).unwrap(), IfMatch::Any);
+        assert_eq!(if_match(&["\"3\""]).unwrap(), IfMatch::Revisions(vec![3]));
+        assert_eq!(
+            if_match(&["\"3\", W/\"4\"", "\"x\", \"5\""]).unwrap(),
+            IfMatch::Revisions(vec![3, 5])
+        );
+        assert_eq!(if_match(&["W/\"3\""]).unwrap(), IfMatch::Revisions(vec![]));
+        assert!(if_match(&["3"]).is_err());
+        assert!(if_match(&["*, \"3\""]).is_err());
+    }
+
+    #[test]
+    fn expected_revision_of_a_list_is_the_matching_one() {
+        let list = IfMatch::Revisions(vec![2, 7]);
+        assert_eq!(list.expected(|| Ok(7)).unwrap(), Some(7));
+        let stale = list.expected(|| Ok(9)).unwrap_err();
+        assert_eq!(stale.status(), StatusCode::PRECONDITION_FAILED);
+        let none = IfMatch::Revisions(vec![]);
+        assert!(none.expected(|| Ok(0)).is_err());
+    }
+
+    #[test]
+    fn data_errors_name_the_field() {
+        #[derive(Debug, serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        #[allow(dead_code)]
+        struct Inner {
+            b: u8,
+        }
+        #[derive(Debug, serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        #[allow(dead_code)]
+        struct Outer {
+            a: f64,
+            inner: Inner,
+        }
+        let field = |text: &str| parse_json::<Outer>(text.as_bytes()).unwrap_err();
+        assert_eq!(
+            field(r#"{"a":"x","inner":{"b":1}}"#)
+                .body()
+                .field
+                .as_deref(),
+            Some("a")
+        );
+        assert_eq!(
+            field(r#"{"a":1,"inner":{"b":1,"c":2}}"#)
+                .body()
+                .field
+                .as_deref(),
+            Some("inner.c")
+        );
+        assert_eq!(field(r#"{"a":1}"#).body().field.as_deref(), Some("inner"));
+        assert_eq!(
+            field(r#"{"a":1e999,"inner":{"b":1}}"#).status(),
+            StatusCode::UNPROCESSABLE_ENTITY
+        );
+        assert_eq!(field(r#"{"a":1,"#).status(), StatusCode::BAD_REQUEST);
+        assert_eq!(
+            field(r#"{"a":1,"inner":{"b":1}} x"#).status(),
+            StatusCode::BAD_REQUEST
+        );
+    }
+}

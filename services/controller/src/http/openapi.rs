@@ -1,0 +1,319 @@
+//! The OpenAPI document, generated from the handlers' `#[utoipa::path]` annotations,
+//! and `/docs`, a page that renders it.
+//!
+//! The law's types live in modules that know nothing of HTTP, so their schemas are
+//! described here by mirror types (`*Doc`, never built, only read by `utoipa`). The
+//! integration tests check every mirror against what the API actually returns, so a
+//! field added to the law without its mirror fails the build's tests.
+
+// The mirrors only describe JSON; nothing constructs them.
+#![allow(dead_code)]
+
+use std::sync::OnceLock;
+
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{Html, IntoResponse, Response};
+use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
+use utoipa::{Modify, OpenApi, ToSchema};
+
+use super::error::{ApiError, ErrorBody};
+use super::ops::Status;
+
+#[derive(OpenApi)]
+#[openapi(
+    info(
+        title = "crosswalk controller operator API",
+        description = "Configure the per-state right-of-way rules and the controller \
+            parameters, watch the vehicles, read the audit log. Writes need \
+            `Authorization: Bearer <token>`; rules and params carry an `ETag` for \
+            `If-Match`. Errors are `{\"error\": code, \"detail\": sentence}`."
+    ),
+    paths(
+        super::rules::list,
+        super::rules::get,
+        super::rules::put,
+        super::rules::delete,
+        super::params::get,
+        super::params::put,
+        super::vehicles::list,
+        super::vehicles::get,
+        super::ops::audit,
+        super::ops::healthz,
+        super::ops::readyz,
+        super::ops::metrics,
+        json,
+        docs,
+    ),
+    components(schemas(
+        ErrorBody,
+        Status,
+        RuleDoc,
+        ZoneDoc,
+        ObligationDoc,
+        EffectiveRuleDoc,
+        RuleListDoc,
+        ParamsDoc,
+        DecisionProfileDoc,
+        VehicleDoc,
+        VehicleListDoc,
+        ModeDoc,
+        AuditEntryDoc,
+        AuditPageDoc,
+    )),
+    modifiers(&BearerScheme),
+    tags(
+        (name = "rules", description = "Right-of-way rules: the shipped table and operator overrides"),
+        (name = "params", description = "Controller parameters"),
+        (name = "vehicles", description = "Vehicles this instance controls"),
+        (name = "operations", description = "Health, readiness, metrics, audit log"),
+    )
+)]
+pub struct ApiDoc;
+
+struct BearerScheme;
+
+impl Modify for BearerScheme {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        let components = openapi.components.get_or_insert_with(Default::default);
+        components.add_security_scheme(
+            "bearer",
+            SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)),
+        );
+    }
+}
+
+/// The OpenAPI document of [`super::router`].
+pub fn openapi() -> utoipa::openapi::OpenApi {
+    ApiDoc::openapi()
+}
+
+/// This document.
+#[utoipa::path(
+    get,
+    path = "/openapi.json",
+    operation_id = "openapi",
+    tag = "operations",
+    responses((status = 200, description = "The OpenAPI 3.1 document of this API", content_type = "application/json", body = Object))
+)]
+pub async fn json() -> Response {
+    static DOCUMENT: OnceLock<Result<String, String>> = OnceLock::new();
+    match DOCUMENT.get_or_init(|| openapi().to_json().map_err(|err| err.to_string())) {
+        Ok(text) => (
+            StatusCode::OK,
+            [(
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("application/json"),
+            )],
+            text.clone(),
+        )
+            .into_response(),
+        Err(err) => ApiError::internal(format!("the OpenAPI document failed to serialize: {err}"))
+            .into_response(),
+    }
+}
+
+/// The `/docs` page: Redoc, loaded by the browser from its CDN, rendering `openapi.json`
+/// (a relative URL, so the page also works behind a path-prefixing proxy). Nothing is
+/// fetched at build time; without network the page still links the raw document.
+pub const DOCS_HTML: &str = r#"<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>crosswalk controller operator API</title>
+<style>body { margin: 0; } noscript, .fallback { display: block; padding: 1em; font-family: sans-serif; }</style>
+</head>
+<body>
+<noscript>This page needs JavaScript to render the API reference; the document itself is <a href="openapi.json">openapi.json</a>.</noscript>
+<redoc spec-url="openapi.json"></redoc>
+<script src="https://cdn.redoc.ly/redoc/v2.5.0/bundles/redoc.standalone.js"></script>
+<p class="fallback">The machine-readable OpenAPI document: <a href="openapi.json">openapi.json</a>.</p>
+</body>
+</html>
+"#;
+
+/// A page rendering this document (Redoc, loaded by the browser).
+#[utoipa::path(
+    get,
+    path = "/docs",
+    operation_id = "docs",
+    tag = "operations",
+    responses((status = 200, description = "HTML", content_type = "text/html", body = String))
+)]
+pub async fn docs() -> Html<&'static str> {
+    Html(DOCS_HTML)
+}
+
+/// What a driver owes a pedestrian in the zone.
+#[derive(ToSchema)]
+#[schema(as = Obligation)]
+#[serde(rename_all = "snake_case")]
+pub enum ObligationDoc {
+    /// Come to rest before the stopping point while a pedestrian is in the zone.
+    Stop,
+    /// May pass ahead of a pedestrian whose time advantage exceeds `max_time_advantage_s`.
+    Yield,
+}
+
+/// Which part of the crosswalk counts.
+#[derive(ToSchema)]
+#[schema(as = Zone)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ZoneDoc {
+    /// The whole crosswalk, curb to curb.
+    FullRoadway,
+    /// The ego's half, plus one lane with `extra_lane`, plus `extra_margin_m` metres.
+    HalfRoadway {
+        #[serde(default)]
+        extra_lane: bool,
+        /// Metres, in [0, 50].
+        #[serde(default)]
+        extra_margin_m: f64,
+    },
+    /// The ego's lane and `adjacent` lanes on either side of it (0 to 16).
+    Lanes { adjacent: u8 },
+}
+
+/// A right-of-way rule (the body of `PUT /v1/rules/{state}`).
+#[derive(ToSchema)]
+#[schema(as = RightOfWayRule)]
+pub struct RuleDoc {
+    pub obligation: ObligationDoc,
+    pub zone: ZoneDoc,
+}
+
+/// A state's rule as it applies now.
+#[derive(ToSchema)]
+#[schema(as = EffectiveRule)]
+pub struct EffectiveRuleDoc {
+    /// Two-letter USPS code, upper case.
+    pub state_code: String,
+    pub state_name: String,
+    pub rule: RuleDoc,
+    /// False for shipped rows the research could not confirm (ND, WV) and not overridden.
+    pub verified: bool,
+    /// True when an operator's override replaces the shipped row.
+    pub overridden: bool,
+    /// The override's revision (0: the shipped row); the ETag.
+    pub revision: u64,
+}
+
+/// `GET /v1/rules`.
+#[derive(ToSchema)]
+#[schema(as = RuleList)]
+pub struct RuleListDoc {
+    pub rules: Vec<EffectiveRuleDoc>,
+}
+
+/// `paper` (Algorithm 1 as corrected) or `guarded` (the default).
+#[derive(ToSchema)]
+#[schema(as = DecisionProfile)]
+#[serde(rename_all = "snake_case")]
+pub enum DecisionProfileDoc {
+    Paper,
+    Guarded,
+}
+
+/// The controller parameters; every field is required, units are in the names.
+#[derive(ToSchema)]
+#[schema(as = ControllerParams)]
+pub struct ParamsDoc {
+    /// `k_s`, 1/s, in (0, 20].
+    pub speed_gain_per_s: f64,
+    /// `t_delay`, s, in [0, 1].
+    pub brake_delay_s: f64,
+    /// `v_speedlimit`, m/s, in (0, 40].
+    pub speed_limit_mps: f64,
+    /// `a_cmf`, m/s^2, in (0, max_accel_mps2].
+    pub comfort_accel_mps2: f64,
+    /// `tau_max`, s, in [0, 60].
+    pub max_time_advantage_s: f64,
+    /// `a_max`, m/s^2, in (0, 15].
+    pub max_accel_mps2: f64,
+    /// `Delta`, m, in [0, 50].
+    pub stop_offset_m: f64,
+    /// `v_walk_min`, m/s, in (0, 2].
+    pub min_walking_speed_mps: f64,
+    /// s, in [0, 10].
+    pub track_hold_s: f64,
+    /// m, in (0, 30].
+    pub vehicle_length_m: f64,
+    /// m, in (0, 5].
+    pub vehicle_width_m: f64,
+    /// m, in [0, 10].
+    pub min_clearance_m: f64,
+    pub decision: DecisionProfileDoc,
+}
+
+/// A control mode.
+#[derive(ToSchema)]
+#[schema(as = Mode)]
+#[serde(rename_all = "snake_case")]
+pub enum ModeDoc {
+    Driving,
+    Yielding,
+    HardBraking,
+    SpeedUp,
+    FailSafe,
+}
+
+/// A vehicle as this instance sees it.
+#[derive(ToSchema)]
+#[schema(as = Vehicle)]
+pub struct VehicleDoc {
+    pub vehicle_id: String,
+    pub mode: ModeDoc,
+    /// Why the vehicle is in its mode: the cause, the deciding pedestrian, the rule and
+    /// the numbers (`distance_to_stop_m`, `speed_mps`, stopping distances, time
+    /// advantage, clearances).
+    #[schema(value_type = Object)]
+    pub reason: serde_json::Value,
+    /// Seconds since the last valid perception (null: never had one).
+    pub perception_age_s: Option<f64>,
+    /// Sequence number of the last perception applied.
+    pub last_sequence: Option<u64>,
+    /// The last commanded acceleration, m/s^2.
+    pub last_accel_mps2: Option<f64>,
+    /// Jurisdiction of the last valid perception.
+    pub state_code: Option<String>,
+}
+
+/// `GET /v1/vehicles`.
+#[derive(ToSchema)]
+#[schema(as = VehicleList)]
+pub struct VehicleListDoc {
+    pub vehicles: Vec<VehicleDoc>,
+}
+
+/// One change: who, when, what, from what to what.
+#[derive(ToSchema)]
+#[schema(as = AuditEntry)]
+pub struct AuditEntryDoc {
+    /// Increasing with time.
+    pub id: i64,
+    /// When, ns since the Unix epoch.
+    pub at_ns: u64,
+    /// The name of the token that made the change.
+    pub actor: String,
+    /// `put_rule`, `delete_rule` or `put_params`.
+    pub action: String,
+    /// `rules/<STATE>` or `params`.
+    pub target: String,
+    /// The revision the change created.
+    pub revision: u64,
+    /// The effective value before (null: params never stored before).
+    #[schema(value_type = Option<Object>)]
+    pub before: Option<serde_json::Value>,
+    /// The effective value after.
+    #[schema(value_type = Option<Object>)]
+    pub after: Option<serde_json::Value>,
+}
+
+/// `GET /v1/audit`.
+#[derive(ToSchema)]
+#[schema(as = AuditPage)]
+pub struct AuditPageDoc {
+    pub entries: Vec<AuditEntryDoc>,
+    /// Pass as `before` for the next (older) page; absent on the last page.
+    pub next_before: Option<i64>,
+}

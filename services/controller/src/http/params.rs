@@ -1,0 +1,80 @@
+//! `/v1/params`: the controller parameters, read and replaced as a whole.
+
+use axum::extract::State;
+use axum::response::Response;
+use axum::Json;
+
+use super::auth::Actor;
+use super::error::ApiError;
+use super::extract::{IfMatch, JsonBody};
+use super::{with_etag, with_store, ApiState, ConfigChange};
+use crate::law::ControllerParams;
+
+/// The parameters in force. The body is exactly what a PUT takes, so a client can GET,
+/// edit one field and PUT the document back with the ETag in `If-Match`.
+#[utoipa::path(
+    get,
+    path = "/v1/params",
+    operation_id = "get_params",
+    tag = "params",
+    responses(
+        (status = 200, description = "The parameters in force", body = super::openapi::ParamsDoc,
+            headers(("ETag" = String, description = "The parameters' revision, quoted (\"0\": the defaults)"))),
+    )
+)]
+pub async fn get(State(state): State<ApiState>) -> Response {
+    let settings = state.settings.snapshot();
+    with_etag(settings.params_revision(), Json(*settings.params().get()))
+}
+
+/// Replaces the parameters. Every field is required and the set is validated as a
+/// whole (e.g. `comfort_accel_mps2` must not exceed `max_accel_mps2`); the first field
+/// out of range is named in a 422. Applies to every vehicle at its next control tick.
+#[utoipa::path(
+    put,
+    path = "/v1/params",
+    operation_id = "put_params",
+    tag = "params",
+    params(("If-Match" = Option<String>, Header, description = "Write only if the parameters' ETag is still this one (or *)")),
+    request_body(content = super::openapi::ParamsDoc, content_type = "application/json"),
+    responses(
+        (status = 200, description = "The new parameters", body = super::openapi::ParamsDoc,
+            headers(("ETag" = String, description = "The new revision, quoted"))),
+        (status = 400, description = "Not JSON, or a malformed If-Match", body = super::ErrorBody),
+        (status = 401, description = "No bearer token", body = super::ErrorBody),
+        (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
+        (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
+        (status = 413, description = "Body over 64 KiB", body = super::ErrorBody),
+        (status = 415, description = "Not application/json", body = super::ErrorBody),
+        (status = 422, description = "Invalid parameters; `field` names the field", body = super::ErrorBody,
+            example = json!({"error": "invalid", "detail": "comfort_accel_mps2 = 50 is out of range: a finite number in (0, 9]", "field": "comfort_accel_mps2"})),
+    ),
+    security(("bearer" = []))
+)]
+pub async fn put(
+    State(state): State<ApiState>,
+    Actor(actor): Actor,
+    if_match: IfMatch,
+    JsonBody(raw): JsonBody<ControllerParams>,
+) -> Result<Response, ApiError> {
+    let params = raw
+        .validate()
+        .map_err(|err| ApiError::invalid(err.to_string(), Some(err.field)))?;
+    let wall_ns = (state.now)().wall_ns;
+    let actor_name = actor.clone();
+    let revision = with_store(&state, move |store, state| {
+        let expected = if_match.expected(|| Ok(store.load()?.params_revision()))?;
+        let revision = store.put_params(&raw, expected, &actor_name, wall_ns)?;
+        state
+            .settings
+            .update(|current| current.with_params(params, revision));
+        (state.on_change)(ConfigChange::ParamsSet {
+            params: raw,
+            revision,
+        });
+        Ok(revision)
+    })
+    .await?;
+    tracing::info!(actor, revision, params = ?raw, "controller parameters written");
+    Ok(with_etag(revision, Json(raw)))
+}

@@ -1,0 +1,66 @@
+//! `/v1/vehicles`: what each vehicle this instance controls is doing, and why.
+
+use axum::extract::rejection::PathRejection;
+use axum::extract::{Path, State};
+use axum::Json;
+use serde::Serialize;
+
+use super::error::ApiError;
+use super::ApiState;
+use crate::fleet::VehicleSummary;
+
+/// `GET /v1/vehicles`.
+#[derive(Debug, Serialize)]
+pub struct VehicleList {
+    pub vehicles: Vec<VehicleSummary>,
+}
+
+/// Every vehicle, sorted by id: mode, the reason for it, perception age, last command.
+#[utoipa::path(
+    get,
+    path = "/v1/vehicles",
+    operation_id = "list_vehicles",
+    tag = "vehicles",
+    responses((status = 200, description = "Every vehicle this instance controls", body = super::openapi::VehicleListDoc))
+)]
+pub async fn list(State(state): State<ApiState>) -> Json<VehicleList> {
+    let now = (state.now)();
+    Json(VehicleList {
+        vehicles: state.fleet.summaries(now),
+    })
+}
+
+/// One vehicle.
+#[utoipa::path(
+    get,
+    path = "/v1/vehicles/{id}",
+    operation_id = "get_vehicle",
+    tag = "vehicles",
+    params(("id" = String, Path, description = "The vehicle id of its Zenoh keys")),
+    responses(
+        (status = 200, description = "The vehicle", body = super::openapi::VehicleDoc),
+        (status = 404, description = "This instance does not control such a vehicle", body = super::ErrorBody),
+    )
+)]
+pub async fn get(
+    State(state): State<ApiState>,
+    path: Result<Path<String>, PathRejection>,
+) -> Result<Json<VehicleSummary>, ApiError> {
+    let Path(id) = path?;
+    let now = (state.now)();
+    // The fleet offers summaries of all vehicles; one operator request scanning them
+    // costs far less than a control tick.
+    state
+        .fleet
+        .summaries(now)
+        .into_iter()
+        .find(|vehicle| vehicle.vehicle_id == id)
+        .map(Json)
+        .ok_or_else(|| {
+            let shown: String = id.chars().take(64).collect();
+            ApiError::not_found(
+                "unknown_vehicle",
+                format!("this controller has no vehicle {shown:?} (it may be on another shard, or silent long enough to be forgotten)"),
+            )
+        })
+}
