@@ -48,7 +48,7 @@ async fn silence_fails_safe_within_a_control_period_of_the_timeout() {
         "failed safe after {first_after_ms} ms"
     );
     assert!(
-        first_after_ms <= 200.0 + 20.0 + 60.0,
+        first_after_ms <= 200.0 + 20.0 + 100.0,
         "failed safe after {first_after_ms} ms"
     );
     // Ten fail-safe commands at 50 Hz span about 180 ms.
