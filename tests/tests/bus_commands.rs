@@ -150,3 +150,54 @@ async fn garbage_and_nan_put_the_vehicle_in_fail_safe_and_are_counted() {
     vehicle.close().await.ok();
     controller.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_service_also_works_as_a_zenoh_client() {
+    // The test session plays the infrastructure: it listens, the controller connects
+    // to it in client mode.
+    let endpoint = format!("tcp/127.0.0.1:{}", crosswalk_tests::free_port());
+    let mut config = zenoh::Config::default();
+    for (key, value) in [
+        ("mode", r#""peer""#.to_owned()),
+        ("listen/endpoints", format!("[{endpoint:?}]")),
+        ("scouting/multicast/enabled", "false".to_owned()),
+    ] {
+        config.insert_json5(key, &value).expect("config");
+    }
+    let infrastructure = zenoh::open(config).await.expect("open");
+    let (_sub, mut commands) = listen(&infrastructure, "crosswalk/v1/vehicle/*/command").await;
+    let controller = RunningController::start_on(
+        &format!("tcp/127.0.0.1:{}", crosswalk_tests::free_port()),
+        &crosswalk_tests::temp_dir("client"),
+        &[
+            "--instance-id",
+            "client",
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint,
+            "--stale-after-ms",
+            "30000",
+        ],
+    )
+    .await;
+    // Resend until the controller's subscription has reached us.
+    let mut seq = 0;
+    let command = loop {
+        seq += 1;
+        send(
+            &infrastructure,
+            &perception("via-client", seq, 30.0, 4.5, &[]),
+        )
+        .await;
+        match tokio::time::timeout(Duration::from_millis(200), commands.recv()).await {
+            Ok(Some((_, payload))) => break decode_command(&payload),
+            _ if seq < 25 => continue,
+            _ => panic!("no command through the client session"),
+        }
+    };
+    assert_eq!(command.vehicle_id, "via-client");
+    assert_eq!(command.mode(), wire::Mode::Driving);
+    controller.stop().await;
+    infrastructure.close().await.ok();
+}
