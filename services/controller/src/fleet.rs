@@ -387,6 +387,34 @@ impl Fleet {
         field: InputField,
         code: Option<StateCode>,
     ) -> PerceptionOutcome {
+        let (decision, _) = Self::decide_without_numbers(
+            vehicle_id,
+            vehicle,
+            settings,
+            code,
+            now,
+            false,
+            Some(field),
+        );
+        let log = vehicle.should_log(now, self.limits.log_interval_ns);
+        PerceptionOutcome::Rejected {
+            decision,
+            field,
+            log,
+        }
+    }
+
+    /// A tick on which the law ignores the numbers (stale or rejected input): the
+    /// geometry and jurisdiction of the last valid perception stand in for them.
+    fn decide_without_numbers(
+        vehicle_id: &str,
+        vehicle: &mut Vehicle,
+        settings: &Settings,
+        code: Option<StateCode>,
+        now: Now,
+        input_stale: bool,
+        rejected: Option<InputField>,
+    ) -> (Decision, Cause) {
         let (lane, road, last_code) = vehicle
             .context
             .map_or((0, NO_ROAD, None), |(lane, road, code)| {
@@ -403,16 +431,10 @@ impl Fleet {
             ego_lane: lane,
             road,
             pedestrians: &[],
-            input_stale: false,
-            rejected: Some(field),
+            input_stale,
+            rejected,
         };
-        let (decision, _) = Self::decide(vehicle_id, vehicle, &inputs, settings, &rule, code, now);
-        let log = vehicle.should_log(now, self.limits.log_interval_ns);
-        PerceptionOutcome::Rejected {
-            decision,
-            field,
-            log,
-        }
+        Self::decide(vehicle_id, vehicle, &inputs, settings, &rule, code, now)
     }
 
     fn decide(
@@ -473,26 +495,9 @@ impl Fleet {
                 if fresh {
                     continue;
                 }
-                let (lane, road, code) = vehicle
-                    .context
-                    .map_or((0, NO_ROAD, None), |(lane, road, code)| {
-                        (lane, road, Some(code))
-                    });
-                let rule = code
-                    .and_then(|c| settings.rule_only(c))
-                    .unwrap_or(RightOfWayRule::CONSERVATIVE);
-                let inputs = Inputs {
-                    stamp_ns: now.mono_ns,
-                    distance_to_stop_m: 0.0,
-                    speed_mps: 0.0,
-                    ego_lane: lane,
-                    road,
-                    pedestrians: &[],
-                    input_stale: true,
-                    rejected: None,
-                };
-                let (decision, _) =
-                    Self::decide(vehicle_id, vehicle, &inputs, settings, &rule, code, now);
+                let (decision, _) = Self::decide_without_numbers(
+                    vehicle_id, vehicle, settings, None, now, true, None,
+                );
                 decisions.push(decision);
             }
         }
