@@ -97,6 +97,24 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// The paper's Monte Carlo study, in-process on every core.
+    Study {
+        /// Crossings per method, spread evenly over the four cases.
+        #[arg(long, default_value_t = 750)]
+        crossings: usize,
+        /// One method; both when omitted.
+        #[arg(long, value_enum)]
+        decision: Option<DecisionArg>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long, default_value = "CA")]
+        state: String,
+        /// Write study.csv (one row per crossing) and summary.json here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Sweep accepted gaps over the paper's four cases with the simulation table.
     Sweep {
         #[arg(long, value_enum, default_value = "both")]
@@ -315,6 +333,77 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 }
             }
         }
+        Command::Study {
+            crossings,
+            decision,
+            seed,
+            state,
+            out: out_dir,
+            json,
+        } => {
+            let rule = rule_for(&state)?;
+            if crossings == 0 || crossings > 10_000_000 {
+                return Err(usage(format!(
+                    "--crossings must be between 1 and 10000000, got {crossings}"
+                )));
+            }
+            let methods: Vec<DecisionProfile> = match decision {
+                Some(one) => vec![one.into()],
+                None => vec![DecisionProfile::Paper, DecisionProfile::Guarded],
+            };
+            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let started = std::time::Instant::now();
+            let mut all = Vec::new();
+            for method in methods {
+                all.extend(
+                    crate::study::run_study(crossings, method, rule, seed, threads)
+                        .map_err(|e| usage(e.to_string()))?,
+                );
+            }
+            let elapsed = started.elapsed().as_secs_f64();
+            let cases = crate::study::summarise(&all);
+            let summary = StudySummary {
+                crossings: all.len(),
+                crossings_per_s: all.len() as f64 / elapsed.max(1e-9),
+                seed,
+                cases,
+            };
+            if let Some(dir) = &out_dir {
+                write_study(dir, &all, &summary)?;
+            }
+            if json {
+                writeln!(
+                    out,
+                    "{}",
+                    serde_json::to_string_pretty(&summary).map_err(io)?
+                )
+                .map_err(io)?;
+            } else {
+                writeln!(
+                    out,
+                    "{} crossings in {elapsed:.2} s ({:.0} crossings/s, {threads} threads), seed {seed}",
+                    summary.crossings, summary.crossings_per_s
+                )
+                .map_err(io)?;
+                writeln!(out, "method   lane  side      crossings  collisions  min dist  avg speed  p95 |a|  hard braking").map_err(io)?;
+                for c in &summary.cases {
+                    writeln!(
+                        out,
+                        "{:<8} {:<5} {:<8}  {:>9}  {:>10}  {:>6.2} m  {:>5.2} m/s  {:>7.2}  {:>11.1} %",
+                        c.method.as_str(),
+                        c.lane,
+                        c.side.as_str(),
+                        c.crossings,
+                        c.collisions,
+                        c.min_distance_m,
+                        c.avg_speed_mps,
+                        c.peak_accel_mps2_p95,
+                        100.0 * c.hard_braking_share
+                    )
+                    .map_err(io)?;
+                }
+            }
+        }
         Command::Sweep {
             decision,
             gap_step,
@@ -383,6 +472,53 @@ fn run(cli: Cli) -> Result<(), CliError> {
             }
         }
     }
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct StudySummary {
+    crossings: usize,
+    crossings_per_s: f64,
+    seed: u64,
+    cases: Vec<crate::study::StudyCase>,
+}
+
+fn write_study(
+    dir: &std::path::Path,
+    crossings: &[crate::study::StudyCrossing],
+    summary: &StudySummary,
+) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir).map_err(|e| io(format!("{}: {e}", dir.display())))?;
+    let mut csv = String::from(
+        "index,method,lane,side,accepted_gap_s,modes,min_distance_m,avg_speed_mps,peak_accel_mps2,collision,legality_violations,legality_violations_speed_up\n",
+    );
+    for c in crossings {
+        let o = &c.outcome;
+        csv.push_str(&format!(
+            "{},{},{},{},{:.4},{},{:.4},{:.4},{:.4},{},{},{}\n",
+            c.index,
+            c.method.as_str(),
+            c.lane,
+            c.side.as_str(),
+            o.accepted_gap_s,
+            o.modes
+                .iter()
+                .map(|m| m.as_str())
+                .collect::<Vec<_>>()
+                .join(">"),
+            o.min_distance_m,
+            o.avg_speed_mps,
+            o.peak_accel_mps2,
+            o.collision,
+            o.legality_violations,
+            o.legality_violations_speed_up
+        ));
+    }
+    let csv_path = dir.join("study.csv");
+    std::fs::write(&csv_path, csv).map_err(|e| io(format!("{}: {e}", csv_path.display())))?;
+    let json_path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(summary).map_err(io)?;
+    std::fs::write(&json_path, text).map_err(|e| io(format!("{}: {e}", json_path.display())))?;
     Ok(())
 }
 

@@ -6,5 +6,6 @@ pub mod paper_trials;
 pub mod pedestrian;
 pub mod plant;
 pub mod scenario;
+pub mod study;
 pub mod sweep;
 pub mod trial;
