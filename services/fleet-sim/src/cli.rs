@@ -483,38 +483,40 @@ struct StudySummary {
     cases: Vec<crate::study::StudyCase>,
 }
 
-fn write_study(
+/// Columns every per-crossing CSV shares, after its own leading ones.
+const OUTCOME_COLUMNS: &str = "accepted_gap_s,modes,min_distance_m,avg_speed_mps,peak_accel_mps2,collision,legality_violations,legality_violations_speed_up,stop_distance_m";
+
+fn outcome_columns(o: &crate::trial::TrialOutcome) -> String {
+    format!(
+        "{:.4},{},{:.4},{:.4},{:.4},{},{},{},{}",
+        o.accepted_gap_s,
+        modes_text(&o.modes).replace(" > ", ">"),
+        o.min_distance_m,
+        o.avg_speed_mps,
+        o.peak_accel_mps2,
+        o.collision,
+        o.legality_violations,
+        o.legality_violations_speed_up,
+        o.stop_distance_m
+            .map_or(String::new(), |d| format!("{d:.4}"))
+    )
+}
+
+/// Writes `<csv_name>` (one row per crossing: `leading` columns, then the outcome's)
+/// and `summary.json` into `dir`.
+fn write_results<'a>(
     dir: &std::path::Path,
-    crossings: &[crate::study::StudyCrossing],
-    summary: &StudySummary,
+    csv_name: &str,
+    leading_header: &str,
+    rows: impl Iterator<Item = (String, &'a crate::trial::TrialOutcome)>,
+    summary: &impl Serialize,
 ) -> Result<(), CliError> {
     std::fs::create_dir_all(dir).map_err(|e| io(format!("{}: {e}", dir.display())))?;
-    let mut csv = String::from(
-        "index,method,lane,side,accepted_gap_s,modes,min_distance_m,avg_speed_mps,peak_accel_mps2,collision,legality_violations,legality_violations_speed_up\n",
-    );
-    for c in crossings {
-        let o = &c.outcome;
-        csv.push_str(&format!(
-            "{},{},{},{},{:.4},{},{:.4},{:.4},{:.4},{},{},{}\n",
-            c.index,
-            c.method.as_str(),
-            c.lane,
-            c.side.as_str(),
-            o.accepted_gap_s,
-            o.modes
-                .iter()
-                .map(|m| m.as_str())
-                .collect::<Vec<_>>()
-                .join(">"),
-            o.min_distance_m,
-            o.avg_speed_mps,
-            o.peak_accel_mps2,
-            o.collision,
-            o.legality_violations,
-            o.legality_violations_speed_up
-        ));
+    let mut csv = format!("{leading_header},{OUTCOME_COLUMNS}\n");
+    for (leading, outcome) in rows {
+        csv.push_str(&format!("{leading},{}\n", outcome_columns(outcome)));
     }
-    let csv_path = dir.join("study.csv");
+    let csv_path = dir.join(csv_name);
     std::fs::write(&csv_path, csv).map_err(|e| io(format!("{}: {e}", csv_path.display())))?;
     let json_path = dir.join("summary.json");
     let text = serde_json::to_string_pretty(summary).map_err(io)?;
@@ -522,42 +524,36 @@ fn write_study(
     Ok(())
 }
 
+fn write_study(
+    dir: &std::path::Path,
+    crossings: &[crate::study::StudyCrossing],
+    summary: &StudySummary,
+) -> Result<(), CliError> {
+    let rows = crossings.iter().map(|c| {
+        (
+            format!(
+                "{},{},{},{}",
+                c.index,
+                c.method.as_str(),
+                c.lane,
+                c.side.as_str()
+            ),
+            &c.outcome,
+        )
+    });
+    write_results(dir, "study.csv", "index,method,lane,side", rows, summary)
+}
+
 fn write_sweep(
     dir: &std::path::Path,
     rows: &[SweepRow],
     summaries: &[crate::sweep::CaseSummary],
 ) -> Result<(), CliError> {
-    std::fs::create_dir_all(dir).map_err(|e| io(format!("{}: {e}", dir.display())))?;
-    let mut csv = String::from(
-        "decision,lane,side,accepted_gap_s,modes,min_distance_m,avg_speed_mps,peak_accel_mps2,collision,legality_violations,legality_violations_speed_up,stop_distance_m\n",
-    );
-    for row in rows {
-        let o = &row.outcome;
-        csv.push_str(&format!(
-            "{},{},{},{:.3},{},{:.4},{:.4},{:.4},{},{},{},{}\n",
-            row.decision.as_str(),
-            row.lane,
-            row.side.as_str(),
-            o.accepted_gap_s,
-            o.modes
-                .iter()
-                .map(|m| m.as_str())
-                .collect::<Vec<_>>()
-                .join(">"),
-            o.min_distance_m,
-            o.avg_speed_mps,
-            o.peak_accel_mps2,
-            o.collision,
-            o.legality_violations,
-            o.legality_violations_speed_up,
-            o.stop_distance_m
-                .map_or(String::new(), |d| format!("{d:.4}"))
-        ));
-    }
-    let csv_path = dir.join("sweep.csv");
-    std::fs::write(&csv_path, csv).map_err(|e| io(format!("{}: {e}", csv_path.display())))?;
-    let json_path = dir.join("summary.json");
-    let text = serde_json::to_string_pretty(summaries).map_err(io)?;
-    std::fs::write(&json_path, text).map_err(|e| io(format!("{}: {e}", json_path.display())))?;
-    Ok(())
+    let rows = rows.iter().map(|r| {
+        (
+            format!("{},{},{}", r.decision.as_str(), r.lane, r.side.as_str()),
+            &r.outcome,
+        )
+    });
+    write_results(dir, "sweep.csv", "decision,lane,side", rows, &summaries)
 }
