@@ -19,12 +19,12 @@ use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::{Query, Queryable};
-use zenoh::sample::Sample;
+use zenoh::sample::{Sample, SampleKind};
 use zenoh::{Config, Session, Wait};
 use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
 
 use crate::clock::Clock;
-use crate::config::ServiceConfig;
+use crate::config::{ServiceConfig, ZenohOptions};
 use crate::fleet::{Decision, Fleet, PerceptionOutcome};
 use crate::metrics::{Metrics, Rejection};
 use crate::settings::LiveSettings;
@@ -49,7 +49,7 @@ fn json_array(items: &[String]) -> String {
 
 /// The Zenoh configuration: the integrator's JSON5 file (or defaults), then the
 /// command-line overrides.
-pub fn zenoh_config(config: &ServiceConfig) -> Result<Config, BusError> {
+pub fn zenoh_config(config: &ZenohOptions) -> Result<Config, BusError> {
     let bad = |err: zenoh::Error| BusError::Config(err.to_string());
     let mut zenoh = match &config.zenoh_config {
         Some(path) => Config::from_file(path)
@@ -161,6 +161,21 @@ impl Shared {
         let Some(vehicle_id) = self.config.vehicle_id_of(sample.key_expr().as_str()) else {
             return;
         };
+        if sample.kind() == SampleKind::Delete {
+            // The vehicle signs off (parked, or a simulated crossing over): no fail-safe
+            // commands for it until the forget timeout.
+            if controller.fleet.forget(vehicle_id) {
+                controller
+                    .metrics
+                    .vehicles_signed_off
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                tracing::debug!(vehicle = %vehicle_id, "vehicle signed off");
+                let _ = self.modes.send(ModeEvent::Forgotten {
+                    vehicle_id: vehicle_id.to_owned(),
+                });
+            }
+            return;
+        }
         let payload = sample.payload().to_bytes();
         let settings = controller.settings.snapshot();
         let now = controller.clock.now();
@@ -205,6 +220,41 @@ impl Shared {
         }
     }
 
+    /// The raw round trip: the payload back, untouched, with the commands' QoS.
+    fn on_ping(&self, sample: &Sample) {
+        let sent = self
+            .session
+            .put(self.config.pong_key(), sample.payload().clone())
+            .priority(Priority::RealTime)
+            .express(true)
+            .congestion_control(CongestionControl::Drop)
+            .wait();
+        if let Err(err) = sent {
+            tracing::debug!(error = %err, "pong not published");
+        }
+    }
+
+    fn on_info(&self, query: &Query) {
+        let settings = self.controller.settings.snapshot();
+        let info = serde_json::json!({
+            "instance_id": self.config.instance_id,
+            "version": env!("CARGO_PKG_VERSION"),
+            "law_clock": self.config.law_clock.as_str(),
+            "vehicles": self.controller.fleet.len(),
+            "rss_bytes": resident_set_bytes(),
+            "params_revision": settings.params_revision(),
+            "params": settings.params().get(),
+            "overridden_states": settings
+                .overridden_states()
+                .iter()
+                .map(|code| code.as_str())
+                .collect::<Vec<_>>(),
+        });
+        if let Err(err) = query.reply(self.config.info_key(), info.to_string()).wait() {
+            tracing::debug!(error = %err, "info reply failed");
+        }
+    }
+
     fn on_query(&self, query: &Query) {
         let now = self.controller.clock.now();
         let fleet = &self.controller.fleet;
@@ -234,12 +284,28 @@ impl Shared {
     }
 }
 
+/// This process's resident memory, from `/proc` (`None` where there is no `/proc`).
+fn resident_set_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kib: u64 = line
+        .trim_start_matches("VmRSS:")
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kib * 1024)
+}
+
 /// The running bus; [`BusHandle::shutdown`] stops it cleanly.
 pub struct BusHandle {
     shared: Arc<Shared>,
     token: LivelinessToken,
     subscriber: Subscriber<()>,
     queryable: Queryable<()>,
+    ping: Subscriber<()>,
+    info: Queryable<()>,
     stop: watch::Sender<bool>,
     watchdog: JoinHandle<()>,
     mode_task: JoinHandle<()>,
@@ -255,7 +321,7 @@ impl std::fmt::Debug for BusHandle {
 
 /// Opens the Zenoh session and starts serving the fleet on it.
 pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<BusHandle, BusError> {
-    let session = zenoh::open(zenoh_config(config)?)
+    let session = zenoh::open(zenoh_config(&config.zenoh)?)
         .await
         .map_err(zenoh_error)?;
     let (modes_tx, modes_rx) = mpsc::unbounded_channel();
@@ -279,6 +345,18 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         .callback(move |query: Query| on_query.on_query(&query))
         .await
         .map_err(zenoh_error)?;
+    let on_ping = Arc::clone(&shared);
+    let ping = session
+        .declare_subscriber(config.ping_key())
+        .callback(move |sample: Sample| on_ping.on_ping(&sample))
+        .await
+        .map_err(zenoh_error)?;
+    let on_info = Arc::clone(&shared);
+    let info = session
+        .declare_queryable(config.info_key())
+        .callback(move |query: Query| on_info.on_info(&query))
+        .await
+        .map_err(zenoh_error)?;
     let token = session
         .liveliness()
         .declare_token(config.liveliness_key())
@@ -298,6 +376,8 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         token,
         subscriber,
         queryable,
+        ping,
+        info,
         stop,
         watchdog,
         mode_task,
@@ -390,6 +470,8 @@ impl BusHandle {
             token,
             subscriber,
             queryable,
+            ping,
+            info,
             stop,
             watchdog,
             mode_task,
@@ -398,6 +480,8 @@ impl BusHandle {
         let _ = watchdog.await;
         subscriber.undeclare().await.map_err(zenoh_error)?;
         queryable.undeclare().await.map_err(zenoh_error)?;
+        ping.undeclare().await.map_err(zenoh_error)?;
+        info.undeclare().await.map_err(zenoh_error)?;
         token.undeclare().await.map_err(zenoh_error)?;
         let _ = shared.modes.send(ModeEvent::Stop);
         let _ = mode_task.await;

@@ -23,16 +23,9 @@ impl ZenohMode {
     }
 }
 
-/// `crosswalk-controller serve` flags.
+/// How to join the Zenoh network: the same flags for every crosswalk process.
 #[derive(Debug, Clone, Args)]
-pub struct ServeArgs {
-    /// Key-expression prefix of every key the service uses.
-    #[arg(long, default_value = "crosswalk/v1")]
-    pub prefix: String,
-    /// Which vehicle ids this instance controls: one key-expression chunk, e.g. `*`
-    /// (all) or `shard-a-$*` (ids starting `shard-a-`), so a fleet shards across instances.
-    #[arg(long, default_value = "*")]
-    pub vehicles: String,
+pub struct ZenohArgs {
     /// Zenoh configuration file (JSON5), as for any Zenoh application.
     #[arg(long, env = "ZENOH_CONFIG")]
     pub zenoh_config: Option<PathBuf>,
@@ -48,6 +41,53 @@ pub struct ServeArgs {
     /// Disable Zenoh multicast scouting (tests and explicit deployments).
     #[arg(long)]
     pub no_multicast_scouting: bool,
+}
+
+/// The validated Zenoh flags.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ZenohOptions {
+    pub zenoh_config: Option<PathBuf>,
+    pub connect: Vec<String>,
+    pub listen: Vec<String>,
+    pub mode: Option<ZenohMode>,
+    pub multicast_scouting: bool,
+}
+
+impl ZenohArgs {
+    pub fn validate(self) -> Result<ZenohOptions, ConfigError> {
+        for (flag, endpoints) in [("connect", &self.connect), ("listen", &self.listen)] {
+            if let Some(bad) = endpoints
+                .iter()
+                .find(|e| !e.contains('/') || e.chars().any(char::is_whitespace))
+            {
+                return Err(error(
+                    flag,
+                    format!("{bad:?} is not a Zenoh endpoint like tcp/127.0.0.1:7447"),
+                ));
+            }
+        }
+        Ok(ZenohOptions {
+            zenoh_config: self.zenoh_config,
+            connect: self.connect,
+            listen: self.listen,
+            mode: self.mode,
+            multicast_scouting: !self.no_multicast_scouting,
+        })
+    }
+}
+
+/// `crosswalk-controller serve` flags.
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// Key-expression prefix of every key the service uses.
+    #[arg(long, default_value = "crosswalk/v1")]
+    pub prefix: String,
+    /// Which vehicle ids this instance controls: one key-expression chunk, e.g. `*`
+    /// (all) or `shard-a-$*` (ids starting `shard-a-`), so a fleet shards across instances.
+    #[arg(long, default_value = "*")]
+    pub vehicles: String,
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
     /// Without a fresh valid perception for this long a vehicle is in FAIL_SAFE, ms.
     #[arg(long, default_value_t = 200)]
     pub stale_after_ms: u64,
@@ -60,6 +100,10 @@ pub struct ServeArgs {
     /// A vehicle silent this long is forgotten and its fail-safe commands stop, s.
     #[arg(long, default_value_t = 60)]
     pub forget_after_s: u64,
+    /// Whose clock the law runs on: `local` (the controller's, for vehicles on the road)
+    /// or `perception` (each perception's `stamp_ns`, for simulation and log replay).
+    #[arg(long, value_enum, default_value = "local")]
+    pub law_clock: crate::fleet::LawClock,
     /// Name of this instance in its liveliness token (default: host name and process id).
     #[arg(long)]
     pub instance_id: Option<String>,
@@ -106,15 +150,12 @@ fn error(flag: &'static str, message: impl Into<String>) -> ConfigError {
 pub struct ServiceConfig {
     pub prefix: String,
     pub vehicles: String,
-    pub zenoh_config: Option<PathBuf>,
-    pub connect: Vec<String>,
-    pub listen: Vec<String>,
-    pub mode: Option<ZenohMode>,
-    pub multicast_scouting: bool,
+    pub zenoh: ZenohOptions,
     pub stale_after: Duration,
     pub control_period: Duration,
     pub max_vehicles: usize,
     pub forget_after: Duration,
+    pub law_clock: crate::fleet::LawClock,
     pub instance_id: String,
     pub log_format: LogFormat,
     /// `None`: the HTTP API is off.
@@ -183,17 +224,7 @@ impl ServeArgs {
                 "must be longer than --stale-after-ms",
             ));
         }
-        for (flag, endpoints) in [("connect", &self.connect), ("listen", &self.listen)] {
-            if let Some(bad) = endpoints
-                .iter()
-                .find(|e| !e.contains('/') || e.chars().any(char::is_whitespace))
-            {
-                return Err(error(
-                    flag,
-                    format!("{bad:?} is not a Zenoh endpoint like tcp/127.0.0.1:7447"),
-                ));
-            }
-        }
+        let zenoh = self.zenoh.validate()?;
         let http = match self.http.as_str() {
             "off" => None,
             text => Some(text.parse().map_err(|_| {
@@ -218,15 +249,12 @@ impl ServeArgs {
         Ok(ServiceConfig {
             prefix: self.prefix,
             vehicles: self.vehicles,
-            zenoh_config: self.zenoh_config,
-            connect: self.connect,
-            listen: self.listen,
-            mode: self.mode,
-            multicast_scouting: !self.no_multicast_scouting,
+            zenoh,
             stale_after,
             control_period: Duration::from_secs_f64(1.0 / self.control_rate_hz),
             max_vehicles: self.max_vehicles,
             forget_after,
+            law_clock: self.law_clock,
             instance_id,
             log_format: self.log_format,
             http,
@@ -267,6 +295,21 @@ impl ServiceConfig {
         format!("{}/controller/{}", self.prefix, self.instance_id)
     }
 
+    /// Echoes every payload put here back on [`Self::pong_key`], untouched: the raw
+    /// round trip a load test compares the controller's latency with.
+    pub fn ping_key(&self) -> String {
+        format!("{}/ping", self.liveliness_key())
+    }
+
+    pub fn pong_key(&self) -> String {
+        format!("{}/pong", self.liveliness_key())
+    }
+
+    /// Queryable: this instance's version, law clock, parameters, vehicles and memory.
+    pub fn info_key(&self) -> String {
+        format!("{}/info", self.liveliness_key())
+    }
+
     /// The vehicle id in a perception or status key of this prefix.
     pub fn vehicle_id_of<'k>(&self, key: &'k str) -> Option<&'k str> {
         let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/vehicle/")?;
@@ -303,7 +346,7 @@ mod tests {
         assert_eq!(config.liveliness_key(), "crosswalk/v1/controller/c1");
         assert_eq!(config.stale_after, Duration::from_millis(200));
         assert_eq!(config.control_period, Duration::from_millis(20));
-        assert!(config.multicast_scouting);
+        assert!(config.zenoh.multicast_scouting);
         assert_eq!(
             config.vehicle_id_of("crosswalk/v1/vehicle/v7/perception"),
             Some("v7")

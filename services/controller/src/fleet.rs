@@ -29,7 +29,30 @@ pub struct Now {
     pub wall_ns: u64,
 }
 
-/// Bounds on what the fleet keeps.
+/// Whose clock the law runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LawClock {
+    /// The controller's monotonic clock at reception: what a vehicle on the road needs,
+    /// since the law's delay compensation must see the real age of its commands.
+    #[default]
+    Local,
+    /// The perception's `stamp_ns`: for simulation and log replay, where time is the
+    /// sender's and a run must be reproducible whatever the bus and the host do. Whether
+    /// a vehicle went silent is still judged on the controller's own clock.
+    Perception,
+}
+
+impl LawClock {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LawClock::Local => "local",
+            LawClock::Perception => "perception",
+        }
+    }
+}
+
+/// Bounds on what the fleet keeps, and the clock its law runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FleetLimits {
     /// Most vehicles tracked at once; perceptions from more are refused.
@@ -40,6 +63,7 @@ pub struct FleetLimits {
     pub forget_after_ns: u64,
     /// Rejections are logged at most once per vehicle per this interval, ns.
     pub log_interval_ns: u64,
+    pub law_clock: LawClock,
 }
 
 impl Default for FleetLimits {
@@ -49,6 +73,7 @@ impl Default for FleetLimits {
             stale_after_ns: 200_000_000,
             forget_after_ns: 60_000_000_000,
             log_interval_ns: 1_000_000_000,
+            law_clock: LawClock::Local,
         }
     }
 }
@@ -92,6 +117,9 @@ struct Vehicle {
     command_sequence: u64,
     last_command: Option<wire::AccelerationCommand>,
     last_rejection_log_mono_ns: Option<u64>,
+    /// The law's time on its last tick, ns: what a tick without a perception reuses
+    /// under [`LawClock::Perception`].
+    last_law_stamp_ns: u64,
 }
 
 impl Vehicle {
@@ -105,6 +133,7 @@ impl Vehicle {
             command_sequence: 0,
             last_command: None,
             last_rejection_log_mono_ns: None,
+            last_law_stamp_ns: 0,
         }
     }
 
@@ -343,7 +372,10 @@ impl Fleet {
         }
         let lane = u8::try_from(perception.lane).unwrap_or(u8::MAX);
         let inputs = Inputs {
-            stamp_ns: now.mono_ns,
+            stamp_ns: match self.limits.law_clock {
+                LawClock::Local => now.mono_ns,
+                LawClock::Perception => perception.stamp_ns,
+            },
             distance_to_stop_m: perception.distance_to_stop_m,
             speed_mps: perception.speed_mps,
             ego_lane: lane,
@@ -387,11 +419,13 @@ impl Fleet {
         field: InputField,
         code: Option<StateCode>,
     ) -> PerceptionOutcome {
+        let stamp = Self::stamp_for(self.limits.law_clock, vehicle, now);
         let (decision, _) = Self::decide_without_numbers(
             vehicle_id,
             vehicle,
             settings,
             code,
+            stamp,
             now,
             false,
             Some(field),
@@ -404,13 +438,34 @@ impl Fleet {
         }
     }
 
+    /// The law's time on a tick that has no valid perception to take it from.
+    fn stamp_for(clock: LawClock, vehicle: &Vehicle, now: Now) -> u64 {
+        match clock {
+            LawClock::Local => now.mono_ns,
+            LawClock::Perception => vehicle.last_law_stamp_ns,
+        }
+    }
+
+    /// A vehicle that signed off: forgotten now rather than fail-safed until
+    /// `forget_after_ns`. Returns whether it was known.
+    pub fn forget(&self, vehicle_id: &str) -> bool {
+        let removed = lock(self.shard(vehicle_id)).remove(vehicle_id).is_some();
+        if removed {
+            self.count
+                .fetch_sub(1, std::sync::atomic::Ordering::Relaxed);
+        }
+        removed
+    }
+
     /// A tick on which the law ignores the numbers (stale or rejected input): the
     /// geometry and jurisdiction of the last valid perception stand in for them.
+    #[allow(clippy::too_many_arguments)]
     fn decide_without_numbers(
         vehicle_id: &str,
         vehicle: &mut Vehicle,
         settings: &Settings,
         code: Option<StateCode>,
+        law_stamp_ns: u64,
         now: Now,
         input_stale: bool,
         rejected: Option<InputField>,
@@ -425,7 +480,7 @@ impl Fleet {
             .and_then(|c| settings.rule_only(c))
             .unwrap_or(RightOfWayRule::CONSERVATIVE);
         let inputs = Inputs {
-            stamp_ns: now.mono_ns,
+            stamp_ns: law_stamp_ns,
             distance_to_stop_m: 0.0,
             speed_mps: 0.0,
             ego_lane: lane,
@@ -447,6 +502,7 @@ impl Fleet {
         now: Now,
     ) -> (Decision, Cause) {
         let command = step_in_place(&mut vehicle.law, inputs, settings.params(), rule);
+        vehicle.last_law_stamp_ns = inputs.stamp_ns;
         vehicle.command_sequence += 1;
         let wire_command = wire::AccelerationCommand {
             vehicle_id: vehicle_id.to_owned(),
@@ -495,8 +551,9 @@ impl Fleet {
                 if fresh {
                     continue;
                 }
+                let stamp = Self::stamp_for(self.limits.law_clock, vehicle, now);
                 let (decision, _) = Self::decide_without_numbers(
-                    vehicle_id, vehicle, settings, None, now, true, None,
+                    vehicle_id, vehicle, settings, None, stamp, now, true, None,
                 );
                 decisions.push(decision);
             }

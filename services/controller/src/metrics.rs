@@ -52,6 +52,7 @@ pub struct Metrics {
     pub mode_changes_published: AtomicU64,
     pub publish_errors: AtomicU64,
     pub vehicles_forgotten: AtomicU64,
+    pub vehicles_signed_off: AtomicU64,
 }
 
 impl Metrics {
@@ -143,6 +144,12 @@ impl Metrics {
             "vehicles_forgotten_total",
             "Vehicles dropped after a long silence.",
             load(&self.vehicles_forgotten),
+        );
+        counter(
+            &mut out,
+            "vehicles_signed_off_total",
+            "Vehicles forgotten because they deleted their perception key.",
+            load(&self.vehicles_signed_off),
         );
         let _ = writeln!(
             out,

@@ -80,6 +80,7 @@ pub fn open(
             max_vehicles: config.max_vehicles,
             stale_after_ns: duration_ns(config.stale_after),
             forget_after_ns: duration_ns(config.forget_after),
+            law_clock: config.law_clock,
             ..FleetLimits::default()
         })),
         metrics: Arc::new(Metrics::default()),

@@ -81,6 +81,11 @@ impl Settings {
         }
     }
 
+    /// The jurisdictions whose shipped row an operator replaced.
+    pub fn overridden_states(&self) -> Vec<StateCode> {
+        self.overrides.keys().copied().collect()
+    }
+
     pub fn rules(&self) -> Vec<EffectiveRule> {
         self.shipped
             .iter()
