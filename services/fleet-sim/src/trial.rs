@@ -104,6 +104,306 @@ pub struct TrialOutcome {
     pub duration_s: f64,
 }
 
+/// What the vehicle perceives at one step: what it sends its controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    pub stamp_ns: u64,
+    pub distance_to_stop_m: f64,
+    pub speed_mps: f64,
+    pub ego_lane: u8,
+    pub road: RoadGeometry,
+    /// The pedestrian, while visible.
+    pub pedestrian: Option<PedestrianTrack>,
+}
+
+impl Observation {
+    /// The law's input for this observation: fresh, valid as far as the simulator knows.
+    pub fn inputs(&self) -> Inputs<'_> {
+        Inputs {
+            stamp_ns: self.stamp_ns,
+            distance_to_stop_m: self.distance_to_stop_m,
+            speed_mps: self.speed_mps,
+            ego_lane: self.ego_lane,
+            road: self.road,
+            pedestrians: self.pedestrian.as_slice(),
+            input_stale: false,
+            rejected: None,
+        }
+    }
+}
+
+/// One crossing in progress, stepped by whoever drives the controller: [`run_trial`]
+/// answers each step with the law in-process, a bus driver with a controller service.
+///
+/// Each step is `observe` (the pedestrian decides, the vehicle perceives), then `apply`
+/// (the controller's answer acts: metrics at this instant, then plant and pedestrian
+/// move). The split is exactly where the law used to be called, so a crossing driven
+/// by `step_in_place` gives the same outcome, bit for bit, as the loop it replaced.
+#[derive(Debug, Clone)]
+pub struct Crossing {
+    config: TrialConfig,
+    plant: PointMassPlant,
+    pedestrian: Pedestrian,
+    scene: Scene,
+    footprint: Footprint,
+    start_distance_m: f64,
+    /// From the start until the rear clears the crosswalk, m.
+    travel_to_clear_m: f64,
+    /// Steps allowed by `max_duration_s`.
+    steps: u64,
+    /// The step being observed or about to be.
+    step: u64,
+    /// The observation of this step, once taken: `apply` answers it.
+    pending: Option<Observation>,
+    /// The footprint overlapped the crosswalk illegally at the previous step.
+    was_violating: bool,
+    over: bool,
+    outcome: TrialOutcome,
+}
+
+impl Crossing {
+    pub fn new(config: &TrialConfig) -> Crossing {
+        let params = &config.params;
+        let road = config.road;
+        let dt = config.step_s;
+        let v0 = params.speed_limit_mps;
+        let start_distance_m = config.available_gap_s * v0 - params.stop_offset_m;
+        let plant = PointMassPlant::new(
+            start_distance_m,
+            v0,
+            config.plant_delay_s,
+            dt,
+            params.max_accel_mps2,
+        );
+        let pedestrian = Pedestrian::new(
+            1,
+            config.side,
+            road.roadway_width_m(),
+            config.curb_wait_m,
+            config.pedestrian_speed_mps,
+        );
+        let scene = Scene::new(&road, config.ego_lane, &config.rule, params);
+        let footprint = Footprint {
+            length_m: params.vehicle_length_m,
+            width_m: params.vehicle_width_m,
+            centre_y_m: road.lane_centre_m(config.ego_lane),
+        };
+        let travel_to_clear_m = start_distance_m
+            + params.stop_offset_m
+            + road.crosswalk_width_m
+            + params.vehicle_length_m;
+        let steps = (config.max_duration_s / dt).ceil() as u64;
+        Crossing {
+            config: *config,
+            plant,
+            pedestrian,
+            scene,
+            footprint,
+            start_distance_m,
+            travel_to_clear_m,
+            steps,
+            step: 0,
+            pending: None,
+            was_violating: false,
+            over: steps == 0,
+            outcome: TrialOutcome {
+                accepted_gap_s: config.accepted_gap_s,
+                modes: vec![Mode::Driving],
+                min_distance_m: f64::INFINITY,
+                avg_speed_mps: 0.0,
+                peak_accel_mps2: 0.0,
+                peak_decel_mps2: 0.0,
+                collision: false,
+                legality_violations: 0,
+                legality_violations_speed_up: 0,
+                stop_distance_m: None,
+                cleared: false,
+                duration_s: 0.0,
+            },
+        }
+    }
+
+    /// Lets the pedestrian decide for this step and returns what the controller sees.
+    /// Call once per step, before `apply`. Calling it twice without `apply` returns the
+    /// same observation.
+    pub fn observe(&mut self) -> Observation {
+        if let Some(observation) = self.pending {
+            return observation;
+        }
+        let config = &self.config;
+        let d = self.plant.distance_to_stop_m;
+        let v = self.plant.speed_mps;
+
+        // The pedestrian steps off the instant the ego's gap to the crosswalk falls to
+        // its accepted gap; one who wants more than it will get waits for the ego to pass.
+        if self.pedestrian.phase == Phase::Waiting {
+            let gap_s = if v > 0.0 {
+                (d + config.params.stop_offset_m) / v
+            } else {
+                f64::INFINITY
+            };
+            let cleared = self.scene.has_cleared_crosswalk(d);
+            if (config.accepted_gap_s < config.available_gap_s && gap_s <= config.accepted_gap_s)
+                || cleared
+            {
+                self.pedestrian.start_walking();
+            }
+        }
+
+        let visible = self.pedestrian.phase != Phase::Gone;
+        let observation = Observation {
+            stamp_ns: (self.time_s() * NS_PER_S).round() as u64,
+            distance_to_stop_m: d,
+            speed_mps: v,
+            ego_lane: config.ego_lane,
+            road: config.road,
+            pedestrian: visible.then(|| self.track()),
+        };
+        self.pending = Some(observation);
+        observation
+    }
+
+    /// Applies the controller's answer to the last observation and advances one step.
+    /// Returns false once the crossing is over (rear cleared, or `max_duration_s`
+    /// reached).
+    pub fn apply(&mut self, accel_mps2: f64, mode: Mode) -> bool {
+        self.advance(accel_mps2, mode, None)
+    }
+
+    /// Same as [`Crossing::apply`], also pushing the [`TraceSample`] for the step.
+    pub fn apply_traced(
+        &mut self,
+        accel_mps2: f64,
+        mode: Mode,
+        trace: &mut Vec<TraceSample>,
+    ) -> bool {
+        self.advance(accel_mps2, mode, Some(trace))
+    }
+
+    pub fn is_over(&self) -> bool {
+        self.over
+    }
+
+    /// The metrics so far (`avg_speed_mps` is filled in by [`Crossing::finish`]).
+    pub fn outcome(&self) -> &TrialOutcome {
+        &self.outcome
+    }
+
+    /// The final metrics, with the average speed.
+    pub fn finish(self) -> TrialOutcome {
+        let mut outcome = self.outcome;
+        let travelled = self.start_distance_m - self.plant.distance_to_stop_m;
+        outcome.avg_speed_mps = if outcome.cleared {
+            self.travel_to_clear_m / outcome.duration_s
+        } else {
+            travelled / outcome.duration_s
+        };
+        outcome
+    }
+
+    fn time_s(&self) -> f64 {
+        self.step as f64 * self.config.step_s
+    }
+
+    fn track(&self) -> PedestrianTrack {
+        PedestrianTrack {
+            id: self.pedestrian.id,
+            lateral_position_m: self.pedestrian.lateral_position_m,
+            lateral_velocity_mps: self.pedestrian.lateral_velocity_mps(),
+        }
+    }
+
+    fn advance(
+        &mut self,
+        accel_mps2: f64,
+        mode: Mode,
+        trace: Option<&mut Vec<TraceSample>>,
+    ) -> bool {
+        if self.over {
+            return false;
+        }
+        let observation = self.observe();
+        self.pending = None;
+        let params = &self.config.params;
+        let scene = &self.scene;
+        let dt = self.config.step_s;
+        let time_s = self.time_s();
+        let d = observation.distance_to_stop_m;
+        let v = observation.speed_mps;
+        let track = self.track();
+        let visible = observation.pedestrian.is_some();
+        let outcome = &mut self.outcome;
+
+        if mode != *outcome.modes.last().unwrap_or(&Mode::Driving) {
+            outcome.modes.push(mode);
+        }
+
+        // Metrics at this instant, before the plant moves.
+        let front_x = -d;
+        if visible {
+            let gap = self.footprint.distance_to_point_m(
+                front_x,
+                scene.walking_line_m,
+                track.lateral_position_m,
+            );
+            outcome.min_distance_m = outcome.min_distance_m.min(gap);
+            if gap <= 0.0 {
+                outcome.collision = true;
+            }
+        }
+        // Under a `yield` rule a pass ahead of a pedestrian with time advantage to spare
+        // is what the law allows; under `stop`, any pedestrian in the zone counts.
+        let violating = visible
+            && scene.in_zone(&track)
+            && self.footprint.overlaps_strip(
+                front_x,
+                scene.crosswalk_start_m,
+                scene.crosswalk_width_m,
+            )
+            && scene.blocks(
+                scene.time_advantage_s(&track, d, v),
+                params.max_time_advantage_s,
+            );
+        if violating && !self.was_violating {
+            if mode == Mode::SpeedUp {
+                outcome.legality_violations_speed_up += 1;
+            } else {
+                outcome.legality_violations += 1;
+            }
+        }
+        self.was_violating = violating;
+
+        let actual = self.plant.advance(accel_mps2, dt);
+        outcome.peak_accel_mps2 = outcome.peak_accel_mps2.max(actual.abs());
+        outcome.peak_decel_mps2 = outcome.peak_decel_mps2.max(-actual);
+        if let Some(trace) = trace {
+            trace.push(TraceSample {
+                time_s,
+                distance_to_stop_m: d,
+                speed_mps: v,
+                commanded_accel_mps2: accel_mps2,
+                actual_accel_mps2: actual,
+                mode,
+                pedestrian_lateral_position_m: track.lateral_position_m,
+            });
+        }
+        if outcome.stop_distance_m.is_none() && self.plant.speed_mps <= AT_REST_MPS {
+            outcome.stop_distance_m = Some(self.plant.distance_to_stop_m);
+        }
+        self.pedestrian.advance(dt);
+
+        outcome.duration_s = time_s + dt;
+        self.step += 1;
+        if scene.has_cleared_crosswalk(self.plant.distance_to_stop_m) {
+            outcome.cleared = true;
+            self.over = true;
+        } else if self.step >= self.steps {
+            self.over = true;
+        }
+        !self.over
+    }
+}
+
 /// Runs one crossing.
 pub fn run_trial(config: &TrialConfig) -> TrialOutcome {
     run(config, None)
@@ -116,157 +416,210 @@ pub fn run_trial_traced(config: &TrialConfig) -> (TrialOutcome, Vec<TraceSample>
     (outcome, trace)
 }
 
+/// The crossing with the law answering in-process.
 fn run(config: &TrialConfig, mut trace: Option<&mut Vec<TraceSample>>) -> TrialOutcome {
-    let params = &config.params;
-    let road = config.road;
-    let dt = config.step_s;
-    let v0 = params.speed_limit_mps;
-    let start_distance_m = config.available_gap_s * v0 - params.stop_offset_m;
-    let mut plant = PointMassPlant::new(
-        start_distance_m,
-        v0,
-        config.plant_delay_s,
-        dt,
-        params.max_accel_mps2,
-    );
-    let mut pedestrian = Pedestrian::new(
-        1,
-        config.side,
-        road.roadway_width_m(),
-        config.curb_wait_m,
-        config.pedestrian_speed_mps,
-    );
-    let scene = Scene::new(&road, config.ego_lane, &config.rule, params);
-    let footprint = Footprint {
-        length_m: params.vehicle_length_m,
-        width_m: params.vehicle_width_m,
-        centre_y_m: road.lane_centre_m(config.ego_lane),
-    };
-    let walking_line_m = scene.walking_line_m;
-    let travel_to_clear_m =
-        start_distance_m + params.stop_offset_m + road.crosswalk_width_m + params.vehicle_length_m;
-
+    let mut crossing = Crossing::new(config);
     let mut state = ControllerState::new();
-    let mut outcome = TrialOutcome {
-        accepted_gap_s: config.accepted_gap_s,
-        modes: vec![Mode::Driving],
-        min_distance_m: f64::INFINITY,
-        avg_speed_mps: 0.0,
-        peak_accel_mps2: 0.0,
-        peak_decel_mps2: 0.0,
-        collision: false,
-        legality_violations: 0,
-        legality_violations_speed_up: 0,
-        stop_distance_m: None,
-        cleared: false,
-        duration_s: 0.0,
-    };
-    let mut was_violating = false;
-    let steps = (config.max_duration_s / dt).ceil() as u64;
-    for k in 0..steps {
-        let time_s = k as f64 * dt;
-        let d = plant.distance_to_stop_m;
-        let v = plant.speed_mps;
+    while !crossing.is_over() {
+        let observation = crossing.observe();
+        let command = step_in_place(
+            &mut state,
+            &observation.inputs(),
+            &config.params,
+            &config.rule,
+        );
+        match trace.as_deref_mut() {
+            Some(trace) => crossing.apply_traced(command.accel_mps2, command.mode, trace),
+            None => crossing.apply(command.accel_mps2, command.mode),
+        };
+    }
+    crossing.finish()
+}
 
-        // The pedestrian steps off the instant the ego's gap to the crosswalk falls to
-        // its accepted gap; one who wants more than it will get waits for the ego to pass.
-        if pedestrian.phase == Phase::Waiting {
-            let gap_s = if v > 0.0 {
-                (d + params.stop_offset_m) / v
-            } else {
-                f64::INFINITY
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Profile;
+    use crosswalk_controller::law::{ControllerParams, DecisionProfile};
+
+    fn config(profile: Profile, decision: DecisionProfile, side: Side, gap_s: f64) -> TrialConfig {
+        let params = ControllerParams {
+            decision,
+            ..profile.params()
+        }
+        .validate()
+        .unwrap_or_else(|e| panic!("{e}"));
+        TrialConfig::new(
+            params,
+            RightOfWayRule::CONSERVATIVE,
+            profile.road(),
+            0,
+            side,
+            gap_s,
+        )
+    }
+
+    /// Drives a crossing by hand the way a bus driver would, answering with the law.
+    fn drive_by_hand(config: &TrialConfig) -> (TrialOutcome, Vec<TraceSample>) {
+        let mut crossing = Crossing::new(config);
+        let mut state = ControllerState::new();
+        let mut trace = Vec::new();
+        loop {
+            let observation = crossing.observe();
+            let inputs = Inputs {
+                stamp_ns: observation.stamp_ns,
+                distance_to_stop_m: observation.distance_to_stop_m,
+                speed_mps: observation.speed_mps,
+                ego_lane: observation.ego_lane,
+                road: observation.road,
+                pedestrians: observation.pedestrian.as_slice(),
+                input_stale: false,
+                rejected: None,
             };
-            let cleared = scene.has_cleared_crosswalk(d);
-            if (config.accepted_gap_s < config.available_gap_s && gap_s <= config.accepted_gap_s)
-                || cleared
+            let command = step_in_place(&mut state, &inputs, &config.params, &config.rule);
+            if !crossing.apply_traced(command.accel_mps2, command.mode, &mut trace) {
+                break;
+            }
+        }
+        assert!(crossing.is_over());
+        (crossing.finish(), trace)
+    }
+
+    #[test]
+    fn observe_is_idempotent_until_apply() {
+        // Gap 3 s: the pedestrian steps off during the crossing, so some observations
+        // change the pedestrian's phase.
+        let mut crossing = Crossing::new(&config(
+            Profile::Simulation,
+            DecisionProfile::Guarded,
+            Side::Same,
+            3.0,
+        ));
+        let mut stepped_off = false;
+        for _ in 0..2000 {
+            let first = crossing.observe();
+            let again = crossing.observe();
+            assert_eq!(first, again);
+            if first
+                .pedestrian
+                .is_some_and(|p| p.lateral_velocity_mps > 0.0)
             {
-                pedestrian.start_walking();
+                stepped_off = true;
             }
+            if !crossing.apply(0.0, Mode::Driving) {
+                break;
+            }
+            let next = crossing.observe();
+            assert!(next.stamp_ns > first.stamp_ns, "apply advanced the step");
         }
+        assert!(stepped_off, "the pedestrian walked");
+        assert!(crossing.is_over());
+        assert!(!crossing.apply(0.0, Mode::Driving), "over stays over");
+    }
 
-        let track = PedestrianTrack {
-            id: pedestrian.id,
-            lateral_position_m: pedestrian.lateral_position_m,
-            lateral_velocity_mps: pedestrian.lateral_velocity_mps(),
-        };
-        let visible = pedestrian.phase != Phase::Gone;
-        let tracks = [track];
-        let inputs = Inputs {
-            stamp_ns: (time_s * NS_PER_S).round() as u64,
-            distance_to_stop_m: d,
-            speed_mps: v,
-            ego_lane: config.ego_lane,
-            road,
-            pedestrians: if visible { &tracks } else { &[] },
-            input_stale: false,
-            rejected: None,
-        };
-        let command = step_in_place(&mut state, &inputs, params, &config.rule);
-        if command.mode != *outcome.modes.last().unwrap_or(&Mode::Driving) {
-            outcome.modes.push(command.mode);
-        }
-
-        // Metrics at this instant, before the plant moves.
-        let front_x = -d;
-        if visible {
-            let gap = footprint.distance_to_point_m(
-                front_x,
-                walking_line_m,
-                pedestrian.lateral_position_m,
+    #[test]
+    fn driving_by_hand_gives_run_trials_outcome() {
+        for (profile, decision, side, gap_s) in [
+            (
+                Profile::Simulation,
+                DecisionProfile::Guarded,
+                Side::Same,
+                1.5,
+            ),
+            (Profile::Simulation, DecisionProfile::Paper, Side::Same, 1.5),
+            (
+                Profile::Simulation,
+                DecisionProfile::Guarded,
+                Side::Opposite,
+                3.0,
+            ),
+            (
+                Profile::Experimental,
+                DecisionProfile::Paper,
+                Side::Same,
+                2.5,
+            ),
+            (
+                Profile::Experimental,
+                DecisionProfile::Guarded,
+                Side::Same,
+                4.0,
+            ),
+            (
+                Profile::Experimental,
+                DecisionProfile::Guarded,
+                Side::Opposite,
+                9.0,
+            ),
+        ] {
+            let config = config(profile, decision, side, gap_s);
+            let (by_hand, hand_trace) = drive_by_hand(&config);
+            let (traced, trace) = run_trial_traced(&config);
+            assert_eq!(
+                by_hand,
+                run_trial(&config),
+                "{profile:?} {decision:?} {gap_s}"
             );
-            outcome.min_distance_m = outcome.min_distance_m.min(gap);
-            if gap <= 0.0 {
-                outcome.collision = true;
-            }
-        }
-        // Under a `yield` rule a pass ahead of a pedestrian with time advantage to spare
-        // is what the law allows; under `stop`, any pedestrian in the zone counts.
-        let violating = visible
-            && scene.in_zone(&track)
-            && footprint.overlaps_strip(front_x, scene.crosswalk_start_m, scene.crosswalk_width_m)
-            && scene.blocks(
-                scene.time_advantage_s(&track, d, v),
-                params.max_time_advantage_s,
-            );
-        if violating && !was_violating {
-            if command.mode == Mode::SpeedUp {
-                outcome.legality_violations_speed_up += 1;
-            } else {
-                outcome.legality_violations += 1;
-            }
-        }
-        was_violating = violating;
-
-        let actual = plant.advance(command.accel_mps2, dt);
-        outcome.peak_accel_mps2 = outcome.peak_accel_mps2.max(actual.abs());
-        outcome.peak_decel_mps2 = outcome.peak_decel_mps2.max(-actual);
-        if let Some(trace) = trace.as_deref_mut() {
-            trace.push(TraceSample {
-                time_s,
-                distance_to_stop_m: d,
-                speed_mps: v,
-                commanded_accel_mps2: command.accel_mps2,
-                actual_accel_mps2: actual,
-                mode: command.mode,
-                pedestrian_lateral_position_m: pedestrian.lateral_position_m,
-            });
-        }
-        if outcome.stop_distance_m.is_none() && plant.speed_mps <= AT_REST_MPS {
-            outcome.stop_distance_m = Some(plant.distance_to_stop_m);
-        }
-        pedestrian.advance(dt);
-
-        outcome.duration_s = time_s + dt;
-        if scene.has_cleared_crosswalk(plant.distance_to_stop_m) {
-            outcome.cleared = true;
-            break;
+            assert_eq!(by_hand, traced);
+            assert_eq!(hand_trace, trace);
+            assert!(by_hand.cleared);
         }
     }
-    let travelled = start_distance_m - plant.distance_to_stop_m;
-    outcome.avg_speed_mps = if outcome.cleared {
-        travel_to_clear_m / outcome.duration_s
-    } else {
-        travelled / outcome.duration_s
-    };
-    outcome
+
+    #[test]
+    fn outcome_so_far_matches_the_final_one_but_for_the_average_speed() {
+        let config = config(
+            Profile::Simulation,
+            DecisionProfile::Guarded,
+            Side::Same,
+            4.0,
+        );
+        let mut crossing = Crossing::new(&config);
+        let mut state = ControllerState::new();
+        while !crossing.is_over() {
+            let observation = crossing.observe();
+            let command = step_in_place(
+                &mut state,
+                &observation.inputs(),
+                &config.params,
+                &config.rule,
+            );
+            crossing.apply(command.accel_mps2, command.mode);
+        }
+        let so_far = crossing.outcome().clone();
+        let last_duration = so_far.duration_s;
+        let outcome = crossing.finish();
+        assert_eq!(so_far.avg_speed_mps, 0.0);
+        assert_eq!(
+            TrialOutcome {
+                avg_speed_mps: 0.0,
+                ..outcome.clone()
+            },
+            so_far
+        );
+        assert_eq!(outcome.duration_s, last_duration);
+        assert!(outcome.avg_speed_mps > 0.0);
+    }
+
+    #[test]
+    fn a_crossing_is_cut_off_at_max_duration() {
+        let mut config = config(
+            Profile::Simulation,
+            DecisionProfile::Guarded,
+            Side::Same,
+            4.0,
+        );
+        config.max_duration_s = 0.5;
+        let mut crossing = Crossing::new(&config);
+        let mut applied = 0;
+        while !crossing.is_over() {
+            crossing.observe();
+            crossing.apply(0.0, Mode::Driving);
+            applied += 1;
+        }
+        assert_eq!(applied, 50);
+        let outcome = crossing.finish();
+        assert!(!outcome.cleared);
+        assert!((outcome.duration_s - 0.5).abs() < 1e-12);
+    }
 }
