@@ -2,6 +2,7 @@
 //! section 4) around the same control law the controller service runs.
 
 pub mod cli;
+pub mod figures;
 pub mod paper_trials;
 pub mod pedestrian;
 pub mod plant;
