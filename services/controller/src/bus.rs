@@ -3,8 +3,11 @@
 //!
 //! A perception's path: the subscriber callback hands the payload to
 //! [`Fleet::on_perception`] and publishes the command it returns straight from the
-//! callback (express, real-time priority, dropped on congestion: a late command is worse
-//! than none). Mode changes, rarer and meant to be reliable, go through a channel to a
+//! callback (real-time priority, dropped on congestion: a late command is worse than
+//! none). Not `express`: an express message needs a batch of its own, and with the
+//! real-time queue's two batches a burst of perceptions (a fleet's vehicles in step)
+//! dropped commands; batched, they go out at once when the link is free and share a
+//! batch only under back-pressure. Mode changes, rarer and meant to be reliable, go through a channel to a
 //! task that owns one cached `AdvancedPublisher` per vehicle, so a late subscriber learns
 //! the current mode.
 
@@ -116,7 +119,6 @@ impl Shared {
             .session
             .put(key, decision.command.encode_to_vec())
             .priority(Priority::RealTime)
-            .express(true)
             .congestion_control(CongestionControl::Drop)
             .wait();
         match sent {
@@ -226,7 +228,6 @@ impl Shared {
             .session
             .put(self.config.pong_key(), sample.payload().clone())
             .priority(Priority::RealTime)
-            .express(true)
             .congestion_control(CongestionControl::Drop)
             .wait();
         if let Err(err) = sent {
@@ -332,7 +333,12 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         modes: modes_tx,
     });
 
-    let mode_task = tokio::spawn(publish_modes(session.clone(), config.clone(), modes_rx));
+    let mode_task = tokio::spawn(publish_modes(
+        session.clone(),
+        config.clone(),
+        Arc::clone(&shared.controller.metrics),
+        modes_rx,
+    ));
     let on_sample = Arc::clone(&shared);
     let subscriber = session
         .declare_subscriber(config.perception_keyexpr())
@@ -415,6 +421,7 @@ async fn run_watchdog(shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
 async fn publish_modes(
     session: Session,
     config: ServiceConfig,
+    metrics: Arc<Metrics>,
     mut events: mpsc::UnboundedReceiver<ModeEvent>,
 ) {
     let mut publishers: HashMap<String, AdvancedPublisher<'static>> = HashMap::new();
@@ -444,8 +451,18 @@ async fn publish_modes(
                     }
                 }
                 if let Some(publisher) = publishers.get(&vehicle_id) {
-                    if let Err(err) = publisher.put(payload).await {
-                        tracing::warn!(vehicle = %vehicle_id, error = %err, "mode change not published");
+                    match publisher.put(payload).await {
+                        Ok(()) => {
+                            metrics
+                                .mode_changes_published
+                                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        Err(err) => {
+                            metrics
+                                .publish_errors
+                                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            tracing::warn!(vehicle = %vehicle_id, error = %err, "mode change not published");
+                        }
                     }
                 }
             }

@@ -1,8 +1,11 @@
 //! crosswalk-fleet-sim: the crossing simulator of the paper's evaluation (SPEC
 //! section 4) around the same control law the controller service runs.
 
+pub mod bus;
+pub mod bus_study;
 pub mod cli;
 pub mod figures;
+pub mod live;
 pub mod paper_trials;
 pub mod pedestrian;
 pub mod plant;

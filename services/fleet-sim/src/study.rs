@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crosswalk_controller::law::{
-    ControllerParams, DecisionProfile, Mode, ParamsError, RightOfWayRule,
+    ControllerParams, DecisionProfile, Mode, Params, ParamsError, RightOfWayRule,
 };
 
 use crate::pedestrian::GapAcceptance;
@@ -52,6 +52,28 @@ fn crossing_rng(seed: u64, index: usize) -> ChaCha8Rng {
     rng
 }
 
+/// The `simulation` table with `method`'s decision profile.
+pub fn study_params(method: DecisionProfile) -> Result<Params, ParamsError> {
+    ControllerParams {
+        decision: method,
+        ..Profile::Simulation.params()
+    }
+    .validate()
+}
+
+/// Crossing `index` of the study: its case (lane, side) and set-up, whoever runs it.
+pub fn crossing_setup(
+    params: &Params,
+    rule: RightOfWayRule,
+    seed: u64,
+    index: usize,
+) -> (u8, Side, TrialConfig) {
+    let (lane, side) = CASES[index % CASES.len()];
+    let gap = GapAcceptance::default().sample(&mut crossing_rng(seed, index));
+    let config = TrialConfig::new(*params, rule, Profile::Simulation.road(), lane, side, gap);
+    (lane, side, config)
+}
+
 /// Runs `crossings` crossings for `method`, spread evenly over the four cases.
 pub fn run_study(
     crossings: usize,
@@ -60,17 +82,9 @@ pub fn run_study(
     seed: u64,
     threads: usize,
 ) -> Result<Vec<StudyCrossing>, ParamsError> {
-    let profile = Profile::Simulation;
-    let params = ControllerParams {
-        decision: method,
-        ..profile.params()
-    }
-    .validate()?;
-    let model = GapAcceptance::default();
+    let params = study_params(method)?;
     let run_one = |index: usize| {
-        let (lane, side) = CASES[index % CASES.len()];
-        let gap = model.sample(&mut crossing_rng(seed, index));
-        let config = TrialConfig::new(params, rule, profile.road(), lane, side, gap);
+        let (lane, side, config) = crossing_setup(&params, rule, seed, index);
         StudyCrossing {
             index,
             method,

@@ -607,3 +607,72 @@ fn sweep_zero_gap_step_is_refused() {
 fn unknown_subcommand_is_refused() {
     assert_usage_error(&["frobnicate"], &["frobnicate", "subcommand"]);
 }
+
+#[test]
+fn bus_commands_refuse_bad_arguments_before_touching_the_bus() {
+    // Nothing listens on these endpoints: a refusal must come from the arguments alone.
+    let nowhere = ["--connect", "tcp/127.0.0.1:9", "--no-multicast-scouting"];
+    let with = |args: &[&'static str]| -> Vec<&'static str> {
+        args.iter().copied().chain(nowhere).collect()
+    };
+    for (args, needles) in [
+        (with(&["run", "--vehicles", "0"]), &["--vehicles", "0"][..]),
+        (with(&["run", "--rate-hz", "0"]), &["--rate-hz", "0"]),
+        (with(&["run", "--duration", "-1"]), &["--duration", "-1"]),
+        (with(&["run", "--state", "ZZ"]), &["--state", "ZZ"]),
+        (
+            with(&["bench", "--ping-rate-hz", "-5"]),
+            &["--ping-rate-hz", "-5"],
+        ),
+        (with(&["bench", "--vehicles", "1000001"]), &["--vehicles"]),
+        (
+            with(&["study", "--via", "zenoh", "--in-flight", "0"]),
+            &["--in-flight", "0"],
+        ),
+        (
+            with(&[
+                "study",
+                "--via",
+                "zenoh",
+                "--controller-api",
+                "localhost:8080",
+            ]),
+            &["--controller-api", "http://"],
+        ),
+        (
+            with(&["study", "--via", "carrier-pigeon"]),
+            &["--via", "carrier-pigeon"],
+        ),
+        (
+            vec!["run", "--connect", "nowhere"],
+            &["--connect", "nowhere", "endpoint"],
+        ),
+        (vec!["run", "--prefix", "a/*/b"], &["--prefix", "a/*/b"]),
+        (
+            vec!["run", "--controller-wait-s", "-1"],
+            &["--controller-wait-s"],
+        ),
+    ] {
+        assert_usage_error(&args, needles);
+    }
+}
+
+#[test]
+fn without_a_controller_the_bus_commands_fail_with_a_clear_message() {
+    let out = sim(&[
+        "run",
+        "--connect",
+        "tcp/127.0.0.1:9",
+        "--listen",
+        "tcp/127.0.0.1:0",
+        "--no-multicast-scouting",
+        "--controller-wait-s",
+        "0.5",
+    ]);
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr:\n{stderr}");
+    assert!(
+        stderr.contains("no controller") && stderr.contains("crosswalk/v1/controller"),
+        "{stderr}"
+    );
+}

@@ -15,6 +15,8 @@ use crate::scenario::{Profile, Side};
 use crate::sweep::{gap_grid, summarise, sweep, SweepRow};
 use crate::trial::{run_trial, TrialConfig};
 
+mod bus;
+
 #[derive(Debug, Parser)]
 #[command(
     name = "crosswalk-fleet-sim",
@@ -42,6 +44,15 @@ enum SideArg {
 enum DecisionArg {
     Paper,
     Guarded,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum Via {
+    /// Link the law and run on every core.
+    InProcess,
+    /// Drive the controller(s) on the bus in lock-step.
+    Zenoh,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -97,23 +108,54 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// The paper's Monte Carlo study, in-process on every core.
+    /// The paper's Monte Carlo study: in-process on every core, or through a running
+    /// controller on the bus.
     Study {
         /// Crossings per method, spread evenly over the four cases.
         #[arg(long, default_value_t = 750)]
         crossings: usize,
-        /// One method; both when omitted.
+        /// One method; both when omitted (through the bus without --controller-api:
+        /// the method the controller is set to).
         #[arg(long, value_enum)]
         decision: Option<DecisionArg>,
+        #[arg(long, value_enum, default_value = "in-process")]
+        via: Via,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         #[arg(long, default_value = "CA")]
         state: String,
-        /// Write study.csv (one row per crossing) and summary.json here.
+        /// Write study.csv (one row per crossing), summary.json and the figures here.
         #[arg(long)]
         out: Option<PathBuf>,
         #[arg(long)]
         json: bool,
+        #[command(flatten)]
+        lock_step: bus::LockStepArgs,
+        #[command(flatten)]
+        bus: crate::bus::BusArgs,
+    },
+    /// The live closed loop: a fleet driving endless crossings in real time against
+    /// the controller(s) on the bus.
+    Run {
+        #[command(flatten)]
+        live: bus::LiveArgs,
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        bus: crate::bus::BusArgs,
+    },
+    /// The live closed loop as a load test, beside a raw Zenoh round trip to the same
+    /// controller: latency overhead, missing commands, controller memory.
+    Bench {
+        #[command(flatten)]
+        live: bus::LiveArgs,
+        /// Raw round trips per second, measured during the run.
+        #[arg(long, default_value_t = 200.0, allow_negative_numbers = true)]
+        ping_rate_hz: f64,
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        bus: crate::bus::BusArgs,
     },
     /// Sweep accepted gaps over the paper's four cases with the simulation table.
     Sweep {
@@ -136,7 +178,17 @@ enum Command {
 
 /// Runs the command line; returns the exit code (2 for bad arguments).
 pub fn main() -> i32 {
-    let cli = match Cli::try_parse() {
+    run_with(std::env::args_os(), &mut std::io::stdout().lock())
+}
+
+/// The command line on these arguments (the first is the program name), writing what
+/// it prints to `out`; returns the exit code.
+pub fn run_with<I, T>(args: I, out: &mut dyn Write) -> i32
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let cli = match Cli::try_parse_from(args) {
         Ok(cli) => cli,
         Err(err) => {
             let code = if err.use_stderr() { 2 } else { 0 };
@@ -144,7 +196,7 @@ pub fn main() -> i32 {
             return code;
         }
     };
-    match run(cli) {
+    match run(cli, out) {
         Ok(()) => 0,
         Err(CliError::Usage(message)) => {
             eprintln!("error: {message}");
@@ -157,20 +209,20 @@ pub fn main() -> i32 {
     }
 }
 
-enum CliError {
+pub(crate) enum CliError {
     Usage(String),
     Io(String),
 }
 
-fn usage(message: impl Into<String>) -> CliError {
+pub(crate) fn usage(message: impl Into<String>) -> CliError {
     CliError::Usage(message.into())
 }
 
-fn io(err: impl std::fmt::Display) -> CliError {
+pub(crate) fn io(err: impl std::fmt::Display) -> CliError {
     CliError::Io(err.to_string())
 }
 
-fn rule_for(state: &str) -> Result<RightOfWayRule, CliError> {
+pub(crate) fn rule_for(state: &str) -> Result<RightOfWayRule, CliError> {
     let code = StateCode::parse(state).map_err(|e| usage(format!("--state: {e}")))?;
     RuleTable::shipped()
         .get(code)
@@ -178,7 +230,7 @@ fn rule_for(state: &str) -> Result<RightOfWayRule, CliError> {
         .ok_or_else(|| usage(format!("--state: no rule for {code}")))
 }
 
-fn check_seconds(flag: &str, value: f64, low: f64, high: f64) -> Result<f64, CliError> {
+pub(crate) fn check_seconds(flag: &str, value: f64, low: f64, high: f64) -> Result<f64, CliError> {
     if value.is_finite() && value >= low && value <= high {
         Ok(value)
     } else {
@@ -209,8 +261,7 @@ struct TrialJson<'a> {
     outcome: &'a crate::trial::TrialOutcome,
 }
 
-fn run(cli: Cli) -> Result<(), CliError> {
-    let mut out = std::io::stdout().lock();
+fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
     match cli.command {
         Command::Trial {
             profile,
@@ -336,35 +387,55 @@ fn run(cli: Cli) -> Result<(), CliError> {
         Command::Study {
             crossings,
             decision,
+            via,
             seed,
             state,
             out: out_dir,
             json,
+            lock_step,
+            bus,
         } => {
             let rule = rule_for(&state)?;
+            let code = StateCode::parse(&state).map_err(|e| usage(format!("--state: {e}")))?;
             if crossings == 0 || crossings > 10_000_000 {
                 return Err(usage(format!(
                     "--crossings must be between 1 and 10000000, got {crossings}"
                 )));
             }
-            let methods: Vec<DecisionProfile> = match decision {
-                Some(one) => vec![one.into()],
-                None => vec![DecisionProfile::Paper, DecisionProfile::Guarded],
-            };
+            let requested: Option<DecisionProfile> = decision.map(Into::into);
             let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
             let started = std::time::Instant::now();
-            let mut all = Vec::new();
-            for method in methods {
-                all.extend(
-                    crate::study::run_study(crossings, method, rule, seed, threads)
-                        .map_err(|e| usage(e.to_string()))?,
-                );
-            }
+            let all = match via {
+                Via::InProcess => {
+                    let methods = match requested {
+                        Some(one) => vec![one],
+                        None => vec![DecisionProfile::Paper, DecisionProfile::Guarded],
+                    };
+                    let mut all = Vec::new();
+                    for method in methods {
+                        all.extend(
+                            crate::study::run_study(crossings, method, rule, seed, threads)
+                                .map_err(|e| usage(e.to_string()))?,
+                        );
+                    }
+                    all
+                }
+                Via::Zenoh => bus::study(
+                    bus.validate().map_err(|e| usage(e.to_string()))?,
+                    lock_step,
+                    crossings,
+                    requested,
+                    rule,
+                    code,
+                    seed,
+                )?,
+            };
             let elapsed = started.elapsed().as_secs_f64();
             let cases = crate::study::summarise(&all);
             let summary = StudySummary {
                 crossings: all.len(),
                 crossings_per_s: all.len() as f64 / elapsed.max(1e-9),
+                via,
                 seed,
                 cases,
             };
@@ -379,9 +450,13 @@ fn run(cli: Cli) -> Result<(), CliError> {
                 )
                 .map_err(io)?;
             } else {
+                let how = match via {
+                    Via::InProcess => format!("{threads} threads"),
+                    Via::Zenoh => "through the bus".to_owned(),
+                };
                 writeln!(
                     out,
-                    "{} crossings in {elapsed:.2} s ({:.0} crossings/s, {threads} threads), seed {seed}",
+                    "{} crossings in {elapsed:.2} s ({:.0} crossings/s, {how}), seed {seed}",
                     summary.crossings, summary.crossings_per_s
                 )
                 .map_err(io)?;
@@ -403,6 +478,19 @@ fn run(cli: Cli) -> Result<(), CliError> {
                     .map_err(io)?;
                 }
             }
+        }
+        Command::Run { live, json, bus } => {
+            let bus = bus.validate().map_err(|e| usage(e.to_string()))?;
+            bus::run(&mut out, bus, live, json)?;
+        }
+        Command::Bench {
+            live,
+            ping_rate_hz,
+            json,
+            bus,
+        } => {
+            let bus = bus.validate().map_err(|e| usage(e.to_string()))?;
+            bus::bench(&mut out, bus, live, ping_rate_hz, json)?;
         }
         Command::Sweep {
             decision,
@@ -479,6 +567,7 @@ fn run(cli: Cli) -> Result<(), CliError> {
 struct StudySummary {
     crossings: usize,
     crossings_per_s: f64,
+    via: Via,
     seed: u64,
     cases: Vec<crate::study::StudyCase>,
 }

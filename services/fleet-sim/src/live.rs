@@ -1,0 +1,424 @@
+//! The live closed loop: a fleet of simulated vehicles, each driving an endless series
+//! of crossings in real time, publishing perception at a fixed rate to whatever
+//! controller serves them and applying the commands that come back through the plant.
+//! A command that has not arrived by the vehicle's next step is missing: the last one
+//! is held, and counted.
+//!
+//! Vehicles are spread evenly over the period, as a real fleet's unsynchronised
+//! clocks are, so the controller sees a steady stream rather than one burst per period.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use hdrhistogram::Histogram;
+use prost::Message;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
+
+use crosswalk_controller::law::{DecisionProfile, Mode, Params, RightOfWayRule};
+use crosswalk_controller::rule_table::StateCode;
+use crosswalk_proto as wire;
+
+use crate::bus::{
+    command_keyexpr, law_mode, perception, perception_key, run_nonce, vehicle_id_of, zenoh_error,
+    BusError,
+};
+use crate::pedestrian::GapAcceptance;
+use crate::scenario::Profile;
+use crate::sweep::CASES;
+use crate::trial::{Crossing, TrialConfig};
+
+/// What to run.
+#[derive(Debug, Clone, Copy)]
+pub struct LiveConfig {
+    pub vehicles: usize,
+    pub rate_hz: f64,
+    pub duration: Duration,
+    pub seed: u64,
+    pub state_code: StateCode,
+    pub rule: RightOfWayRule,
+    /// The parameters the vehicles' plants and scenarios are drawn from (speed limit,
+    /// delay, footprint); the controller decides with its own.
+    pub params: Params,
+}
+
+/// Latency percentiles, µs.
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+pub struct LatencyUs {
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub max: f64,
+    pub samples: u64,
+}
+
+impl LatencyUs {
+    pub fn of(histogram: &Histogram<u64>) -> LatencyUs {
+        let us = |ns: u64| ns as f64 / 1e3;
+        if histogram.is_empty() {
+            return LatencyUs::default();
+        }
+        LatencyUs {
+            p50: us(histogram.value_at_quantile(0.50)),
+            p90: us(histogram.value_at_quantile(0.90)),
+            p99: us(histogram.value_at_quantile(0.99)),
+            max: us(histogram.max()),
+            samples: histogram.len(),
+        }
+    }
+}
+
+/// The result of a live run.
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveReport {
+    pub vehicles: usize,
+    pub rate_hz: f64,
+    pub duration_s: f64,
+    /// Crossings finished (the ego's rear cleared the crosswalk).
+    pub crossings: u64,
+    pub collisions: u64,
+    pub legality_violations: u64,
+    /// Closest any pedestrian came to any footprint, m.
+    pub min_distance_m: f64,
+    /// Perception publication to the answering command's arrival.
+    pub latency_us: LatencyUs,
+    pub perceptions_sent: u64,
+    pub commands_received: u64,
+    /// Perceptions whose command arrived before the vehicle's next step.
+    pub answered_in_time: u64,
+    /// Steps on which the answer to the previous perception had not arrived.
+    pub missing_commands: u64,
+    /// Commands that answered an older perception than the last one sent.
+    pub late_commands: u64,
+    pub messages_per_s: f64,
+}
+
+/// The answer a vehicle is waiting for, shared with the subscriber callback.
+#[derive(Debug, Default)]
+struct Mailbox {
+    awaiting: u64,
+    sent_at: Option<Instant>,
+    answer: Option<(f64, Mode)>,
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    match mutex.lock() {
+        Ok(guard) => guard,
+        Err(poisoned) => poisoned.into_inner(),
+    }
+}
+
+/// The part of the run the subscriber callback writes.
+struct Inbox {
+    mailboxes: Vec<Mutex<Mailbox>>,
+    latency: Mutex<Histogram<u64>>,
+    received: AtomicU64,
+    late: AtomicU64,
+}
+
+pub(crate) fn histogram() -> Histogram<u64> {
+    // Auto-resizing, so no latency is ever out of range.
+    Histogram::new(3).expect("3 significant figures is within hdrhistogram's 0..=5")
+}
+
+struct Vehicle {
+    id: String,
+    rng: ChaCha8Rng,
+    crossing: Crossing,
+    sequence: u64,
+    held: (f64, Mode),
+    next_due: Instant,
+}
+
+fn next_crossing(config: &LiveConfig, rng: &mut ChaCha8Rng) -> Crossing {
+    use rand::Rng;
+    let (lane, side) = CASES[rng.random_range(0..CASES.len())];
+    let gap = GapAcceptance::default().sample(rng);
+    let mut trial = TrialConfig::new(
+        config.params,
+        config.rule,
+        Profile::Simulation.road(),
+        lane,
+        side,
+        gap,
+    );
+    trial.step_s = 1.0 / config.rate_hz;
+    Crossing::new(&trial)
+}
+
+/// Progress as the run goes: `(elapsed, report so far)`.
+pub type Progress<'a> = &'a mut dyn FnMut(Duration, &LiveReport);
+
+/// Runs the fleet for `config.duration` against the controller(s) on the bus.
+pub fn run(
+    session: &Session,
+    prefix: &str,
+    config: &LiveConfig,
+    progress: Progress<'_>,
+) -> Result<LiveReport, BusError> {
+    let nonce = run_nonce("live");
+    let inbox = Arc::new(Inbox {
+        mailboxes: (0..config.vehicles)
+            .map(|_| Mutex::new(Mailbox::default()))
+            .collect(),
+        latency: Mutex::new(histogram()),
+        received: AtomicU64::new(0),
+        late: AtomicU64::new(0),
+    });
+    let callback_inbox = Arc::clone(&inbox);
+    let callback_prefix = prefix.to_owned();
+    let callback_nonce = nonce.clone();
+    let subscriber = session
+        .declare_subscriber(command_keyexpr(prefix, &nonce))
+        .callback(move |sample: Sample| {
+            let arrived = Instant::now();
+            let Some(index) = vehicle_id_of(&callback_prefix, sample.key_expr().as_str())
+                .and_then(|id| id.strip_prefix(&callback_nonce))
+                .and_then(|n| n.parse::<usize>().ok())
+            else {
+                return;
+            };
+            let Ok(command) = wire::AccelerationCommand::decode(&*sample.payload().to_bytes())
+            else {
+                return;
+            };
+            let Some(mailbox) = callback_inbox.mailboxes.get(index) else {
+                return;
+            };
+            callback_inbox.received.fetch_add(1, Ordering::Relaxed);
+            let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
+            let mut mailbox = lock(mailbox);
+            if command.perception_sequence != mailbox.awaiting || mailbox.answer.is_some() {
+                callback_inbox.late.fetch_add(1, Ordering::Relaxed);
+                return;
+            }
+            mailbox.answer = Some((command.accel_mps2, mode));
+            if let Some(sent_at) = mailbox.sent_at {
+                let ns = arrived.saturating_duration_since(sent_at).as_nanos();
+                let _ = lock(&callback_inbox.latency).record(u64::try_from(ns).unwrap_or(u64::MAX));
+            }
+        })
+        .wait()
+        .map_err(zenoh_error)?;
+
+    let period = Duration::from_secs_f64(1.0 / config.rate_hz);
+    let started = Instant::now();
+    let mut fleet: Vec<Vehicle> = (0..config.vehicles)
+        .map(|i| {
+            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+            rng.set_stream(i as u64);
+            let crossing = next_crossing(config, &mut rng);
+            Vehicle {
+                id: format!("{nonce}{i}"),
+                rng,
+                crossing,
+                sequence: 0,
+                held: (0.0, Mode::Driving),
+                next_due: started + period.mul_f64(i as f64 / config.vehicles.max(1) as f64),
+            }
+        })
+        .collect();
+    let mut report = LiveReport {
+        vehicles: config.vehicles,
+        rate_hz: config.rate_hz,
+        duration_s: 0.0,
+        crossings: 0,
+        collisions: 0,
+        legality_violations: 0,
+        min_distance_m: f64::INFINITY,
+        latency_us: LatencyUs::default(),
+        perceptions_sent: 0,
+        commands_received: 0,
+        answered_in_time: 0,
+        missing_commands: 0,
+        late_commands: 0,
+        messages_per_s: 0.0,
+    };
+    let end = started + config.duration;
+    let mut next_progress = started + Duration::from_secs(1);
+    loop {
+        let now = Instant::now();
+        if now >= end {
+            break;
+        }
+        let mut soonest = end;
+        for (index, vehicle) in fleet.iter_mut().enumerate() {
+            if vehicle.next_due > now {
+                soonest = soonest.min(vehicle.next_due);
+                continue;
+            }
+            vehicle.next_due += period;
+            soonest = soonest.min(vehicle.next_due);
+            if vehicle.sequence > 0 {
+                let answer = lock(&inbox.mailboxes[index]).answer.take();
+                match answer {
+                    Some(answer) => {
+                        vehicle.held = answer;
+                        report.answered_in_time += 1;
+                    }
+                    None => report.missing_commands += 1,
+                }
+                let (accel, mode) = vehicle.held;
+                if !vehicle.crossing.apply(accel, mode) {
+                    let finished = std::mem::replace(
+                        &mut vehicle.crossing,
+                        next_crossing(config, &mut vehicle.rng),
+                    )
+                    .finish();
+                    report.crossings += u64::from(finished.cleared);
+                    report.collisions += u64::from(finished.collision);
+                    report.legality_violations += u64::from(finished.legality_violations);
+                    report.min_distance_m = report.min_distance_m.min(finished.min_distance_m);
+                }
+            }
+            vehicle.sequence += 1;
+            let observation = vehicle.crossing.observe();
+            let mut message = perception(
+                &vehicle.id,
+                vehicle.sequence,
+                &observation,
+                config.state_code,
+            );
+            // On the road a perception carries the sender's clock; each crossing's own
+            // time restarts at zero, which a controller on the perception clock would
+            // take for time running backwards.
+            message.stamp_ns = wall_ns();
+            {
+                let mut mailbox = lock(&inbox.mailboxes[index]);
+                mailbox.awaiting = vehicle.sequence;
+                mailbox.answer = None;
+                mailbox.sent_at = Some(Instant::now());
+            }
+            session
+                .put(perception_key(prefix, &vehicle.id), message.encode_to_vec())
+                .priority(Priority::RealTime)
+                .congestion_control(CongestionControl::Drop)
+                .wait()
+                .map_err(zenoh_error)?;
+            report.perceptions_sent += 1;
+        }
+        if now >= next_progress {
+            next_progress += Duration::from_secs(1);
+            report.latency_us = LatencyUs::of(&lock(&inbox.latency));
+            report.commands_received = inbox.received.load(Ordering::Relaxed);
+            progress(now - started, &report);
+        }
+        let wait = soonest.saturating_duration_since(Instant::now());
+        if !wait.is_zero() {
+            std::thread::sleep(wait);
+        }
+    }
+    let elapsed = started.elapsed();
+    // The crossings still under way count for their distances and collisions so far.
+    for vehicle in &fleet {
+        let so_far = vehicle.crossing.outcome();
+        report.collisions += u64::from(so_far.collision);
+        report.legality_violations += u64::from(so_far.legality_violations);
+        report.min_distance_m = report.min_distance_m.min(so_far.min_distance_m);
+    }
+    // Sign every vehicle off so the controller stops commanding them.
+    for vehicle in &fleet {
+        let _ = session.delete(perception_key(prefix, &vehicle.id)).wait();
+    }
+    std::thread::sleep(Duration::from_millis(50));
+    subscriber.undeclare().wait().map_err(zenoh_error)?;
+    report.duration_s = elapsed.as_secs_f64();
+    report.latency_us = LatencyUs::of(&lock(&inbox.latency));
+    report.commands_received = inbox.received.load(Ordering::Relaxed);
+    report.late_commands = inbox.late.load(Ordering::Relaxed);
+    report.messages_per_s =
+        (report.perceptions_sent + report.commands_received) as f64 / report.duration_s.max(1e-9);
+    Ok(report)
+}
+
+/// The simulation parameters with the given decision profile: the vehicles' physics.
+pub fn vehicle_params(method: DecisionProfile) -> Result<Params, BusError> {
+    crate::study::study_params(method).map_err(|e| BusError::Misconfigured {
+        instance: "-".to_owned(),
+        message: e.to_string(),
+    })
+}
+
+fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+/// The size of a typical perception (one pedestrian), for a raw round trip that
+/// carries the same bytes.
+pub fn perception_size(config: &LiveConfig) -> usize {
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let mut crossing = next_crossing(config, &mut rng);
+    let mut observation = crossing.observe();
+    if observation.pedestrian.is_none() {
+        observation.pedestrian = Some(crosswalk_controller::law::PedestrianTrack {
+            id: 1,
+            lateral_position_m: -1.0,
+            lateral_velocity_mps: 1.2,
+        });
+    }
+    let mut message = perception("live-0000-000000000-0", 1, &observation, config.state_code);
+    message.stamp_ns = wall_ns();
+    message.encoded_len()
+}
+
+/// A raw Zenoh round trip to one controller, repeated at `rate_hz` until `until`: the
+/// controller echoes the bytes without decoding them, so this is the bus alone.
+pub fn raw_round_trips(
+    session: &Session,
+    prefix: &str,
+    instance: &str,
+    payload_len: usize,
+    rate_hz: f64,
+    until: Instant,
+) -> Result<Histogram<u64>, BusError> {
+    let (tx, rx) = std::sync::mpsc::channel::<(u64, Instant)>();
+    let pong = session
+        .declare_subscriber(format!("{prefix}/controller/{instance}/pong"))
+        .callback(move |sample: Sample| {
+            let arrived = Instant::now();
+            let bytes = sample.payload().to_bytes();
+            if let Some(head) = bytes.get(..8) {
+                let mut sequence = [0u8; 8];
+                sequence.copy_from_slice(head);
+                let _ = tx.send((u64::from_le_bytes(sequence), arrived));
+            }
+        })
+        .wait()
+        .map_err(zenoh_error)?;
+    let ping_key = format!("{prefix}/controller/{instance}/ping");
+    let mut rtt = histogram();
+    let pace = Duration::from_secs_f64(1.0 / rate_hz);
+    let mut payload = vec![0u8; payload_len.max(8)];
+    let mut sequence = 0u64;
+    while Instant::now() < until {
+        sequence += 1;
+        payload[..8].copy_from_slice(&sequence.to_le_bytes());
+        let sent_at = Instant::now();
+        session
+            .put(&ping_key, payload.clone())
+            .priority(Priority::RealTime)
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(zenoh_error)?;
+        let deadline = sent_at + Duration::from_secs(1);
+        while let Ok((echoed, arrived)) =
+            rx.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        {
+            if echoed == sequence {
+                let ns = arrived.saturating_duration_since(sent_at).as_nanos();
+                let _ = rtt.record(u64::try_from(ns).unwrap_or(u64::MAX));
+                break;
+            }
+        }
+        std::thread::sleep(pace.saturating_sub(sent_at.elapsed()));
+    }
+    pong.undeclare().wait().map_err(zenoh_error)?;
+    Ok(rtt)
+}

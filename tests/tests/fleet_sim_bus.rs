@@ -1,0 +1,187 @@
+//! The fleet simulator against a real controller on a loopback bus: the study in
+//! lock-step through the bus equals the study in-process, crossing for crossing; a live
+//! fleet crosses without collision and every perception is answered.
+
+use std::path::Path;
+
+use crosswalk_tests::{temp_dir, RunningController, TOKEN};
+use serde_json::Value;
+
+/// The simulator's command line in this process (it blocks, so off the runtime).
+async fn sim(args: Vec<String>) -> (i32, String) {
+    tokio::task::spawn_blocking(move || {
+        let mut out = Vec::new();
+        let mut argv = vec!["crosswalk-fleet-sim".to_owned()];
+        argv.extend(args);
+        let code = crosswalk_fleet_sim::cli::run_with(argv, &mut out);
+        (code, String::from_utf8_lossy(&out).into_owned())
+    })
+    .await
+    .unwrap_or_else(|e| panic!("simulator thread: {e}"))
+}
+
+fn args(list: &[&str]) -> Vec<String> {
+    list.iter().map(|s| (*s).to_owned()).collect()
+}
+
+fn bus_args(controller: &RunningController) -> Vec<String> {
+    args(&[
+        "--connect",
+        &controller.endpoint,
+        "--listen",
+        "tcp/127.0.0.1:0",
+        "--no-multicast-scouting",
+    ])
+}
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_study_through_the_bus_equals_the_study_in_process_crossing_for_crossing() {
+    let controller = RunningController::start(&[
+        "--instance-id",
+        "study-bus",
+        "--law-clock",
+        "perception",
+        "--stale-after-ms",
+        "30000",
+    ])
+    .await;
+    let via_bus = temp_dir("study-bus");
+    let in_process = temp_dir("study-in-process");
+    let api = format!("http://{}", controller.http);
+    let mut bus = args(&[
+        "study",
+        "--via",
+        "zenoh",
+        "--crossings",
+        "40",
+        "--seed",
+        "11",
+        "--controller-api",
+        &api,
+        "--api-token",
+        TOKEN,
+        "--json",
+        "--out",
+        &via_bus.to_string_lossy(),
+    ]);
+    bus.extend(bus_args(&controller));
+    let (code, bus_json) = sim(bus).await;
+    assert_eq!(code, 0, "{bus_json}");
+    let (code, local_json) = sim(args(&[
+        "study",
+        "--crossings",
+        "40",
+        "--seed",
+        "11",
+        "--json",
+        "--out",
+        &in_process.to_string_lossy(),
+    ]))
+    .await;
+    assert_eq!(code, 0, "{local_json}");
+
+    let bus_csv = read(&via_bus.join("study.csv"));
+    assert_eq!(
+        bus_csv.lines().count(),
+        1 + 2 * 40,
+        "both methods, every crossing"
+    );
+    assert_eq!(bus_csv, read(&in_process.join("study.csv")));
+    let bus_summary: Value = serde_json::from_str(&bus_json).unwrap_or_else(|e| panic!("{e}"));
+    let local_summary: Value = serde_json::from_str(&local_json).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(bus_summary["via"], "zenoh");
+    assert_eq!(bus_summary["cases"], local_summary["cases"]);
+
+    // The study set each method's parameters through the operator API, then put the
+    // operator's back.
+    let params: Value = reqwest::get(format!("{api}/v1/params"))
+        .await
+        .unwrap_or_else(|e| panic!("GET: {e}"))
+        .json()
+        .await
+        .unwrap_or_else(|e| panic!("json: {e}"));
+    assert_eq!(params["decision"], "guarded");
+    let audit = reqwest::Client::new()
+        .get(format!("{api}/v1/audit"))
+        .bearer_auth(TOKEN)
+        .send()
+        .await
+        .unwrap_or_else(|e| panic!("GET: {e}"))
+        .text()
+        .await
+        .unwrap_or_else(|e| panic!("text: {e}"));
+    assert!(audit.contains("paper"), "{audit}");
+    controller.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bus_study_refuses_a_controller_that_would_not_reproduce_it() {
+    // On its own clock the law sees the bus's timing, not the simulation's.
+    let controller = RunningController::start(&["--instance-id", "local-clock-study"]).await;
+    let mut study = args(&["study", "--via", "zenoh", "--crossings", "4"]);
+    study.extend(bus_args(&controller));
+    let (code, out) = sim(study).await;
+    assert_eq!(code, 1, "{out}");
+    assert!(out.is_empty(), "{out}");
+    controller.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_fleet_crosses_without_collision_and_every_perception_is_answered() {
+    let controller =
+        RunningController::start(&["--instance-id", "live", "--stale-after-ms", "30000"]).await;
+    let mut run = args(&[
+        "run",
+        "--vehicles",
+        "6",
+        "--rate-hz",
+        "50",
+        "--duration",
+        "12",
+        "--json",
+    ]);
+    run.extend(bus_args(&controller));
+    let (code, out) = sim(run).await;
+    assert_eq!(code, 0, "{out}");
+    let report: Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"));
+    let number = |field: &str| {
+        report[field]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{field} in {report}"))
+    };
+    assert!(number("crossings") >= 1.0, "{report}");
+    assert_eq!(number("collisions"), 0.0, "{report}");
+    assert_eq!(number("legality_violations"), 0.0, "{report}");
+    assert!(number("min_distance_m") > 0.0, "{report}");
+    // Each vehicle's last perception may still be on its way when the run stops.
+    let unanswered = number("perceptions_sent") - number("commands_received");
+    assert!(
+        (0.0..=6.0).contains(&unanswered),
+        "{unanswered} perceptions unanswered: {report}"
+    );
+    assert!(number("perceptions_sent") >= 6.0 * 50.0 * 10.0, "{report}");
+    let latency = &report["latency_us"];
+    assert!(latency["p50"].as_f64().unwrap_or(0.0) > 0.0, "{report}");
+    assert!(
+        latency["p99"].as_f64().unwrap_or(0.0) <= latency["max"].as_f64().unwrap_or(0.0),
+        "{report}"
+    );
+
+    // The vehicles signed off at the end: the controller no longer commands them.
+    let metrics = reqwest::get(format!("http://{}/metrics", controller.http))
+        .await
+        .unwrap_or_else(|e| panic!("GET: {e}"))
+        .text()
+        .await
+        .unwrap_or_else(|e| panic!("text: {e}"));
+    assert!(
+        metrics.contains("crosswalk_vehicles_signed_off_total 6"),
+        "{metrics}"
+    );
+    assert!(metrics.contains("crosswalk_vehicles 0"), "{metrics}");
+    controller.stop().await;
+}
