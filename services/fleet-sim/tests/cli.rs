@@ -676,3 +676,44 @@ fn without_a_controller_the_bus_commands_fail_with_a_clear_message() {
         "{stderr}"
     );
 }
+
+#[test]
+fn study_out_writes_the_papers_figures_4_and_5_beside_the_data() {
+    let dir = TempDir::new("study-figures");
+    let out = dir.path().to_string_lossy().into_owned();
+    stdout_ok(&["study", "--crossings", "40", "--out", &out]);
+    for name in [
+        "study.csv",
+        "summary.json",
+        "fig4_study_same_side.svg",
+        "fig4_study_same_side.png",
+        "fig5_study_opposite_side.svg",
+        "fig5_study_opposite_side.png",
+    ] {
+        let path = dir.path().join(name);
+        let len = std::fs::metadata(&path).map_or(0, |m| m.len());
+        assert!(len > 1000, "{} is {len} bytes", path.display());
+    }
+    let svg =
+        std::fs::read_to_string(dir.path().join("fig4_study_same_side.svg")).expect("read the SVG");
+    assert!(
+        svg.contains("paper") && svg.contains("guarded"),
+        "a legend entry per method"
+    );
+}
+
+#[test]
+fn paper_trials_out_writes_every_step_and_figure_7() {
+    let dir = TempDir::new("trials-figure");
+    let out = dir.path().to_string_lossy().into_owned();
+    stdout_ok(&["paper-trials", "--out", &out]);
+    let csv = std::fs::read_to_string(dir.path().join("trials.csv")).expect("trials.csv");
+    let trials: std::collections::BTreeSet<&str> = csv
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').next())
+        .collect();
+    assert_eq!(trials.len(), 6, "{trials:?}");
+    let png = std::fs::read(dir.path().join("fig7_trials.png")).expect("fig7_trials.png");
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+}

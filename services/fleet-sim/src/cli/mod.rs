@@ -105,6 +105,10 @@ enum Command {
     },
     /// Replay the six trials of the paper's experimental table with a 0.5 s delay.
     PaperTrials {
+        /// Write trials.csv (every step of every trial), summary.json and the paper's
+        /// Fig. 7 here.
+        #[arg(long)]
+        out: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -349,8 +353,11 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                 .map_err(io)?;
             }
         }
-        Command::PaperTrials { json } => {
+        Command::PaperTrials { out: out_dir, json } => {
             let results = replay_all();
+            if let Some(dir) = &out_dir {
+                write_trials(dir, &results)?;
+            }
             if json {
                 writeln!(
                     out,
@@ -441,6 +448,7 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
             };
             if let Some(dir) = &out_dir {
                 write_study(dir, &all, &summary)?;
+                crate::figures::study_figures(&all, dir).map_err(io)?;
             }
             if json {
                 writeln!(
@@ -631,6 +639,49 @@ fn write_study(
         )
     });
     write_results(dir, "study.csv", "index,method,lane,side", rows, summary)
+}
+
+fn write_trials(
+    dir: &std::path::Path,
+    results: &[crate::paper_trials::PaperTrialResult],
+) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir).map_err(|e| io(format!("{}: {e}", dir.display())))?;
+    let mut csv = String::from("trial,time_s,distance_to_stop_m,speed_mps,commanded_accel_mps2,actual_accel_mps2,mode,pedestrian_lateral_position_m\n");
+    for r in results {
+        for t in &r.trace {
+            csv.push_str(&format!(
+                "{},{:.2},{:.4},{:.4},{:.4},{:.4},{},{:.4}\n",
+                r.trial,
+                t.time_s,
+                t.distance_to_stop_m,
+                t.speed_mps,
+                t.commanded_accel_mps2,
+                t.actual_accel_mps2,
+                t.mode.as_str(),
+                t.pedestrian_lateral_position_m
+            ));
+        }
+    }
+    let csv_path = dir.join("trials.csv");
+    std::fs::write(&csv_path, csv).map_err(|e| io(format!("{}: {e}", csv_path.display())))?;
+    let json_path = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(results).map_err(io)?;
+    std::fs::write(&json_path, text).map_err(|e| io(format!("{}: {e}", json_path.display())))?;
+    let labelled: Vec<(String, Vec<crate::trial::TraceSample>)> = results
+        .iter()
+        .map(|r| {
+            let curb = match r.side {
+                Side::Same => "right curb",
+                Side::Opposite => "left curb",
+            };
+            (
+                format!("Trial {} ({:.1} s gap, {curb})", r.trial, r.gap_s),
+                r.trace.clone(),
+            )
+        })
+        .collect();
+    crate::figures::trials_figure(&labelled, dir).map_err(io)?;
+    Ok(())
 }
 
 fn write_sweep(
