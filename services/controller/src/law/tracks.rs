@@ -18,6 +18,10 @@ struct Remembered {
 #[derive(Debug, Clone, Default)]
 pub struct TrackMemory {
     slots: [Option<Remembered>; MAX_PEDESTRIANS],
+    /// Every slot from here on is empty. A new track takes the first empty slot, so the
+    /// slots in use gather at the front, and a tick that sees one pedestrian looks at
+    /// one slot instead of all 32 (the law runs at 100 Hz for every vehicle).
+    end: usize,
 }
 
 fn elapsed_s(now_ns: u64, then_ns: u64) -> f64 {
@@ -26,7 +30,16 @@ fn elapsed_s(now_ns: u64, then_ns: u64) -> f64 {
 
 impl TrackMemory {
     pub fn clear(&mut self) {
-        self.slots = [None; MAX_PEDESTRIANS];
+        *self = TrackMemory::default();
+    }
+
+    /// At most this many tracks can be [`held`](TrackMemory::held).
+    pub fn held_bound(&self) -> usize {
+        self.end
+    }
+
+    fn in_use(&self) -> &[Option<Remembered>] {
+        &self.slots[..self.end]
     }
 
     /// Tracks that were relevant when last seen, are missing from `current`, and were
@@ -37,7 +50,7 @@ impl TrackMemory {
         now_ns: u64,
         hold_ns: u64,
     ) -> impl Iterator<Item = PedestrianTrack> + 'a {
-        self.slots.iter().flatten().filter_map(move |held| {
+        self.in_use().iter().flatten().filter_map(move |held| {
             let missing = !current.iter().any(|track| track.id == held.track.id);
             let recent = now_ns.saturating_sub(held.seen_ns) <= hold_ns;
             (held.relevant && missing && recent)
@@ -53,7 +66,7 @@ impl TrackMemory {
         hold_ns: u64,
         is_relevant: impl Fn(&PedestrianTrack) -> bool,
     ) {
-        for slot in self.slots.iter_mut() {
+        for slot in self.slots[..self.end].iter_mut() {
             let Some(held) = slot else { continue };
             if let Some(seen) = current.iter().find(|track| track.id == held.track.id) {
                 *held = Remembered {
@@ -69,9 +82,12 @@ impl TrackMemory {
                 }
             }
         }
+        while self.end > 0 && self.slots[self.end - 1].is_none() {
+            self.end -= 1;
+        }
         for track in current {
             if self
-                .slots
+                .in_use()
                 .iter()
                 .flatten()
                 .any(|held| held.track.id == track.id)
@@ -83,8 +99,9 @@ impl TrackMemory {
                 seen_ns: now_ns,
                 relevant: is_relevant(track),
             };
-            if let Some(free) = self.slots.iter_mut().find(|slot| slot.is_none()) {
-                *free = Some(entry);
+            if let Some(free) = self.slots.iter().position(|slot| slot.is_none()) {
+                self.slots[free] = Some(entry);
+                self.end = self.end.max(free + 1);
             } else if let Some(stalest) = self
                 .slots
                 .iter_mut()
@@ -143,5 +160,35 @@ mod tests {
         assert!(ids.contains(&99));
         assert!(!ids.contains(&0));
         assert_eq!(ids.len(), MAX_PEDESTRIANS);
+    }
+
+    #[test]
+    fn forgotten_slots_are_reused_first_and_the_bound_shrinks() {
+        let mut memory = TrackMemory::default();
+        let relevant = |t: &PedestrianTrack| t.id != 2;
+        memory.update(
+            &[walker(1, 1.0), walker(2, 1.0), walker(3, 1.0)],
+            0,
+            S,
+            relevant,
+        );
+        assert_eq!(memory.held_bound(), 3);
+        // 2 was not relevant: forgotten, leaving a hole that the next new track takes.
+        memory.update(&[walker(1, 1.0), walker(3, 1.0)], 1, S, relevant);
+        assert_eq!(memory.held_bound(), 3);
+        memory.update(
+            &[walker(1, 1.0), walker(3, 1.0), walker(4, 1.0)],
+            2,
+            S,
+            relevant,
+        );
+        assert_eq!(memory.held_bound(), 3);
+        let ids: Vec<u64> = memory.held(&[], 3, S).map(|t| t.id).collect();
+        assert_eq!(ids, vec![1, 4, 3], "slot order");
+        // Past the hold all are forgotten and the loops have nothing to look at.
+        memory.update(&[], 3 * S, S, relevant);
+        assert_eq!(memory.held_bound(), 0);
+        memory.clear();
+        assert_eq!(memory.held_bound(), 0);
     }
 }
