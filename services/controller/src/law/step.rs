@@ -23,6 +23,8 @@ pub const MAX_SPEED_MPS: f64 = 100.0;
 const BUFFER_BRAKE_FRACTION: f64 = 0.8;
 /// When braking into the buffer, stop at least this far before the crosswalk, m.
 const BUFFER_EDGE_MARGIN_M: f64 = 0.3;
+/// Relevant pedestrians a tick gathers without taking the full-size buffer.
+const FEW_PEDESTRIANS: usize = 4;
 
 /// What the law reads each tick.
 #[derive(Debug, Clone, Copy)]
@@ -137,8 +139,19 @@ impl ControllerState {
     }
 }
 
+/// `(seconds * 1e9).round() as u64`, bit for bit, without `f64::round`: on baseline
+/// x86-64 that is a library call, and the law converts three durations every tick.
 fn seconds_to_ns(seconds: f64) -> u64 {
-    (seconds * 1e9).round() as u64
+    let ns = seconds * 1e9;
+    // Truncates toward zero, saturating (NaN and negatives give 0).
+    let whole = ns as u64;
+    // Exact: below 2^53 `whole` and the fraction are representable; above, `ns` is a
+    // whole number and the fraction is 0 (or, past u64::MAX, the result saturates).
+    if ns - whole as f64 >= 0.5 {
+        whole.saturating_add(1)
+    } else {
+        whole
+    }
 }
 
 /// The pure law: same state and inputs, same new state and command, bit for bit.
@@ -209,26 +222,18 @@ pub fn step_in_place(
         let scene = Scene::new(&inputs.road, inputs.ego_lane, rule, params);
         let hold_ns = seconds_to_ns(params.track_hold_s);
 
-        let mut relevant = [PedestrianTrack {
-            id: 0,
-            lateral_position_m: 0.0,
-            lateral_velocity_mps: 0.0,
-        }; 2 * MAX_PEDESTRIANS];
-        let mut relevant_count = 0;
-        for track in inputs.pedestrians.iter().copied().chain(state.tracks.held(
-            inputs.pedestrians,
-            now_ns,
-            hold_ns,
-        )) {
-            if scene.is_relevant(&track) {
-                relevant[relevant_count] = track;
-                relevant_count += 1;
-            }
-        }
-        let relevant = &relevant[..relevant_count];
-
-        transition(state, &scene, measured, predicted, relevant, params, rule);
-        let accel = mode_command(state, measured, predicted, params);
+        // A tick usually sees a pedestrian or two: it gathers the relevant ones in a
+        // small buffer then, rather than clear room for the most a tick can hold.
+        let candidates = inputs.pedestrians.len() + state.tracks.held_bound();
+        let accel = if candidates <= FEW_PEDESTRIANS {
+            decide::<FEW_PEDESTRIANS>(
+                state, inputs, &scene, measured, predicted, hold_ns, params, rule,
+            )
+        } else {
+            decide::<{ 2 * MAX_PEDESTRIANS }>(
+                state, inputs, &scene, measured, predicted, hold_ns, params, rule,
+            )
+        };
         state
             .tracks
             .update(inputs.pedestrians, now_ns, hold_ns, |t| {
@@ -256,6 +261,41 @@ pub fn step_in_place(
         previous_mode,
         reason: state.reason,
     }
+}
+
+/// The transitions and the command of a valid tick, with the relevant pedestrians
+/// gathered in a buffer of `N` (at least the pedestrians seen plus those held).
+#[allow(clippy::too_many_arguments)]
+fn decide<const N: usize>(
+    state: &mut ControllerState,
+    inputs: &Inputs<'_>,
+    scene: &Scene,
+    measured: Kinematics,
+    predicted: Kinematics,
+    hold_ns: u64,
+    params: &Params,
+    rule: &RightOfWayRule,
+) -> f64 {
+    let mut relevant = [PedestrianTrack {
+        id: 0,
+        lateral_position_m: 0.0,
+        lateral_velocity_mps: 0.0,
+    }; N];
+    let mut relevant_count = 0;
+    for track in inputs.pedestrians.iter().copied().chain(state.tracks.held(
+        inputs.pedestrians,
+        inputs.stamp_ns,
+        hold_ns,
+    )) {
+        if scene.is_relevant(&track) {
+            relevant[relevant_count] = track;
+            relevant_count += 1;
+        }
+    }
+    let relevant = &relevant[..relevant_count];
+
+    transition(state, scene, measured, predicted, relevant, params, rule);
+    mode_command(state, measured, predicted, params)
 }
 
 /// FAIL_SAFE: brake at `a_cmf`, harder if needed to stop before the stopping point, on
@@ -568,5 +608,48 @@ fn mode_command(
         Mode::SpeedUp => a_cmf,
         // Computed by `fail_safe`; not reached with valid input.
         Mode::FailSafe => -a_cmf,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn seconds_to_ns_rounds_exactly_like_f64_round() {
+        let reference = |seconds: f64| (seconds * 1e9).round() as u64;
+        let mut cases = vec![
+            0.0,
+            -0.0,
+            -1.0,
+            0.5e-9,
+            1.5e-9,
+            2.5e-9,
+            0.49999999999999994e-9,
+            0.01,
+            0.25 / 64.0,
+            0.5,
+            1.0,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MAX,
+            9.007_199_254_740_993e6,
+            1.844_674_407_370_955e10,
+        ];
+        // A cheap deterministic spread over many magnitudes, and every step stamp of a
+        // two-minute crossing at 100 Hz.
+        let mut x: u64 = 0x9E37_79B9_7F4A_7C15;
+        for _ in 0..100_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            cases.push(f64::from_bits(x) % 1e11);
+            cases.push((x % 1_000_000) as f64 * 1e-9 + (x % 97) as f64 * 0.5e-9);
+        }
+        cases.extend((0..12_000).map(|k| k as f64 * 0.01));
+        for seconds in cases {
+            assert_eq!(seconds_to_ns(seconds), reference(seconds), "{seconds:e}");
+        }
     }
 }
