@@ -1,8 +1,6 @@
 //! The vehicle: a point mass whose actual acceleration is the commanded one after a
 //! pure delay, clamped to the tyres' limit, never reversing (SPEC section 4).
 
-use std::collections::VecDeque;
-
 #[derive(Debug, Clone)]
 pub struct PointMassPlant {
     /// Distance to the stopping point, m.
@@ -10,8 +8,11 @@ pub struct PointMassPlant {
     /// Speed, m/s, never negative.
     pub speed_mps: f64,
     max_accel_mps2: f64,
-    /// Commands on their way to the wheels, oldest first: one per step of delay.
-    in_flight: VecDeque<f64>,
+    /// Commands on their way to the wheels, one per step of delay, in a ring whose
+    /// length never changes: the slot at `oldest` acts next and takes the new command.
+    /// Without delay it is empty and the plant never allocates.
+    in_flight: Vec<f64>,
+    oldest: usize,
 }
 
 impl PointMassPlant {
@@ -28,15 +29,25 @@ impl PointMassPlant {
             distance_to_stop_m,
             speed_mps,
             max_accel_mps2,
-            in_flight: std::iter::repeat_n(0.0, delay_steps).collect(),
+            in_flight: vec![0.0; delay_steps],
+            oldest: 0,
         }
     }
 
     /// Takes this step's command and advances by `step_s`; returns the acceleration
     /// that actually acted.
     pub fn advance(&mut self, command_mps2: f64, step_s: f64) -> f64 {
-        self.in_flight.push_back(command_mps2);
-        let commanded = self.in_flight.pop_front().unwrap_or(command_mps2);
+        let commanded = match self.in_flight.get_mut(self.oldest) {
+            Some(slot) => {
+                let acting = std::mem::replace(slot, command_mps2);
+                self.oldest += 1;
+                if self.oldest == self.in_flight.len() {
+                    self.oldest = 0;
+                }
+                acting
+            }
+            None => command_mps2,
+        };
         let mut accel = commanded.clamp(-self.max_accel_mps2, self.max_accel_mps2);
         let v = self.speed_mps;
         if accel < 0.0 && v + accel * step_s <= 0.0 {
@@ -64,6 +75,18 @@ mod tests {
         let mut plant = PointMassPlant::new(50.0, 5.0, 0.05, 0.01, 9.0);
         let acted: Vec<f64> = (0..7).map(|_| plant.advance(-2.0, 0.01)).collect();
         assert_eq!(acted, vec![0.0, 0.0, 0.0, 0.0, 0.0, -2.0, -2.0]);
+    }
+
+    #[test]
+    fn the_ring_keeps_the_delay_over_many_laps() {
+        let mut plant = PointMassPlant::new(500.0, 5.0, 0.03, 0.01, 9.0);
+        let acted: Vec<f64> = (0..10).map(|i| plant.advance(f64::from(i), 0.01)).collect();
+        assert_eq!(
+            acted,
+            vec![0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+        );
+        let mut undelayed = PointMassPlant::new(500.0, 5.0, 0.0, 0.01, 9.0);
+        assert_eq!(undelayed.advance(1.5, 0.01), 1.5);
     }
 
     #[test]

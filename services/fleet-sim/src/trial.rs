@@ -16,6 +16,20 @@ const NS_PER_S: f64 = 1e9;
 /// Below this the vehicle counts as at rest, m/s.
 const AT_REST_MPS: f64 = 1e-6;
 
+/// `(seconds * 1e9).round() as u64`, bit for bit, with integer arithmetic: `f64::round`
+/// is a library call on baseline x86-64, and this runs at every step (the law has the
+/// same conversion).
+fn seconds_to_ns(seconds: f64) -> u64 {
+    let ns = seconds * NS_PER_S;
+    let whole = ns as u64;
+    // Exact below 2^53; above, `ns` is whole and the fraction 0 (or the cast saturates).
+    if ns - whole as f64 >= 0.5 {
+        whole.saturating_add(1)
+    } else {
+        whole
+    }
+}
+
 /// Everything that defines one crossing.
 #[derive(Debug, Clone, Copy)]
 pub struct TrialConfig {
@@ -153,6 +167,8 @@ pub struct Crossing {
     steps: u64,
     /// The step being observed or about to be.
     step: u64,
+    /// Its time, `step * step_s`, s.
+    time_s: f64,
     /// The observation of this step, once taken: `apply` answers it.
     pending: Option<Observation>,
     /// The footprint overlapped the crosswalk illegally at the previous step.
@@ -203,6 +219,7 @@ impl Crossing {
             travel_to_clear_m,
             steps,
             step: 0,
+            time_s: 0.0,
             pending: None,
             was_violating: false,
             over: steps == 0,
@@ -252,7 +269,7 @@ impl Crossing {
 
         let visible = self.pedestrian.phase != Phase::Gone;
         let observation = Observation {
-            stamp_ns: (self.time_s() * NS_PER_S).round() as u64,
+            stamp_ns: seconds_to_ns(self.time_s),
             distance_to_stop_m: d,
             speed_mps: v,
             ego_lane: config.ego_lane,
@@ -301,10 +318,6 @@ impl Crossing {
         outcome
     }
 
-    fn time_s(&self) -> f64 {
-        self.step as f64 * self.config.step_s
-    }
-
     fn track(&self) -> PedestrianTrack {
         PedestrianTrack {
             id: self.pedestrian.id,
@@ -327,7 +340,7 @@ impl Crossing {
         let params = &self.config.params;
         let scene = &self.scene;
         let dt = self.config.step_s;
-        let time_s = self.time_s();
+        let time_s = self.time_s;
         let d = observation.distance_to_stop_m;
         let v = observation.speed_mps;
         let track = self.track();
@@ -340,13 +353,20 @@ impl Crossing {
 
         // Metrics at this instant, before the plant moves.
         let front_x = -d;
-        if visible {
-            let gap = self.footprint.distance_to_point_m(
+        // Only a distance below the smallest so far changes either metric (a contact,
+        // distance 0, is below any positive one).
+        let closer = if visible {
+            self.footprint.distance_to_point_below_m(
                 front_x,
                 scene.walking_line_m,
                 track.lateral_position_m,
-            );
-            outcome.min_distance_m = outcome.min_distance_m.min(gap);
+                outcome.min_distance_m,
+            )
+        } else {
+            None
+        };
+        if let Some(gap) = closer {
+            outcome.min_distance_m = gap;
             if gap <= 0.0 {
                 outcome.collision = true;
             }
@@ -394,6 +414,7 @@ impl Crossing {
 
         outcome.duration_s = time_s + dt;
         self.step += 1;
+        self.time_s = self.step as f64 * dt;
         if scene.has_cleared_crosswalk(self.plant.distance_to_stop_m) {
             outcome.cleared = true;
             self.over = true;

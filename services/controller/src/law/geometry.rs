@@ -131,10 +131,36 @@ impl Footprint {
     /// Euclidean distance from a point to the footprint whose front bumper is at
     /// `front_x_m`; zero when the point is on or inside it.
     pub fn distance_to_point_m(&self, front_x_m: f64, point_x_m: f64, point_y_m: f64) -> f64 {
+        let (dx, dy) = self.offsets_to_point_m(front_x_m, point_x_m, point_y_m);
+        dx.hypot(dy)
+    }
+
+    /// [`Footprint::distance_to_point_m`] if it is below `limit_m`, else `None`. A loop
+    /// keeping the smallest distance calls it at every step; most steps the point is
+    /// `limit_m` away along one axis alone, which settles it without the square root
+    /// (`hypot(dx, dy) >= max(dx, dy)`, also once rounded).
+    pub fn distance_to_point_below_m(
+        &self,
+        front_x_m: f64,
+        point_x_m: f64,
+        point_y_m: f64,
+        limit_m: f64,
+    ) -> Option<f64> {
+        let (dx, dy) = self.offsets_to_point_m(front_x_m, point_x_m, point_y_m);
+        if dx.max(dy) >= limit_m {
+            return None;
+        }
+        let distance = dx.hypot(dy);
+        (distance < limit_m).then_some(distance)
+    }
+
+    /// How far the point lies outside the footprint along each axis, m (0 within its
+    /// extent).
+    fn offsets_to_point_m(&self, front_x_m: f64, point_x_m: f64, point_y_m: f64) -> (f64, f64) {
         let rear_x_m = front_x_m - self.length_m;
         let dx = (rear_x_m - point_x_m).max(point_x_m - front_x_m).max(0.0);
         let dy = ((point_y_m - self.centre_y_m).abs() - self.width_m / 2.0).max(0.0);
-        dx.hypot(dy)
+        (dx, dy)
     }
 
     /// Whether the footprint overlaps the crosswalk strip `[start, start + width]`.
@@ -162,6 +188,28 @@ mod tests {
         assert!((car.distance_to_point_m(0.0, 3.0, 1.75 - 0.9 - 4.0) - 5.0).abs() < 1e-12);
         // Inside.
         assert_eq!(car.distance_to_point_m(0.0, -2.0, 1.0), 0.0);
+    }
+
+    #[test]
+    fn distance_below_a_limit_agrees_with_the_distance() {
+        let car = Footprint {
+            length_m: 4.5,
+            width_m: 1.8,
+            centre_y_m: 1.75,
+        };
+        for front_x in [-30.0, -8.2, -3.0, 0.0, 2.5, 6.5, 9.0, 14.0] {
+            for y in [-1.0, 0.0, 0.85, 1.75, 2.7, 5.3, 15.0] {
+                let d = car.distance_to_point_m(front_x, 6.5, y);
+                for limit in [f64::INFINITY, 20.0, d + 1e-9, d, d - 1e-9, 0.5, 0.0] {
+                    let expected = (d < limit).then_some(d);
+                    assert_eq!(
+                        car.distance_to_point_below_m(front_x, 6.5, y, limit),
+                        expected,
+                        "front {front_x}, y {y}, limit {limit}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
