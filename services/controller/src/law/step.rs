@@ -93,6 +93,35 @@ struct Estimate {
     kinematics: Kinematics,
 }
 
+/// The parameters' durations in ns, as a tick uses them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Durations {
+    /// The parameters they were converted from.
+    brake_delay_s: f64,
+    track_hold_s: f64,
+    delay_ns: u64,
+    /// Spacing that lets the fixed history span at least twice the delay.
+    spacing_ns: u64,
+    hold_ns: u64,
+}
+
+impl Durations {
+    fn of(params: &Params) -> Durations {
+        Durations {
+            brake_delay_s: params.brake_delay_s,
+            track_hold_s: params.track_hold_s,
+            delay_ns: seconds_to_ns(params.brake_delay_s),
+            spacing_ns: seconds_to_ns(params.brake_delay_s.max(0.25)) / 64,
+            hold_ns: seconds_to_ns(params.track_hold_s),
+        }
+    }
+
+    fn are_of(&self, params: &Params) -> bool {
+        self.brake_delay_s.to_bits() == params.brake_delay_s.to_bits()
+            && self.track_hold_s.to_bits() == params.track_hold_s.to_bits()
+    }
+}
+
 /// Everything the law remembers between ticks. Fixed size: a tick never allocates.
 #[derive(Debug, Clone)]
 pub struct ControllerState {
@@ -103,6 +132,10 @@ pub struct ControllerState {
     tracks: TrackMemory,
     estimate: Option<Estimate>,
     last_stamp_ns: Option<u64>,
+    /// The last parameters' durations: the parameters seldom change between ticks,
+    /// and converting three durations took a tenth of a tick. A cache only: a tick
+    /// with other parameters converts them afresh, so results do not depend on it.
+    durations: Option<Durations>,
 }
 
 impl Default for ControllerState {
@@ -115,6 +148,7 @@ impl Default for ControllerState {
             tracks: TrackMemory::default(),
             estimate: None,
             last_stamp_ns: None,
+            durations: None,
         }
     }
 }
@@ -175,9 +209,20 @@ pub fn step_in_place(
 ) -> Command {
     let previous_mode = state.mode;
     let now_ns = inputs.stamp_ns;
-    let delay_ns = seconds_to_ns(params.brake_delay_s);
-    // Spacing that lets the fixed history span at least twice the delay.
-    let spacing_ns = seconds_to_ns(params.brake_delay_s.max(0.25)) / 64;
+    let durations = match state.durations {
+        Some(durations) if durations.are_of(params) => durations,
+        _ => {
+            let durations = Durations::of(params);
+            state.durations = Some(durations);
+            durations
+        }
+    };
+    let Durations {
+        delay_ns,
+        spacing_ns,
+        hold_ns,
+        ..
+    } = durations;
 
     let invalid = if state.last_stamp_ns.is_some_and(|last| now_ns < last) {
         // A clock that jumps back makes the history meaningless: forget it.
@@ -220,7 +265,6 @@ pub fn step_in_place(
             params.max_accel_mps2,
         );
         let scene = Scene::new(&inputs.road, inputs.ego_lane, rule, params);
-        let hold_ns = seconds_to_ns(params.track_hold_s);
 
         // A tick usually sees a pedestrian or two: it gathers the relevant ones in a
         // small buffer then, rather than clear room for the most a tick can hold.
@@ -614,6 +658,37 @@ fn mode_command(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::law::params::ControllerParams;
+
+    #[test]
+    fn durations_follow_the_parameters_of_each_tick() {
+        let rule = RightOfWayRule::CONSERVATIVE;
+        let mut state = ControllerState::new();
+        let inputs = Inputs {
+            stamp_ns: 0,
+            distance_to_stop_m: 20.0,
+            speed_mps: 4.5,
+            ego_lane: 0,
+            road: RoadGeometry::FOUR_LANES,
+            pedestrians: &[],
+            input_stale: false,
+            rejected: None,
+        };
+        for (stamp_ns, table) in [
+            (0, ControllerParams::SIMULATION),
+            (10_000_000, ControllerParams::EXPERIMENTAL),
+            (20_000_000, ControllerParams::EXPERIMENTAL),
+            (30_000_000, ControllerParams::SIMULATION),
+        ] {
+            let params = table.validate().unwrap_or_else(|e| panic!("{e}"));
+            step_in_place(&mut state, &Inputs { stamp_ns, ..inputs }, &params, &rule);
+            assert_eq!(state.durations, Some(Durations::of(&params)));
+        }
+        let experimental = Durations::of(&ControllerParams::EXPERIMENTAL.validate().unwrap());
+        assert_eq!(experimental.delay_ns, 500_000_000);
+        assert_eq!(experimental.spacing_ns, 7_812_500);
+        assert_eq!(experimental.hold_ns, 1_000_000_000);
+    }
 
     #[test]
     fn seconds_to_ns_rounds_exactly_like_f64_round() {
