@@ -169,8 +169,11 @@ pub struct Crossing {
     step: u64,
     /// Its time, `step * step_s`, s.
     time_s: f64,
-    /// The observation of this step, once taken: `apply` answers it.
-    pending: Option<Observation>,
+    /// This step's pedestrian has decided: `observe` ran and `apply` answers it. (The
+    /// observation itself is rebuilt from the state, which only `apply` changes, rather
+    /// than kept: copying it in and out of the struct stalled every step on store
+    /// forwarding.)
+    observed: bool,
     /// The footprint overlapped the crosswalk illegally at the previous step.
     was_violating: bool,
     over: bool,
@@ -220,7 +223,7 @@ impl Crossing {
             steps,
             step: 0,
             time_s: 0.0,
-            pending: None,
+            observed: false,
             was_violating: false,
             over: steps == 0,
             outcome: TrialOutcome {
@@ -244,40 +247,19 @@ impl Crossing {
     /// Call once per step, before `apply`. Calling it twice without `apply` returns the
     /// same observation.
     pub fn observe(&mut self) -> Observation {
-        if let Some(observation) = self.pending {
-            return observation;
+        if !self.observed {
+            self.let_the_pedestrian_decide();
+            self.observed = true;
         }
-        let config = &self.config;
-        let d = self.plant.distance_to_stop_m;
-        let v = self.plant.speed_mps;
-
-        // The pedestrian steps off the instant the ego's gap to the crosswalk falls to
-        // its accepted gap; one who wants more than it will get waits for the ego to pass.
-        if self.pedestrian.phase == Phase::Waiting {
-            let gap_s = if v > 0.0 {
-                (d + config.params.stop_offset_m) / v
-            } else {
-                f64::INFINITY
-            };
-            let cleared = self.scene.has_cleared_crosswalk(d);
-            if (config.accepted_gap_s < config.available_gap_s && gap_s <= config.accepted_gap_s)
-                || cleared
-            {
-                self.pedestrian.start_walking();
-            }
-        }
-
         let visible = self.pedestrian.phase != Phase::Gone;
-        let observation = Observation {
+        Observation {
             stamp_ns: seconds_to_ns(self.time_s),
-            distance_to_stop_m: d,
-            speed_mps: v,
-            ego_lane: config.ego_lane,
-            road: config.road,
+            distance_to_stop_m: self.plant.distance_to_stop_m,
+            speed_mps: self.plant.speed_mps,
+            ego_lane: self.config.ego_lane,
+            road: self.config.road,
             pedestrian: visible.then(|| self.track()),
-        };
-        self.pending = Some(observation);
-        observation
+        }
     }
 
     /// Applies the controller's answer to the last observation and advances one step.
@@ -318,6 +300,28 @@ impl Crossing {
         outcome
     }
 
+    /// The pedestrian steps off the instant the ego's gap to the crosswalk falls to its
+    /// accepted gap; one who wants more than it will get waits for the ego to pass.
+    fn let_the_pedestrian_decide(&mut self) {
+        if self.pedestrian.phase != Phase::Waiting {
+            return;
+        }
+        let config = &self.config;
+        let d = self.plant.distance_to_stop_m;
+        let v = self.plant.speed_mps;
+        let gap_s = if v > 0.0 {
+            (d + config.params.stop_offset_m) / v
+        } else {
+            f64::INFINITY
+        };
+        let cleared = self.scene.has_cleared_crosswalk(d);
+        if (config.accepted_gap_s < config.available_gap_s && gap_s <= config.accepted_gap_s)
+            || cleared
+        {
+            self.pedestrian.start_walking();
+        }
+    }
+
     fn track(&self) -> PedestrianTrack {
         PedestrianTrack {
             id: self.pedestrian.id,
@@ -335,16 +339,18 @@ impl Crossing {
         if self.over {
             return false;
         }
-        let observation = self.observe();
-        self.pending = None;
+        if !self.observed {
+            self.let_the_pedestrian_decide();
+        }
+        self.observed = false;
         let params = &self.config.params;
         let scene = &self.scene;
         let dt = self.config.step_s;
         let time_s = self.time_s;
-        let d = observation.distance_to_stop_m;
-        let v = observation.speed_mps;
+        let d = self.plant.distance_to_stop_m;
+        let v = self.plant.speed_mps;
         let track = self.track();
-        let visible = observation.pedestrian.is_some();
+        let visible = self.pedestrian.phase != Phase::Gone;
         let outcome = &mut self.outcome;
 
         if mode != *outcome.modes.last().unwrap_or(&Mode::Driving) {
