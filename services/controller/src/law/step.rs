@@ -201,6 +201,10 @@ pub fn step(
 }
 
 /// [`step`] updating the state where it lies, for loops that run millions of ticks.
+// Inlined into such a loop, the command comes back in registers. Returned through
+// memory, the caller's load of its mode spanned two byte-sized stores, could not be
+// forwarded, and waited for the tick's stores to drain: an eighth of a simulated step.
+#[inline]
 pub fn step_in_place(
     state: &mut ControllerState,
     inputs: &Inputs<'_>,
