@@ -270,17 +270,21 @@ pub fn step_in_place(
         );
         let scene = Scene::new(&inputs.road, inputs.ego_lane, rule, params);
 
-        // A tick usually sees a pedestrian or two: it gathers the relevant ones in a
-        // small buffer then, rather than clear room for the most a tick can hold.
-        let candidates = inputs.pedestrians.len() + state.tracks.held_bound();
-        let accel = if candidates <= FEW_PEDESTRIANS {
-            decide::<FEW_PEDESTRIANS>(
+        let accel = match relevant_as_seen(inputs, &state.tracks, &scene, hold_ns) {
+            Some(relevant) => {
+                transition(state, &scene, measured, predicted, relevant, params, rule);
+                mode_command(state, measured, predicted, params)
+            }
+            // A tick usually sees a pedestrian or two: it gathers the relevant ones in
+            // a small buffer then, rather than clear room for the most a tick can hold.
+            None if inputs.pedestrians.len() + state.tracks.held_bound() <= FEW_PEDESTRIANS => {
+                decide::<FEW_PEDESTRIANS>(
+                    state, inputs, &scene, measured, predicted, hold_ns, params, rule,
+                )
+            }
+            None => decide::<{ 2 * MAX_PEDESTRIANS }>(
                 state, inputs, &scene, measured, predicted, hold_ns, params, rule,
-            )
-        } else {
-            decide::<{ 2 * MAX_PEDESTRIANS }>(
-                state, inputs, &scene, measured, predicted, hold_ns, params, rule,
-            )
+            ),
         };
         state
             .tracks
@@ -308,6 +312,30 @@ pub fn step_in_place(
         mode: state.mode,
         previous_mode,
         reason: state.reason,
+    }
+}
+
+/// The relevant pedestrians, when they are the pedestrians seen as they came, with
+/// nothing to copy: every one seen is relevant, or none is, and no relevant one is held.
+/// That is most ticks; copying tracks into a buffer, the tick stalled on loads that
+/// spanned two stores and could not be forwarded.
+fn relevant_as_seen<'a>(
+    inputs: &Inputs<'a>,
+    tracks: &TrackMemory,
+    scene: &Scene,
+    hold_ns: u64,
+) -> Option<&'a [PedestrianTrack]> {
+    let seen = inputs.pedestrians;
+    if tracks
+        .held(seen, inputs.stamp_ns, hold_ns)
+        .any(|track| scene.is_relevant(&track))
+    {
+        return None;
+    }
+    match seen.iter().filter(|track| scene.is_relevant(track)).count() {
+        0 => Some(&[]),
+        all if all == seen.len() => Some(seen),
+        _ => None,
     }
 }
 
@@ -692,6 +720,59 @@ mod tests {
         assert_eq!(experimental.delay_ns, 500_000_000);
         assert_eq!(experimental.spacing_ns, 7_812_500);
         assert_eq!(experimental.hold_ns, 1_000_000_000);
+    }
+
+    #[test]
+    fn relevant_pedestrians_are_the_ones_seen_only_when_nothing_needs_sorting_out() {
+        let params = ControllerParams::SIMULATION
+            .validate()
+            .unwrap_or_else(|e| panic!("{e}"));
+        let rule = RightOfWayRule::CONSERVATIVE;
+        let scene = Scene::new(&RoadGeometry::FOUR_LANES, 0, &rule, &params);
+        let walker = |id, y| PedestrianTrack {
+            id,
+            lateral_position_m: y,
+            lateral_velocity_mps: 1.2,
+        };
+        let standing = |id| PedestrianTrack {
+            id,
+            lateral_position_m: -1.0,
+            lateral_velocity_mps: 0.0,
+        };
+        let hold_ns = 1_000_000_000;
+        let inputs = |stamp_ns, pedestrians| Inputs {
+            stamp_ns,
+            distance_to_stop_m: 20.0,
+            speed_mps: 4.5,
+            ego_lane: 0,
+            road: RoadGeometry::FOUR_LANES,
+            pedestrians,
+            input_stale: false,
+            rejected: None,
+        };
+        let mut tracks = TrackMemory::default();
+        let both = [walker(1, 2.0), walker(2, 5.0)];
+        assert_eq!(
+            relevant_as_seen(&inputs(0, &both), &tracks, &scene, hold_ns),
+            Some(&both[..])
+        );
+        let none = [standing(3)];
+        assert_eq!(
+            relevant_as_seen(&inputs(0, &none), &tracks, &scene, hold_ns),
+            Some(&[][..])
+        );
+        let mixed = [walker(1, 2.0), standing(3)];
+        assert_eq!(
+            relevant_as_seen(&inputs(0, &mixed), &tracks, &scene, hold_ns),
+            None
+        );
+        // Walker 2 vanishes while relevant: it is held, so the ones seen are not all.
+        tracks.update(&both, 0, hold_ns, |t| scene.is_relevant(t));
+        let one = [walker(1, 2.1)];
+        assert_eq!(
+            relevant_as_seen(&inputs(100_000_000, &one), &tracks, &scene, hold_ns),
+            None
+        );
     }
 
     #[test]
