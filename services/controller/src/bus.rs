@@ -19,7 +19,7 @@ use tokio::sync::{mpsc, watch};
 use tokio::task::JoinHandle;
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
-use zenoh::pubsub::Subscriber;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::query::{Query, Queryable};
 use zenoh::sample::{Sample, SampleKind};
@@ -92,6 +92,10 @@ pub struct Controller {
 }
 
 enum ModeEvent {
+    /// A vehicle heard from for the first time: declare its publisher.
+    Joined {
+        vehicle_id: String,
+    },
     Changed {
         vehicle_id: String,
         payload: Vec<u8>,
@@ -103,26 +107,105 @@ enum ModeEvent {
     Stop,
 }
 
+/// One declared publisher per vehicle's command key. A put on a bare key resolves its
+/// route against every declaration the session knows, and each vehicle brings its own
+/// (mode publisher, cache, token): per message that grows with the fleet. A declared
+/// publisher keeps its route.
+struct CommandPublishers {
+    shards: Vec<std::sync::Mutex<HashMap<String, Publisher<'static>>>>,
+}
+
+const PUBLISHER_SHARDS: usize = 16;
+
+impl CommandPublishers {
+    fn new() -> CommandPublishers {
+        CommandPublishers {
+            shards: (0..PUBLISHER_SHARDS)
+                .map(|_| std::sync::Mutex::new(HashMap::new()))
+                .collect(),
+        }
+    }
+
+    fn shard(
+        &self,
+        vehicle_id: &str,
+    ) -> std::sync::MutexGuard<'_, HashMap<String, Publisher<'static>>> {
+        use std::hash::{Hash, Hasher};
+        let mut hasher = std::collections::hash_map::DefaultHasher::new();
+        vehicle_id.hash(&mut hasher);
+        let shard = &self.shards[(hasher.finish() as usize) % PUBLISHER_SHARDS];
+        match shard.lock() {
+            Ok(guard) => guard,
+            Err(poisoned) => poisoned.into_inner(),
+        }
+    }
+
+    /// Puts `payload` on `vehicle_id`'s command key, declaring its publisher the first
+    /// time; returns whether it did.
+    fn put(
+        &self,
+        session: &Session,
+        config: &ServiceConfig,
+        vehicle_id: &str,
+        payload: Vec<u8>,
+    ) -> Result<bool, zenoh::Error> {
+        let mut shard = self.shard(vehicle_id);
+        let mut declared = false;
+        if !shard.contains_key(vehicle_id) {
+            // A declared key expression travels as a number, and the subscriber's side
+            // keeps a resource for it with its route cached: without it, every sample
+            // is matched against every vehicle's keys on arrival.
+            let key = session
+                .declare_keyexpr(config.command_key(vehicle_id))
+                .wait()?;
+            let publisher = session
+                .declare_publisher(key)
+                .priority(Priority::RealTime)
+                .congestion_control(CongestionControl::Drop)
+                .wait()?;
+            shard.insert(vehicle_id.to_owned(), publisher);
+            declared = true;
+        }
+        match shard.get(vehicle_id) {
+            Some(publisher) => publisher.put(payload).wait().map(|()| declared),
+            None => Ok(declared),
+        }
+    }
+
+    fn forget(&self, vehicle_id: &str) {
+        // Dropping a publisher undeclares it.
+        self.shard(vehicle_id).remove(vehicle_id);
+    }
+}
+
 struct Shared {
     controller: Controller,
     session: Session,
     config: ServiceConfig,
     modes: mpsc::UnboundedSender<ModeEvent>,
+    commands: CommandPublishers,
 }
 
 impl Shared {
     /// Publishes one decision: the command now, the mode change through the mode task.
     fn publish(&self, decision: &Decision) {
         let metrics = &self.controller.metrics;
-        let key = self.config.command_key(&decision.vehicle_id);
-        let sent = self
-            .session
-            .put(key, decision.command.encode_to_vec())
-            .priority(Priority::RealTime)
-            .congestion_control(CongestionControl::Drop)
-            .wait();
+        let sent = self.commands.put(
+            &self.session,
+            &self.config,
+            &decision.vehicle_id,
+            decision.command.encode_to_vec(),
+        );
         match sent {
-            Ok(()) => {
+            Ok(new_vehicle) => {
+                if new_vehicle {
+                    // Its mode publisher too, now rather than at its first mode change:
+                    // each declaration makes every route be computed again, so a fleet
+                    // settles once all its vehicles are declared.
+                    let _ = self.modes.send(ModeEvent::Joined {
+                        vehicle_id: decision.vehicle_id.clone(),
+                    });
+                }
                 metrics
                     .commands_published
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
@@ -167,6 +250,7 @@ impl Shared {
             // The vehicle signs off (parked, or a simulated crossing over): no fail-safe
             // commands for it until the forget timeout.
             if controller.fleet.forget(vehicle_id) {
+                self.commands.forget(vehicle_id);
                 controller
                     .metrics
                     .vehicles_signed_off
@@ -331,6 +415,7 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         session: session.clone(),
         config: config.clone(),
         modes: modes_tx,
+        commands: CommandPublishers::new(),
     });
 
     let mode_task = tokio::spawn(publish_modes(
@@ -411,6 +496,7 @@ async fn run_watchdog(shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
                 .vehicles_forgotten
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             tracing::info!(vehicle = %vehicle_id, "vehicle silent too long: forgotten");
+            shared.commands.forget(&vehicle_id);
             let _ = shared.modes.send(ModeEvent::Forgotten { vehicle_id });
         }
     }
@@ -425,29 +511,43 @@ async fn publish_modes(
     mut events: mpsc::UnboundedReceiver<ModeEvent>,
 ) {
     let mut publishers: HashMap<String, AdvancedPublisher<'static>> = HashMap::new();
+    let declare = |vehicle_id: String| {
+        let session = session.clone();
+        let key = config.mode_key(&vehicle_id);
+        async move {
+            let declared = session
+                .declare_publisher(key)
+                .cache(CacheConfig::default().max_samples(1))
+                .sample_miss_detection(MissDetectionConfig::default())
+                .publisher_detection()
+                .congestion_control(CongestionControl::Block)
+                .priority(Priority::InteractiveHigh)
+                .await;
+            if let Err(err) = &declared {
+                tracing::warn!(vehicle = %vehicle_id, error = %err, "mode publisher not declared");
+            }
+            declared.ok()
+        }
+    };
     while let Some(event) = events.recv().await {
         match event {
+            ModeEvent::Joined { vehicle_id } => {
+                if !publishers.contains_key(&vehicle_id) {
+                    if let Some(publisher) = declare(vehicle_id.clone()).await {
+                        publishers.insert(vehicle_id, publisher);
+                    }
+                }
+            }
             ModeEvent::Changed {
                 vehicle_id,
                 payload,
             } => {
                 if !publishers.contains_key(&vehicle_id) {
-                    let declared = session
-                        .declare_publisher(config.mode_key(&vehicle_id))
-                        .cache(CacheConfig::default().max_samples(1))
-                        .sample_miss_detection(MissDetectionConfig::default())
-                        .publisher_detection()
-                        .congestion_control(CongestionControl::Block)
-                        .priority(Priority::InteractiveHigh)
-                        .await;
-                    match declared {
-                        Ok(publisher) => {
+                    match declare(vehicle_id.clone()).await {
+                        Some(publisher) => {
                             publishers.insert(vehicle_id.clone(), publisher);
                         }
-                        Err(err) => {
-                            tracing::warn!(vehicle = %vehicle_id, error = %err, "mode publisher not declared");
-                            continue;
-                        }
+                        None => continue,
                     }
                 }
                 if let Some(publisher) = publishers.get(&vehicle_id) {

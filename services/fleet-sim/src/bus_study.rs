@@ -187,8 +187,13 @@ pub fn run_study_via_bus(
     let start = |index: usize| -> Result<InFlight, BusError> {
         let (_, _, config) = crossing_setup(&params, rule, seed, index);
         let vehicle_id = format!("{nonce}{index}");
+        // Declared, so the key travels as a number and the controller caches its route.
+        let key = session
+            .declare_keyexpr(perception_key(prefix, &vehicle_id))
+            .wait()
+            .map_err(zenoh_error)?;
         let publisher = session
-            .declare_publisher(perception_key(prefix, &vehicle_id))
+            .declare_publisher(key)
             .priority(Priority::RealTime)
             // Lock-step: a dropped perception would stall its crossing until the
             // timeout, so wait for room instead.
@@ -221,7 +226,7 @@ pub fn run_study_via_bus(
             Some(command) => Ok(command),
             None => rx.recv_timeout(lock_step.recover_after),
         };
-        let (vehicle_id, command) = match received {
+        let first = match received {
             Ok(received) => received,
             Err(_) => {
                 let now = Instant::now();
@@ -248,45 +253,58 @@ pub fn run_study_via_bus(
                 continue;
             }
         };
-        let Some(flight) = flights.get_mut(&vehicle_id) else {
-            continue;
-        };
-        if command.perception_sequence != flight.sequence {
-            continue;
-        }
-        let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
-        if mode == Mode::FailSafe {
-            return Err(BusError::FailSafe {
-                vehicle_id,
-                sequence: flight.sequence,
+        // Everything that has arrived is answered in one go, and the perceptions go
+        // out back to back: Zenoh then batches them, and the two processes wake once
+        // per batch rather than once per message.
+        let mut batch = vec![first];
+        batch.extend(rx.try_iter());
+        let mut answered: Vec<String> = Vec::with_capacity(batch.len());
+        for (vehicle_id, command) in batch {
+            let Some(flight) = flights.get_mut(&vehicle_id) else {
+                continue;
+            };
+            if command.perception_sequence != flight.sequence {
+                continue;
+            }
+            let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
+            if mode == Mode::FailSafe {
+                return Err(BusError::FailSafe {
+                    vehicle_id,
+                    sequence: flight.sequence,
+                });
+            }
+            stats.round_trips += 1;
+            if flight.crossing.apply(command.accel_mps2, mode) {
+                flight.sequence += 1;
+                answered.push(vehicle_id);
+                continue;
+            }
+            let Some(done) = flights.remove(&vehicle_id) else {
+                continue;
+            };
+            // Signs the vehicle off, so the controller stops commanding it.
+            done.publisher.delete().wait().map_err(zenoh_error)?;
+            done.publisher.undeclare().wait().map_err(zenoh_error)?;
+            let (lane, side, _) = crossing_setup(&params, rule, seed, done.index);
+            results.push(StudyCrossing {
+                index: done.index,
+                method,
+                lane: lane_name(lane),
+                side,
+                outcome: done.crossing.finish(),
             });
+            progress(results.len());
+            if next < crossings {
+                let flight = start(next)?;
+                answered.push(flight.vehicle_id.clone());
+                flights.insert(flight.vehicle_id.clone(), flight);
+                next += 1;
+            }
         }
-        stats.round_trips += 1;
-        if flight.crossing.apply(command.accel_mps2, mode) {
-            flight.sequence += 1;
-            send(flight)?;
-            continue;
-        }
-        let Some(done) = flights.remove(&vehicle_id) else {
-            continue;
-        };
-        // Signs the vehicle off, so the controller stops commanding it.
-        done.publisher.delete().wait().map_err(zenoh_error)?;
-        done.publisher.undeclare().wait().map_err(zenoh_error)?;
-        let (lane, side, _) = crossing_setup(&params, rule, seed, done.index);
-        results.push(StudyCrossing {
-            index: done.index,
-            method,
-            lane: lane_name(lane),
-            side,
-            outcome: done.crossing.finish(),
-        });
-        progress(results.len());
-        if next < crossings {
-            let mut flight = start(next)?;
-            send(&mut flight)?;
-            flights.insert(flight.vehicle_id.clone(), flight);
-            next += 1;
+        for vehicle_id in answered {
+            if let Some(flight) = flights.get_mut(&vehicle_id) {
+                send(flight)?;
+            }
         }
     }
     subscriber.undeclare().wait().map_err(zenoh_error)?;

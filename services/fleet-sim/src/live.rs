@@ -128,6 +128,8 @@ pub(crate) fn histogram() -> Histogram<u64> {
 
 struct Vehicle {
     id: String,
+    /// Declared once: a put on a bare key resolves its route every time.
+    publisher: zenoh::pubsub::Publisher<'static>,
     rng: ChaCha8Rng,
     crossing: Crossing,
     sequence: u64,
@@ -208,21 +210,39 @@ pub fn run(
 
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
     let started = Instant::now();
-    let mut fleet: Vec<Vehicle> = (0..config.vehicles)
-        .map(|i| {
-            let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-            rng.set_stream(i as u64);
-            let crossing = next_crossing(config, &mut rng);
-            Vehicle {
-                id: format!("{nonce}{i}"),
-                rng,
-                crossing,
-                sequence: 0,
-                held: (0.0, Mode::Driving),
-                next_due: started + period.mul_f64(i as f64 / config.vehicles.max(1) as f64),
-            }
-        })
-        .collect();
+    let mut fleet: Vec<Vehicle> = Vec::with_capacity(config.vehicles);
+    for i in 0..config.vehicles {
+        let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+        rng.set_stream(i as u64);
+        let crossing = next_crossing(config, &mut rng);
+        let id = format!("{nonce}{i}");
+        // Declared, so the key travels as a number and the controller caches its route.
+        let key = session
+            .declare_keyexpr(perception_key(prefix, &id))
+            .wait()
+            .map_err(zenoh_error)?;
+        let publisher = session
+            .declare_publisher(key)
+            .priority(Priority::RealTime)
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(zenoh_error)?;
+        fleet.push(Vehicle {
+            id,
+            publisher,
+            rng,
+            crossing,
+            sequence: 0,
+            held: (0.0, Mode::Driving),
+            next_due: started + period.mul_f64(i as f64 / config.vehicles.max(1) as f64),
+        });
+    }
+    // Declaring a large fleet takes a while; the clock starts once it is on the bus.
+    let started = Instant::now();
+    let spread = config.vehicles.max(1) as f64;
+    for (i, vehicle) in fleet.iter_mut().enumerate() {
+        vehicle.next_due = started + period.mul_f64(i as f64 / spread);
+    }
     let mut report = LiveReport {
         vehicles: config.vehicles,
         rate_hz: config.rate_hz,
@@ -294,10 +314,9 @@ pub fn run(
                 mailbox.answer = None;
                 mailbox.sent_at = Some(Instant::now());
             }
-            session
-                .put(perception_key(prefix, &vehicle.id), message.encode_to_vec())
-                .priority(Priority::RealTime)
-                .congestion_control(CongestionControl::Drop)
+            vehicle
+                .publisher
+                .put(message.encode_to_vec())
                 .wait()
                 .map_err(zenoh_error)?;
             report.perceptions_sent += 1;
@@ -322,8 +341,9 @@ pub fn run(
         report.min_distance_m = report.min_distance_m.min(so_far.min_distance_m);
     }
     // Sign every vehicle off so the controller stops commanding them.
-    for vehicle in &fleet {
-        let _ = session.delete(perception_key(prefix, &vehicle.id)).wait();
+    for vehicle in fleet {
+        let _ = vehicle.publisher.delete().wait();
+        let _ = vehicle.publisher.undeclare().wait();
     }
     std::thread::sleep(Duration::from_millis(50));
     subscriber.undeclare().wait().map_err(zenoh_error)?;

@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# The main job: the controller service and the fleet simulator as two processes on a
+# loopback Zenoh bus. The simulator runs the paper's Monte Carlo study through the
+# controller in lock-step (both decision profiles, set through the operator API), then
+# replays the paper's six trials and the gap sweep, and leaves the figures and a
+# summary in one folder.
+#
+#   deploy/local/paper-over-zenoh.sh [OUT_DIR]      (default: results/paper)
+#
+# Environment: CROSSINGS (per method, default 750 as in the paper), SEED (default 1).
+set -euo pipefail
+
+out=${1:-results/paper}
+crossings=${CROSSINGS:-750}
+seed=${SEED:-1}
+root=$(cd "$(dirname "$0")/../.." && pwd)
+cd "$root"
+
+cargo build --release --locked -p crosswalk-controller -p crosswalk-fleet-sim
+target=${CARGO_TARGET_DIR:-$root/target}
+controller=$target/release/crosswalk-controller
+sim=$target/release/crosswalk-fleet-sim
+
+# Two free loopback ports, one for Zenoh and one for the operator API.
+free_port() {
+    local port
+    for _ in $(seq 1 100); do
+        port=$((20000 + RANDOM % 40000))
+        if ! (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null; then
+            echo "$port"
+            return
+        fi
+    done
+    echo "no free port on 127.0.0.1" >&2
+    exit 1
+}
+zenoh_port=$(free_port)
+http_port=$(free_port)
+while [ "$http_port" = "$zenoh_port" ]; do http_port=$(free_port); done
+endpoint=tcp/127.0.0.1:$zenoh_port
+token=$(od -An -N16 -tx1 /dev/urandom | tr -d ' \n')
+
+rm -rf "$out"
+mkdir -p "$out"
+data=$(mktemp -d)
+controller_pid=
+cleanup() {
+    if [ -n "$controller_pid" ]; then
+        kill "$controller_pid" 2>/dev/null || true
+        wait "$controller_pid" 2>/dev/null || true
+    fi
+    rm -rf "$data"
+}
+trap cleanup EXIT
+
+# The law on the perception clock: the simulation's time, so the study through the bus
+# equals the in-process one crossing for crossing whatever the machine's load.
+CROSSWALK_API_TOKENS="main-job:$token" "$controller" serve \
+    --listen "$endpoint" --no-multicast-scouting \
+    --law-clock perception --stale-after-ms 10000 \
+    --http "127.0.0.1:$http_port" --data-dir "$data" \
+    --instance-id paper-main-job --log-format json \
+    > "$out/controller.log" 2>&1 &
+controller_pid=$!
+
+bus=(--connect "$endpoint" --listen tcp/127.0.0.1:0 --no-multicast-scouting --controller-wait-s 30)
+echo "controller pid $controller_pid on $endpoint, operator API on 127.0.0.1:$http_port"
+
+CROSSWALK_API_TOKEN=$token "$sim" study --via zenoh "${bus[@]}" \
+    --controller-api "http://127.0.0.1:$http_port" \
+    --crossings "$crossings" --seed "$seed" --out "$out/study" | tee "$out/summary.txt"
+echo >> "$out/summary.txt"
+"$sim" paper-trials --out "$out/trials" | tee -a "$out/summary.txt"
+echo >> "$out/summary.txt"
+"$sim" sweep --gap-step 0.05 --out "$out/sweep" | tee -a "$out/summary.txt"
+
+echo
+echo "wrote $out:"
+echo "  summary.txt                     the three tables above"
+echo "  study/   study.csv summary.json fig4_study_same_side.{svg,png} fig5_study_opposite_side.{svg,png}"
+echo "  trials/  trials.csv summary.json fig7_trials.{svg,png}"
+echo "  sweep/   sweep.csv summary.json"
+echo "  controller.log                  the controller's log (JSON lines)"
