@@ -532,9 +532,11 @@ async fn publish_modes(
     while let Some(event) = events.recv().await {
         match event {
             ModeEvent::Joined { vehicle_id } => {
-                if !publishers.contains_key(&vehicle_id) {
-                    if let Some(publisher) = declare(vehicle_id.clone()).await {
-                        publishers.insert(vehicle_id, publisher);
+                if let std::collections::hash_map::Entry::Vacant(slot) =
+                    publishers.entry(vehicle_id.clone())
+                {
+                    if let Some(publisher) = declare(vehicle_id).await {
+                        slot.insert(publisher);
                     }
                 }
             }
