@@ -14,6 +14,10 @@ pub struct CommandHistory {
     len: usize,
     /// The command that was acting before the oldest one kept (0 before any was issued).
     accel_before_oldest_mps2: f64,
+    /// No entry was issued before an older one. The law never issues out of order (a
+    /// clock that goes back clears the history), so the entries issued after an
+    /// instant are a run at the newest end, found without walking the whole ring.
+    in_order: bool,
 }
 
 impl Default for CommandHistory {
@@ -24,6 +28,7 @@ impl Default for CommandHistory {
             oldest: 0,
             len: 0,
             accel_before_oldest_mps2: 0.0,
+            in_order: true,
         }
     }
 }
@@ -51,6 +56,9 @@ impl CommandHistory {
                 self.accels_mps2[newest] = accel_mps2;
                 return;
             }
+            if stamp_ns < self.stamps_ns[newest] {
+                self.in_order = false;
+            }
         }
         if self.len == HISTORY_CAPACITY {
             self.accel_before_oldest_mps2 = self.accels_mps2[self.oldest];
@@ -66,9 +74,20 @@ impl CommandHistory {
     /// Number of the first entry issued after `issued_ns`, i.e. the entries `0..n` were
     /// issued at or before it.
     fn issued_at_or_before(&self, issued_ns: i128) -> usize {
-        (0..self.len)
-            .find(|&nth| i128::from(self.stamps_ns[self.index(nth)]) > issued_ns)
-            .unwrap_or(self.len)
+        let issued_after = |nth: usize| i128::from(self.stamps_ns[self.index(nth)]) > issued_ns;
+        if self.in_order {
+            // With a brake delay the ring spans several delays: counting back from the
+            // newest entry reads a delay's worth of it, not the whole ring.
+            let mut first_after = self.len;
+            while first_after > 0 && issued_after(first_after - 1) {
+                first_after -= 1;
+            }
+            first_after
+        } else {
+            (0..self.len)
+                .find(|&nth| issued_after(nth))
+                .unwrap_or(self.len)
+        }
     }
 
     /// Integrates the vehicle from `(distance, speed)` at `from_ns` to `to_ns`, with the
@@ -179,6 +198,31 @@ mod tests {
         assert!((predicted.speed_mps - 6.5).abs() < 1e-9);
         let expected = 20.0 - (7.0 * 0.25 - 0.0625) - 6.5 * 0.25;
         assert!((predicted.distance_to_stop_m - expected).abs() < 1e-9);
+    }
+
+    #[test]
+    fn entries_out_of_order_are_searched_from_the_oldest() {
+        let entries = [(0, -1.0), (100, -2.0), (40, -3.0), (200, -4.0)];
+        let mut out_of_order = CommandHistory::default();
+        for (stamp_ms, accel) in entries {
+            out_of_order.push(stamp_ms * MS, accel, 0);
+        }
+        assert!(!out_of_order.in_order);
+        // The first entry issued after 50 ms is the one at 100 ms, as it always was.
+        assert_eq!(out_of_order.issued_at_or_before(50 * i128::from(MS)), 1);
+        let mut in_order = CommandHistory::default();
+        for stamp_ms in [0, 40, 100, 200] {
+            in_order.push(stamp_ms * MS, 0.0, 0);
+        }
+        assert!(in_order.in_order);
+        for (issued_ms, expected) in [(-1, 0), (0, 1), (50, 2), (100, 3), (200, 4), (900, 4)] {
+            assert_eq!(
+                in_order.issued_at_or_before(issued_ms * i128::from(MS)),
+                expected
+            );
+        }
+        in_order.clear();
+        assert!(in_order.in_order);
     }
 
     #[test]
