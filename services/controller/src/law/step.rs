@@ -785,7 +785,8 @@ mod tests {
             0.5e-9,
             1.5e-9,
             2.5e-9,
-            0.49999999999999994e-9,
+            // The largest f64 below 0.5e-9: rounds down, where 0.5e-9 rounds up.
+            f64::from_bits(0.5e-9_f64.to_bits() - 1),
             0.01,
             0.25 / 64.0,
             0.5,
