@@ -176,6 +176,27 @@ pub fn perception_key(prefix: &str, vehicle_id: &str) -> String {
     format!("{prefix}/vehicle/{vehicle_id}/perception")
 }
 
+/// A simulated vehicle's perception publisher, on a declared key expression: the key
+/// travels as a number and the controller keeps its route cached, where a put on a bare
+/// key has its route resolved every time.
+pub fn perception_publisher(
+    session: &Session,
+    prefix: &str,
+    vehicle_id: &str,
+    congestion: zenoh::qos::CongestionControl,
+) -> Result<zenoh::pubsub::Publisher<'static>, BusError> {
+    let key = session
+        .declare_keyexpr(perception_key(prefix, vehicle_id))
+        .wait()
+        .map_err(zenoh_error)?;
+    session
+        .declare_publisher(key)
+        .priority(zenoh::qos::Priority::RealTime)
+        .congestion_control(congestion)
+        .wait()
+        .map_err(zenoh_error)
+}
+
 /// Every command key of the vehicles whose ids start with `id_prefix`.
 pub fn command_keyexpr(prefix: &str, id_prefix: &str) -> String {
     format!("{prefix}/vehicle/{id_prefix}$*/command")

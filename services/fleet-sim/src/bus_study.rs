@@ -9,7 +9,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use prost::Message;
-use zenoh::qos::{CongestionControl, Priority};
+use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
@@ -18,7 +18,7 @@ use crosswalk_controller::rule_table::StateCode;
 use crosswalk_proto as wire;
 
 use crate::bus::{
-    command_keyexpr, controller_info, find_controllers, law_mode, perception, perception_key,
+    command_keyexpr, controller_info, find_controllers, law_mode, perception, perception_publisher,
     run_nonce, vehicle_id_of, zenoh_error, BusError, BusOptions,
 };
 use crate::scenario::lane_name;
@@ -183,23 +183,13 @@ pub fn run_study_via_bus(
             .wait()
             .map_err(zenoh_error)
     };
-    // A publisher per crossing: a put on a bare key resolves its route every time.
     let start = |index: usize| -> Result<InFlight, BusError> {
         let (_, _, config) = crossing_setup(&params, rule, seed, index);
         let vehicle_id = format!("{nonce}{index}");
-        // Declared, so the key travels as a number and the controller caches its route.
-        let key = session
-            .declare_keyexpr(perception_key(prefix, &vehicle_id))
-            .wait()
-            .map_err(zenoh_error)?;
-        let publisher = session
-            .declare_publisher(key)
-            .priority(Priority::RealTime)
-            // Lock-step: a dropped perception would stall its crossing until the
-            // timeout, so wait for room instead.
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .map_err(zenoh_error)?;
+        // Lock-step: a dropped perception would stall its crossing until the timeout,
+        // so wait for room instead.
+        let publisher =
+            perception_publisher(session, prefix, &vehicle_id, CongestionControl::Block)?;
         Ok(InFlight {
             index,
             vehicle_id,

@@ -25,8 +25,8 @@ use crosswalk_controller::rule_table::StateCode;
 use crosswalk_proto as wire;
 
 use crate::bus::{
-    command_keyexpr, law_mode, perception, perception_key, run_nonce, vehicle_id_of, zenoh_error,
-    BusError,
+    command_keyexpr, law_mode, perception, perception_publisher, run_nonce, vehicle_id_of,
+    zenoh_error, BusError,
 };
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::Profile;
@@ -216,17 +216,7 @@ pub fn run(
         rng.set_stream(i as u64);
         let crossing = next_crossing(config, &mut rng);
         let id = format!("{nonce}{i}");
-        // Declared, so the key travels as a number and the controller caches its route.
-        let key = session
-            .declare_keyexpr(perception_key(prefix, &id))
-            .wait()
-            .map_err(zenoh_error)?;
-        let publisher = session
-            .declare_publisher(key)
-            .priority(Priority::RealTime)
-            .congestion_control(CongestionControl::Drop)
-            .wait()
-            .map_err(zenoh_error)?;
+        let publisher = perception_publisher(session, prefix, &id, CongestionControl::Drop)?;
         fleet.push(Vehicle {
             id,
             publisher,
