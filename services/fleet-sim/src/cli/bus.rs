@@ -11,7 +11,7 @@ use zenoh::{Session, Wait};
 use crosswalk_controller::law::{DecisionProfile, Params, RightOfWayRule};
 use crosswalk_controller::rule_table::StateCode;
 
-use super::{io, rule_for, usage, CliError};
+use super::{io, print_json, rule_for, usage, CliError};
 use crate::bus::{
     controller_info, find_controllers, BusError, BusOptions, ControllerInfo, OperatorApi,
 };
@@ -285,12 +285,7 @@ pub(crate) fn run(
     let report = live_run(&session, &bus, &config)?;
     let _ = session.close().wait();
     if json {
-        writeln!(
-            out,
-            "{}",
-            serde_json::to_string_pretty(&report).map_err(io)?
-        )
-        .map_err(io)?;
+        print_json(out, &report)?;
         return Ok(());
     }
     let l = &report.latency_us;
@@ -423,7 +418,7 @@ pub(crate) fn bench(
         payload_bytes,
     };
     if json {
-        writeln!(out, "{}", serde_json::to_string_pretty(&bench).map_err(io)?).map_err(io)?;
+        print_json(out, &bench)?;
         return Ok(());
     }
     let l = &bench.latency_us;

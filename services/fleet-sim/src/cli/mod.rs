@@ -359,12 +359,7 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                 write_trials(dir, &results)?;
             }
             if json {
-                writeln!(
-                    out,
-                    "{}",
-                    serde_json::to_string_pretty(&results).map_err(io)?
-                )
-                .map_err(io)?;
+                print_json(out, &results)?;
             } else {
                 writeln!(
                     out,
@@ -451,12 +446,7 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                 crate::figures::study_figures(&all, dir).map_err(io)?;
             }
             if json {
-                writeln!(
-                    out,
-                    "{}",
-                    serde_json::to_string_pretty(&summary).map_err(io)?
-                )
-                .map_err(io)?;
+                print_json(out, &summary)?;
             } else {
                 let how = match via {
                     Via::InProcess => format!("{threads} threads"),
@@ -526,12 +516,7 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                 write_sweep(dir, &rows, &summaries)?;
             }
             if json {
-                writeln!(
-                    out,
-                    "{}",
-                    serde_json::to_string_pretty(&summaries).map_err(io)?
-                )
-                .map_err(io)?;
+                print_json(out, &summaries)?;
             } else {
                 writeln!(
                     out,
@@ -608,17 +593,32 @@ fn write_results<'a>(
     rows: impl Iterator<Item = (String, &'a crate::trial::TrialOutcome)>,
     summary: &impl Serialize,
 ) -> Result<(), CliError> {
-    std::fs::create_dir_all(dir).map_err(|e| io(format!("{}: {e}", dir.display())))?;
     let mut csv = format!("{leading_header},{OUTCOME_COLUMNS}\n");
     for (leading, outcome) in rows {
         csv.push_str(&format!("{leading},{}\n", outcome_columns(outcome)));
     }
+    write_csv_and_summary(dir, csv_name, &csv, summary)
+}
+
+/// Writes `csv` as `<csv_name>` and `summary` as `summary.json` into `dir`, creating it.
+fn write_csv_and_summary(
+    dir: &std::path::Path,
+    csv_name: &str,
+    csv: &str,
+    summary: &(impl Serialize + ?Sized),
+) -> Result<(), CliError> {
+    std::fs::create_dir_all(dir).map_err(|e| io(format!("{}: {e}", dir.display())))?;
     let csv_path = dir.join(csv_name);
     std::fs::write(&csv_path, csv).map_err(|e| io(format!("{}: {e}", csv_path.display())))?;
     let json_path = dir.join("summary.json");
     let text = serde_json::to_string_pretty(summary).map_err(io)?;
     std::fs::write(&json_path, text).map_err(|e| io(format!("{}: {e}", json_path.display())))?;
     Ok(())
+}
+
+/// Prints `value` as pretty JSON: what `--json` means for every command.
+pub(crate) fn print_json(out: &mut dyn Write, value: &impl Serialize) -> Result<(), CliError> {
+    writeln!(out, "{}", serde_json::to_string_pretty(value).map_err(io)?).map_err(io)
 }
 
 fn write_study(
@@ -645,7 +645,6 @@ fn write_trials(
     dir: &std::path::Path,
     results: &[crate::paper_trials::PaperTrialResult],
 ) -> Result<(), CliError> {
-    std::fs::create_dir_all(dir).map_err(|e| io(format!("{}: {e}", dir.display())))?;
     let mut csv = String::from("trial,time_s,distance_to_stop_m,speed_mps,commanded_accel_mps2,actual_accel_mps2,mode,pedestrian_lateral_position_m\n");
     for r in results {
         for t in &r.trace {
@@ -662,11 +661,7 @@ fn write_trials(
             ));
         }
     }
-    let csv_path = dir.join("trials.csv");
-    std::fs::write(&csv_path, csv).map_err(|e| io(format!("{}: {e}", csv_path.display())))?;
-    let json_path = dir.join("summary.json");
-    let text = serde_json::to_string_pretty(results).map_err(io)?;
-    std::fs::write(&json_path, text).map_err(|e| io(format!("{}: {e}", json_path.display())))?;
+    write_csv_and_summary(dir, "trials.csv", &csv, results)?;
     let labelled: Vec<(String, Vec<crate::trial::TraceSample>)> = results
         .iter()
         .map(|r| {
