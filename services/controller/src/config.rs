@@ -170,7 +170,9 @@ fn bad_chunk_char(c: char) -> bool {
     matches!(c, '/' | '#' | '?' | '[' | ']') || c.is_whitespace() || c.is_control()
 }
 
-fn check_prefix(prefix: &str) -> Result<(), ConfigError> {
+/// `--prefix` must be a key expression of literal chunks: every crosswalk process checks
+/// it the same way.
+pub fn check_prefix(prefix: &str) -> Result<(), ConfigError> {
     let chunks: Vec<&str> = prefix.split('/').collect();
     if prefix.is_empty()
         || chunks

@@ -37,20 +37,7 @@ pub struct BusOptions {
 
 impl BusArgs {
     pub fn validate(self) -> Result<BusOptions, ConfigError> {
-        let literal = |c: &str| {
-            !c.is_empty()
-                && !c.contains(['*', '$', '#', '?', '[', ']'])
-                && !c.chars().any(|ch| ch.is_whitespace() || ch.is_control())
-        };
-        if !self.prefix.split('/').all(literal) {
-            return Err(ConfigError {
-                flag: "prefix",
-                message: format!(
-                    "{:?} is not a key expression of literal chunks (like crosswalk/v1)",
-                    self.prefix
-                ),
-            });
-        }
+        crosswalk_controller::config::check_prefix(&self.prefix)?;
         if !(self.controller_wait_s.is_finite() && (0.0..=600.0).contains(&self.controller_wait_s))
         {
             return Err(ConfigError {
