@@ -93,26 +93,7 @@ pub fn run_study(
             outcome: run_trial(&config),
         }
     };
-    let threads = threads.clamp(1, 64);
-    let mut results: Vec<StudyCrossing> = std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..threads)
-            .map(|worker| {
-                let run_one = &run_one;
-                scope.spawn(move || {
-                    (worker..crossings)
-                        .step_by(threads)
-                        .map(run_one)
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        workers
-            .into_iter()
-            .flat_map(|w| w.join().unwrap_or_default())
-            .collect()
-    });
-    results.sort_by_key(|c| c.index);
-    Ok(results)
+    Ok(crate::parallel::map_indexed(crossings, threads, run_one))
 }
 
 fn percentile(values: &mut [f64], q: f64) -> f64 {
