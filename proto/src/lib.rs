@@ -103,6 +103,7 @@ mod tests {
             time_advantage_s: f64::NAN,
             speed_up_clearance_m: f64::NEG_INFINITY,
             brake_clearance_m: 0.0,
+            speed_up_accel_mps2: 3.0,
         }
     }
 

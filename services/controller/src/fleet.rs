@@ -233,6 +233,7 @@ pub fn wire_reason(reason: &Reason, state_code: Option<StateCode>) -> wire::Reas
         time_advantage_s: reason.time_advantage_s,
         speed_up_clearance_m: reason.speed_up_clearance_m,
         brake_clearance_m: reason.brake_clearance_m,
+        speed_up_accel_mps2: reason.speed_up_accel_mps2,
     }
 }
 

@@ -17,13 +17,16 @@ fn params() -> impl Strategy<Value = Params> {
         0.5..20.0f64,
         0.5..9.0f64,
         0.5..5.0f64,
+        0.0..4.0f64,
     )
-        .prop_map(|(decision, delay, limit, a_cmf, k_s)| {
+        .prop_map(|(decision, delay, limit, a_cmf, k_s, throttle_above_cmf)| {
             ControllerParams {
                 decision,
                 brake_delay_s: delay,
                 speed_limit_mps: limit,
                 comfort_accel_mps2: a_cmf,
+                full_throttle_accel_mps2: (a_cmf + throttle_above_cmf)
+                    .min(ControllerParams::SIMULATION.max_accel_mps2),
                 speed_gain_per_s: k_s,
                 ..ControllerParams::SIMULATION
             }
@@ -101,7 +104,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(400))]
 
     #[test]
-    fn every_command_is_finite_and_within_the_tyre_limit(
+    fn every_command_is_finite_and_within_the_tyre_and_throttle_limits(
         p in params(), r in rule(), lane in 0u8..2, seq in ticks(40)
     ) {
         let mut state = ControllerState::new();
@@ -110,7 +113,8 @@ proptest! {
             stamp += tick.dt_ms * 1_000_000;
             let c = step_in_place(&mut state, &inputs(stamp, tick, lane), &p, &r);
             prop_assert!(c.accel_mps2.is_finite());
-            prop_assert!(c.accel_mps2.abs() <= p.max_accel_mps2);
+            prop_assert!(c.accel_mps2 >= -p.max_accel_mps2);
+            prop_assert!(c.accel_mps2 <= p.full_throttle_accel_mps2, "beyond full throttle: {c:?}");
             if !tick.stale && tick.speed_mps == 0.0 {
                 prop_assert!(c.accel_mps2 >= 0.0, "told a stopped vehicle to reverse: {c:?}");
             }

@@ -311,6 +311,59 @@ fn at_or_past_the_stopping_point_the_paper_ignores_a_pedestrian_guarded_does_not
     }
 }
 
+#[test]
+fn guarded_speeds_up_at_full_throttle_where_a_cmf_would_not_clear() {
+    // The safety envelope's closest cells: lane A, same side, 3 m/s, 0.5 s delay, the
+    // front at the crosswalk's edge when the pedestrian steps off. Braking stops across
+    // its path; holding speed or a_cmf meets it; full throttle (3 m/s^2) just clears.
+    let slow_and_late = |throttle: f64| {
+        ControllerParams {
+            decision: DecisionProfile::Guarded,
+            speed_limit_mps: 3.0,
+            brake_delay_s: 0.5,
+            full_throttle_accel_mps2: throttle,
+            ..ControllerParams::SIMULATION
+        }
+        .validate()
+        .unwrap()
+    };
+    let ped = [walker(1, -1.0, 1.2)];
+    let mut guarded = Loop::new(slow_and_late(3.0), STOP_FULL);
+    let c = guarded.step(&tick(0.0, -4.9, 3.0, &ped));
+    assert_eq!(c.mode, Mode::SpeedUp);
+    assert_eq!(c.reason.speed_up_accel_mps2, 3.0);
+    assert_eq!(c.accel_mps2, 3.0);
+    assert!(c.reason.speed_up_clearance_m > c.reason.brake_clearance_m);
+    // It holds full throttle until the footprint has left the crosswalk.
+    let c = guarded.step(&tick(0.5, -6.4, 3.0, &ped));
+    assert_eq!((c.mode, c.accel_mps2), (Mode::SpeedUp, 3.0));
+
+    // A car whose throttle is no better than a_cmf has only a_cmf to offer.
+    let mut weak = Loop::new(slow_and_late(2.0), STOP_FULL);
+    let c = weak.step(&tick(0.0, -4.9, 3.0, &ped));
+    assert!(c.accel_mps2 <= 2.0, "{c:?}");
+}
+
+#[test]
+fn full_throttle_must_lie_between_comfort_and_the_tyre_limit() {
+    for throttle in [1.9, 9.5, f64::NAN] {
+        let err = ControllerParams {
+            full_throttle_accel_mps2: throttle,
+            ..ControllerParams::SIMULATION
+        }
+        .validate()
+        .unwrap_err();
+        assert_eq!(err.field, "full_throttle_accel_mps2");
+    }
+    // Parameters written before the field existed still read, at 3 m/s^2.
+    let mut json = serde_json::to_value(ControllerParams::SIMULATION).unwrap();
+    json.as_object_mut()
+        .unwrap()
+        .remove("full_throttle_accel_mps2");
+    let read: ControllerParams = serde_json::from_value(json).unwrap();
+    assert_eq!(read.full_throttle_accel_mps2, 3.0);
+}
+
 // ---- several pedestrians ----
 
 #[test]

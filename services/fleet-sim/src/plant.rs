@@ -1,5 +1,6 @@
 //! The vehicle: a point mass whose actual acceleration is the commanded one after a
-//! pure delay, clamped to the tyres' limit, never reversing (SPEC section 4).
+//! pure delay, clamped to the tyres' limit when braking and to the powertrain's when
+//! speeding up, never reversing (SPEC section 4).
 
 #[derive(Debug, Clone)]
 pub struct PointMassPlant {
@@ -7,7 +8,10 @@ pub struct PointMassPlant {
     pub distance_to_stop_m: f64,
     /// Speed, m/s, never negative.
     pub speed_mps: f64,
-    max_accel_mps2: f64,
+    /// `a_max`, m/s^2.
+    max_brake_mps2: f64,
+    /// `a_accel_max`, m/s^2.
+    max_throttle_mps2: f64,
     /// Commands on their way to the wheels, one per step of delay, in a ring whose
     /// length never changes: the slot at `oldest` acts next and takes the new command.
     /// Without delay it is empty and the plant never allocates.
@@ -22,13 +26,15 @@ impl PointMassPlant {
         speed_mps: f64,
         delay_s: f64,
         step_s: f64,
-        max_accel_mps2: f64,
+        max_brake_mps2: f64,
+        max_throttle_mps2: f64,
     ) -> PointMassPlant {
         let delay_steps = (delay_s / step_s).round() as usize;
         PointMassPlant {
             distance_to_stop_m,
             speed_mps,
-            max_accel_mps2,
+            max_brake_mps2,
+            max_throttle_mps2,
             in_flight: vec![0.0; delay_steps],
             oldest: 0,
         }
@@ -48,7 +54,7 @@ impl PointMassPlant {
             }
             None => command_mps2,
         };
-        let mut accel = commanded.clamp(-self.max_accel_mps2, self.max_accel_mps2);
+        let mut accel = commanded.clamp(-self.max_brake_mps2, self.max_throttle_mps2);
         let v = self.speed_mps;
         if accel < 0.0 && v + accel * step_s <= 0.0 {
             // Comes to rest within the step and stays there.
@@ -72,27 +78,28 @@ mod tests {
 
     #[test]
     fn commands_act_after_the_delay() {
-        let mut plant = PointMassPlant::new(50.0, 5.0, 0.05, 0.01, 9.0);
+        let mut plant = PointMassPlant::new(50.0, 5.0, 0.05, 0.01, 9.0, 3.0);
         let acted: Vec<f64> = (0..7).map(|_| plant.advance(-2.0, 0.01)).collect();
         assert_eq!(acted, vec![0.0, 0.0, 0.0, 0.0, 0.0, -2.0, -2.0]);
     }
 
     #[test]
     fn the_ring_keeps_the_delay_over_many_laps() {
-        let mut plant = PointMassPlant::new(500.0, 5.0, 0.03, 0.01, 9.0);
+        let mut plant = PointMassPlant::new(500.0, 5.0, 0.03, 0.01, 9.0, 9.0);
         let acted: Vec<f64> = (0..10).map(|i| plant.advance(f64::from(i), 0.01)).collect();
         assert_eq!(
             acted,
             vec![0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
         );
-        let mut undelayed = PointMassPlant::new(500.0, 5.0, 0.0, 0.01, 9.0);
+        let mut undelayed = PointMassPlant::new(500.0, 5.0, 0.0, 0.01, 9.0, 3.0);
         assert_eq!(undelayed.advance(1.5, 0.01), 1.5);
     }
 
     #[test]
-    fn never_reverses_and_respects_the_tyre_limit() {
-        let mut plant = PointMassPlant::new(10.0, 1.0, 0.0, 0.01, 9.0);
+    fn never_reverses_and_respects_the_tyre_and_throttle_limits() {
+        let mut plant = PointMassPlant::new(10.0, 1.0, 0.0, 0.01, 9.0, 3.0);
         assert_eq!(plant.advance(-50.0, 0.01), -9.0);
+        assert_eq!(plant.advance(50.0, 0.01), 3.0, "full throttle");
         for _ in 0..100 {
             plant.advance(-5.0, 0.01);
         }

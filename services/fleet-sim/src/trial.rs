@@ -193,6 +193,7 @@ impl Crossing {
             config.plant_delay_s,
             dt,
             params.max_accel_mps2,
+            params.full_throttle_accel_mps2,
         );
         let pedestrian = Pedestrian::new(
             1,

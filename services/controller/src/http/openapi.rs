@@ -214,7 +214,8 @@ pub enum DecisionProfileDoc {
     Guarded,
 }
 
-/// The controller parameters; every field is required, units are in the names.
+/// The controller parameters; every field but `full_throttle_accel_mps2` is required,
+/// units are in the names.
 #[derive(ToSchema)]
 #[schema(as = ControllerParams)]
 pub struct ParamsDoc {
@@ -230,6 +231,10 @@ pub struct ParamsDoc {
     pub max_time_advantage_s: f64,
     /// `a_max`, m/s^2, in (0, 15].
     pub max_accel_mps2: f64,
+    /// `a_accel_max` (full throttle), m/s^2, in [comfort_accel_mps2, max_accel_mps2];
+    /// 3 when left out.
+    #[schema(default = 3.0)]
+    pub full_throttle_accel_mps2: Option<f64>,
     /// `Delta`, m, in [0, 50].
     pub stop_offset_m: f64,
     /// `v_walk_min`, m/s, in (0, 2].

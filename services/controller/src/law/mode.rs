@@ -110,12 +110,13 @@ pub enum Cause {
     HardStopNeeded,
     /// Speed up (`paper`): `d <= d_max`, the vehicle cannot stop at the stopping point.
     CannotStop,
-    /// Speed up (`guarded`): speeding up keeps the footprint clear of the pedestrian.
+    /// Speed up (`guarded`): speeding up, at `a_cmf` or else at full throttle, keeps the
+    /// footprint clear of the pedestrian.
     SpeedUpClears,
     /// Hard braking (`guarded`): braking at `a_max` into the buffer before the crosswalk
     /// keeps the footprint clear where speeding up would not.
     BrakeIntoBuffer,
-    /// Neither escape keeps clear; this one keeps the larger distance.
+    /// No escape keeps `min_clearance_m`; this one keeps the largest distance.
     LeastBadEscape,
     /// Back to driving: no relevant pedestrian remains.
     PathCleared,
@@ -177,6 +178,9 @@ pub struct Reason {
     pub speed_up_clearance_m: f64,
     /// `guarded`: smallest predicted distance to the pedestrian when braking at `a_max`, m.
     pub brake_clearance_m: f64,
+    /// `SPEED_UP`: the acceleration it holds (`a_cmf`, or the full throttle the
+    /// `guarded` profile chose where `a_cmf` falls short), m/s^2.
+    pub speed_up_accel_mps2: f64,
 }
 
 impl Reason {
@@ -192,6 +196,7 @@ impl Reason {
             time_advantage_s: f64::NAN,
             speed_up_clearance_m: f64::NAN,
             brake_clearance_m: f64::NAN,
+            speed_up_accel_mps2: f64::NAN,
         }
     }
 }

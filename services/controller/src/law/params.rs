@@ -55,6 +55,12 @@ pub struct ControllerParams {
     pub max_time_advantage_s: f64,
     /// `a_max`: largest acceleration magnitude the tyres allow, m/s^2.
     pub max_accel_mps2: f64,
+    /// `a_accel_max`: the largest forward acceleration the powertrain gives (a car's
+    /// usable full throttle), in `[a_cmf, a_max]`, m/s^2. The `guarded` profile may speed
+    /// up this hard where `a_cmf` would not clear the pedestrian. Optional in JSON
+    /// (3 m/s^2), so parameters stored before it existed still load.
+    #[serde(default = "default_full_throttle_accel_mps2")]
+    pub full_throttle_accel_mps2: f64,
     /// `Delta`: distance from the stopping point to the crosswalk, m.
     pub stop_offset_m: f64,
     /// `v_walk_min`: a pedestrian moving toward the zone faster than this is "beginning
@@ -83,6 +89,7 @@ impl ControllerParams {
         comfort_accel_mps2: 2.0,
         max_time_advantage_s: 4.0,
         max_accel_mps2: 9.0,
+        full_throttle_accel_mps2: DEFAULT_FULL_THROTTLE_ACCEL_MPS2,
         stop_offset_m: 5.0,
         min_walking_speed_mps: 0.2,
         track_hold_s: 1.0,
@@ -121,6 +128,13 @@ impl ControllerParams {
             p.max_accel_mps2,
         )?;
         check(
+            "full_throttle_accel_mps2",
+            p.full_throttle_accel_mps2,
+            p.comfort_accel_mps2,
+            true,
+            p.max_accel_mps2,
+        )?;
+        check(
             "max_time_advantage_s",
             p.max_time_advantage_s,
             0.0,
@@ -147,6 +161,13 @@ impl Default for ControllerParams {
     fn default() -> Self {
         ControllerParams::SIMULATION
     }
+}
+
+/// `a_accel_max` when the parameters do not give it, m/s^2.
+pub const DEFAULT_FULL_THROTTLE_ACCEL_MPS2: f64 = 3.0;
+
+fn default_full_throttle_accel_mps2() -> f64 {
+    DEFAULT_FULL_THROTTLE_ACCEL_MPS2
 }
 
 /// Longest brake delay the law accepts: its command history must span it.

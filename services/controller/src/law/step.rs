@@ -84,6 +84,9 @@ struct Manoeuvre {
     /// How far past the stopping point the stop is aimed (the `guarded` profile may use
     /// the buffer before the crosswalk), m.
     target_beyond_stop_m: f64,
+    /// The acceleration `SPEED_UP` holds: `a_cmf`, or up to `a_accel_max` where the
+    /// `guarded` profile found `a_cmf` would not clear the pedestrian, m/s^2.
+    speed_up_accel_mps2: f64,
 }
 
 /// The last valid measurement, dead-reckoned while the input is stale or invalid.
@@ -302,7 +305,8 @@ pub fn step_in_place(
     };
 
     let accel = if accel.is_finite() {
-        accel.clamp(-params.max_accel_mps2, params.max_accel_mps2)
+        // Never more than the powertrain gives: the prediction assumes it acts as told.
+        accel.clamp(-params.max_accel_mps2, params.full_throttle_accel_mps2)
     } else {
         -params.comfort_accel_mps2
     };
@@ -530,7 +534,7 @@ fn decide_while_driving(
         DecisionProfile::Paper => {
             if d > 0.0 {
                 let reason = reason_at(Cause::CannotStop, rule, measured, params, Some(urgent));
-                state.enter(Mode::SpeedUp, reason);
+                begin_speed_up(state, params.comfort_accel_mps2, reason);
             } else {
                 state.reason = reason_at(
                     Cause::PastStoppingPoint,
@@ -559,9 +563,11 @@ fn decide_while_driving(
     }
 }
 
-/// `guarded`: the vehicle cannot stop at the stopping point. Speed up if that keeps
-/// `min_clearance_m` from every relevant pedestrian; otherwise brake at up to `a_max`,
-/// into the buffer before the crosswalk, if that keeps farther away.
+/// `guarded`: the vehicle cannot stop at the stopping point. Speed up at `a_cmf` if that
+/// keeps `min_clearance_m` from every relevant pedestrian, or else at full throttle
+/// (`a_accel_max`) if that does; otherwise brake at up to `a_max`, into the buffer before
+/// the crosswalk, if that keeps farther away than either; otherwise speed up at
+/// whichever acceleration keeps farther away.
 #[allow(clippy::too_many_arguments)]
 fn choose_escape(
     state: &mut ControllerState,
@@ -574,19 +580,27 @@ fn choose_escape(
     urgent: (u64, f64),
 ) {
     let lead_s = params.brake_delay_s;
-    let speed_up = clearance_m(
-        scene,
-        predicted,
-        params.comfort_accel_mps2,
-        relevant,
-        lead_s,
-    );
+    let a_cmf = params.comfort_accel_mps2;
+    let a_throttle = params.full_throttle_accel_mps2;
+    let comfort = clearance_m(scene, predicted, a_cmf, relevant, lead_s);
+    // Full throttle only where the comfortable speed-up falls short: most ticks that
+    // get here clear at a_cmf, and each look-ahead is a few hundred steps.
+    let throttle = if comfort < params.min_clearance_m && a_throttle > a_cmf {
+        clearance_m(scene, predicted, a_throttle, relevant, lead_s)
+    } else {
+        f64::NEG_INFINITY
+    };
+    let (speed_up_accel, speed_up) = if throttle > comfort {
+        (a_throttle, throttle)
+    } else {
+        (a_cmf, comfort)
+    };
     let brake = clearance_m(scene, predicted, -params.max_accel_mps2, relevant, lead_s);
     let mut reason = reason_at(Cause::SpeedUpClears, rule, measured, params, Some(urgent));
     reason.speed_up_clearance_m = speed_up;
     reason.brake_clearance_m = brake;
     if speed_up >= params.min_clearance_m {
-        state.enter(Mode::SpeedUp, reason);
+        begin_speed_up(state, speed_up_accel, reason);
         return;
     }
     if brake > speed_up {
@@ -607,7 +621,13 @@ fn choose_escape(
         return;
     }
     reason.cause = Cause::LeastBadEscape;
+    begin_speed_up(state, speed_up_accel, reason);
+}
+
+fn begin_speed_up(state: &mut ControllerState, accel_mps2: f64, mut reason: Reason) {
+    reason.speed_up_accel_mps2 = accel_mps2;
     state.enter(Mode::SpeedUp, reason);
+    state.manoeuvre.speed_up_accel_mps2 = accel_mps2;
 }
 
 /// Once a stopping profile has begun braking it keeps braking, at least at
@@ -636,6 +656,7 @@ fn begin_hard_braking(
             .max(MIN_BRAKING_DISTANCE_M),
         start_speed_mps: predicted.speed_mps,
         target_beyond_stop_m: beyond_stop_m,
+        speed_up_accel_mps2: 0.0,
     };
 }
 
@@ -666,6 +687,7 @@ fn mode_command(
                     start_distance_m: d,
                     start_speed_mps: v,
                     target_beyond_stop_m: 0.0,
+                    speed_up_accel_mps2: 0.0,
                 };
             }
             let v_des = (2.0 * a_cmf * (d - m.start_distance_m)
@@ -681,7 +703,7 @@ fn mode_command(
             let profile = -v * v / (2.0 * d_target.max(MIN_BRAKING_DISTANCE_M)) - k_s * (v - v_des);
             keep_braking(profile, measured.speed_mps, a_cmf)
         }
-        Mode::SpeedUp => a_cmf,
+        Mode::SpeedUp => state.manoeuvre.speed_up_accel_mps2,
         // Computed by `fail_safe`; not reached with valid input.
         Mode::FailSafe => -a_cmf,
     }
