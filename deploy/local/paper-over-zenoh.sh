@@ -2,8 +2,9 @@
 # The main job: the controller service and the fleet simulator as two processes on a
 # loopback Zenoh bus. The simulator runs the paper's Monte Carlo study through the
 # controller in lock-step (both decision profiles, set through the operator API), then
-# replays the paper's six trials and the gap sweep, and leaves the figures and a
-# summary in one folder.
+# replays the paper's six trials and the gap sweep, checks the safety envelope (every
+# contact physics lets the vehicle avoid, on a dense grid), and leaves the figures and
+# a summary in one folder.
 #
 #   deploy/local/paper-over-zenoh.sh [OUT_DIR]      (default: results/paper)
 #
@@ -73,11 +74,14 @@ echo >> "$out/summary.txt"
 "$sim" paper-trials --out "$out/trials" | tee -a "$out/summary.txt"
 echo >> "$out/summary.txt"
 "$sim" sweep --gap-step 0.05 --out "$out/sweep" | tee -a "$out/summary.txt"
+echo >> "$out/summary.txt"
+"$sim" envelope --out "$out/envelope" | tee -a "$out/summary.txt"
 
 echo
 echo "wrote $out:"
-echo "  summary.txt                     the three tables above"
+echo "  summary.txt                     the four tables above"
 echo "  study/   study.csv summary.json fig4_study_same_side.{svg,png} fig5_study_opposite_side.{svg,png}"
 echo "  trials/  trials.csv summary.json fig7_trials.{svg,png}"
 echo "  sweep/   sweep.csv summary.json"
+echo "  envelope/ envelope.csv summary.json envelope_paper.{svg,png} envelope_guarded.{svg,png}"
 echo "  controller.log                  the controller's log (JSON lines)"

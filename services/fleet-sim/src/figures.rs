@@ -5,6 +5,7 @@
 //!   pedestrian, (c, d) its average speed, (e, f) its peak |acceleration|, lane A on the
 //!   left and lane B on the right; Fig. 4 for pedestrians entering on the vehicle's side
 //!   of the road, Fig. 5 for the opposite side. One colour and marker per method.
+//! - The safety envelope's heat maps ([`envelope_figures`]).
 //! - Fig. 7 ([`trials_figure`]): the six experimental trials, speed and acceleration
 //!   against the distance to the stopping point, with the instants the pedestrian enters
 //!   (green) and leaves (black) the crosswalk.
@@ -30,6 +31,9 @@ use crosswalk_controller::law::{ControllerParams, Mode};
 use crate::scenario::{Profile, Side};
 use crate::study::StudyCrossing;
 use crate::trial::{TraceSample, TrialOutcome};
+
+mod envelope;
+pub use envelope::envelope_figures;
 
 /// What went wrong drawing a figure; every variant names the file or input concerned.
 #[derive(Debug, thiserror::Error)]
@@ -224,6 +228,9 @@ enum Swatch {
     Collision,
     Line(RGBColor, u32),
     Dashed(RGBColor),
+    /// A filled square, for a heat map's colours.
+    Block(RGBColor),
+    Dot(RGBColor),
 }
 
 const LEGEND_SWATCH_W: i32 = 30;
@@ -312,6 +319,11 @@ fn draw_legend<DB: DrawingBackend>(
                 Swatch::Dashed(color) => {
                     area.draw(&DashedPathElement::new(line, 7, 4, color.stroke_width(2)))?
                 }
+                Swatch::Block(color) => area.draw(&Rectangle::new(
+                    [(x + 6, y - 9), (x + LEGEND_SWATCH_W - 6, y + 9)],
+                    color.filled(),
+                ))?,
+                Swatch::Dot(color) => area.draw(&Circle::new(centre, 3, color.filled()))?,
             }
             area.draw_text(
                 text,

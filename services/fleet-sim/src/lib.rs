@@ -4,9 +4,11 @@
 pub mod bus;
 pub mod bus_study;
 pub mod cli;
+pub mod envelope;
 pub mod figures;
 pub mod live;
 pub mod paper_trials;
+pub mod parallel;
 pub mod pedestrian;
 pub mod plant;
 pub mod scenario;

@@ -497,6 +497,68 @@ fn sweep_out_writes_one_csv_row_per_crossing_and_the_summary() {
 }
 
 #[test]
+fn envelope_json_has_the_issues_fields_and_out_writes_csv_and_heat_maps() {
+    let dir = TempDir::new("envelope");
+    let out_dir = dir.path().join("envelope");
+    let summary = json_ok(&[
+        "envelope",
+        "--gap-step",
+        "3",
+        "--speed-step",
+        "6",
+        "--delay-step",
+        "0.5",
+        "--json",
+        "--out",
+        out_dir.to_str().expect("utf-8 temp path"),
+    ]);
+    // Gaps 0, 3, .., 12; speeds 3, 9, 15; delays 0, 0.5; six road/lane/side cases.
+    assert_eq!(summary["cells"], 5 * 3 * 2 * 6, "{summary}");
+    for field in [
+        "contacts_in_avoidable",
+        "contacts_in_unavoidable",
+        "min_margin_m",
+    ] {
+        for profile in ["paper", "guarded"] {
+            assert!(
+                summary[field][profile].is_number(),
+                "{field}.{profile} in {summary}"
+            );
+        }
+    }
+    assert_eq!(summary["contacts_in_avoidable"]["guarded"], 0, "{summary}");
+    assert!(summary["avoidable"].as_u64().unwrap() <= 180);
+    assert!(number(&summary, "seconds") > 0.0);
+
+    let csv = std::fs::read_to_string(out_dir.join("envelope.csv")).expect("envelope.csv");
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().expect("header").split(',').collect();
+    assert_eq!(&header[..4], ["gap_s", "lanes", "lane", "side"]);
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len(), 180 * 2, "a row per cell and profile");
+    assert!(rows.iter().all(|r| r.split(',').count() == header.len()));
+    for stem in ["envelope_paper", "envelope_guarded"] {
+        for ext in ["svg", "png"] {
+            let path = out_dir.join(format!("{stem}.{ext}"));
+            let bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+            assert!(bytes > 1000, "{} is {bytes} bytes", path.display());
+        }
+    }
+    let file = std::fs::read_to_string(out_dir.join("summary.json")).expect("summary.json");
+    let file: Value = serde_json::from_str(&file).expect("summary.json is JSON");
+    assert_eq!(file["cells"], summary["cells"]);
+}
+
+#[test]
+fn envelope_refuses_steps_out_of_range() {
+    assert_usage_error(&["envelope", "--gap-step", "0"], &["--gap-step"]);
+    assert_usage_error(&["envelope", "--speed-step", "NaN"], &["--speed-step"]);
+    assert_usage_error(&["envelope", "--delay-step", "-0.1"], &["--delay-step"]);
+    assert_usage_error(&["envelope", "--decision", "pomdp"], &["--decision"]);
+    assert_usage_error(&["envelope", "--state", "ZZ"], &["--state"]);
+}
+
+#[test]
 fn sweep_without_json_prints_a_table_row_per_case() {
     let stdout = stdout_ok(&["sweep", "--gap-step", "1", "--max-gap", "4"]);
     let lines: Vec<&str> = stdout.lines().filter(|l| !l.trim().is_empty()).collect();

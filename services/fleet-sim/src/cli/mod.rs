@@ -162,6 +162,28 @@ enum Command {
         bus: crate::bus::BusArgs,
     },
     /// Sweep accepted gaps over the paper's four cases with the simulation table.
+    /// Decide, on a dense grid of gaps, lanes, sides, speed limits, delays and lane
+    /// counts, where physics lets the vehicle avoid contact, and run the profiles there.
+    Envelope {
+        #[arg(long, value_enum, default_value = "both")]
+        decision: SweepDecision,
+        /// Step of the accepted gap, 0 to 12 s.
+        #[arg(long, default_value_t = 0.05, allow_negative_numbers = true)]
+        gap_step: f64,
+        /// Step of the speed limit, 3 to 15 m/s.
+        #[arg(long, default_value_t = 0.5, allow_negative_numbers = true)]
+        speed_step: f64,
+        /// Step of the actuation delay, 0 to 0.5 s.
+        #[arg(long, default_value_t = 0.1, allow_negative_numbers = true)]
+        delay_step: f64,
+        #[arg(long, default_value = "CA")]
+        state: String,
+        /// Write envelope.csv, summary.json and the heat maps here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     Sweep {
         #[arg(long, value_enum, default_value = "both")]
         decision: SweepDecision,
@@ -490,6 +512,57 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
             let bus = bus.validate().map_err(|e| usage(e.to_string()))?;
             bus::bench(&mut out, bus, live, ping_rate_hz, json)?;
         }
+        Command::Envelope {
+            decision,
+            gap_step,
+            speed_step,
+            delay_step,
+            state,
+            out: out_dir,
+            json,
+        } => {
+            let rule = rule_for(&state)?;
+            let gap_step = check_seconds("--gap-step", gap_step, 0.01, 12.0)?;
+            let delay_step = check_seconds("--delay-step", delay_step, 0.01, 0.5)?;
+            if !(speed_step.is_finite() && (0.1..=12.0).contains(&speed_step)) {
+                return Err(usage(format!(
+                    "--speed-step must be a speed in [0.1, 12] m/s, got {speed_step}"
+                )));
+            }
+            let decisions = sweep_decisions(decision);
+            let grid = crate::envelope::EnvelopeGrid::new(gap_step, speed_step, delay_step);
+            let cells = grid.cells();
+            let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+            let started = std::time::Instant::now();
+            let results = crate::envelope::run_envelope(&cells, decisions, rule, threads)
+                .map_err(|e| usage(e.to_string()))?;
+            let seconds = started.elapsed().as_secs_f64();
+            let verdict = crate::envelope::summarise(&results, decisions);
+            let summary = EnvelopeJson {
+                verdict: &verdict,
+                seconds,
+                cells_per_s: results.len() as f64 / seconds.max(1e-9),
+                threads,
+                state: state.to_uppercase(),
+                grid: &grid,
+            };
+            if let Some(dir) = &out_dir {
+                write_envelope(dir, &results, &summary)?;
+            }
+            if json {
+                print_json(out, &summary)?;
+            } else {
+                write_envelope_text(out, &summary)?;
+                if let Some(dir) = &out_dir {
+                    writeln!(
+                        out,
+                        "wrote {0}/envelope.csv, {0}/summary.json and the heat maps",
+                        dir.display()
+                    )
+                    .map_err(io)?;
+                }
+            }
+        }
         Command::Sweep {
             decision,
             gap_step,
@@ -502,11 +575,7 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
             let gap_step = check_seconds("--gap-step", gap_step, 0.01, 10.0)?;
             let max_gap = check_seconds("--max-gap", max_gap, gap_step, 60.0)?;
             let gaps = gap_grid(gap_step, max_gap);
-            let decisions: &[DecisionProfile] = match decision {
-                SweepDecision::Paper => &[DecisionProfile::Paper],
-                SweepDecision::Guarded => &[DecisionProfile::Guarded],
-                SweepDecision::Both => &[DecisionProfile::Paper, DecisionProfile::Guarded],
-            };
+            let decisions = sweep_decisions(decision);
             let mut rows: Vec<SweepRow> = Vec::new();
             for &decision in decisions {
                 rows.extend(sweep(decision, rule, &gaps).map_err(|e| usage(e.to_string()))?);
@@ -553,6 +622,104 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
             }
         }
     }
+    Ok(())
+}
+
+fn sweep_decisions(decision: SweepDecision) -> &'static [DecisionProfile] {
+    match decision {
+        SweepDecision::Paper => &[DecisionProfile::Paper],
+        SweepDecision::Guarded => &[DecisionProfile::Guarded],
+        SweepDecision::Both => &[DecisionProfile::Paper, DecisionProfile::Guarded],
+    }
+}
+
+/// `envelope --json`: the fields first, then how long the grid took.
+#[derive(Serialize)]
+struct EnvelopeJson<'a> {
+    #[serde(flatten)]
+    verdict: &'a crate::envelope::EnvelopeSummary,
+    seconds: f64,
+    cells_per_s: f64,
+    threads: usize,
+    state: String,
+    grid: &'a crate::envelope::EnvelopeGrid,
+}
+
+fn write_envelope_text(out: &mut dyn Write, s: &EnvelopeJson<'_>) -> Result<(), CliError> {
+    let v = s.verdict;
+    writeln!(
+        out,
+        "{} cells ({} avoidable) in {:.1} s on {} threads ({:.0} cells/s), state {}",
+        v.cells, v.avoidable, s.seconds, s.threads, s.cells_per_s, s.state
+    )
+    .map_err(io)?;
+    writeln!(
+        out,
+        "decision  contacts where avoidable  contacts where unavoidable  closest where avoidable"
+    )
+    .map_err(io)?;
+    for (name, avoidable) in &v.contacts_in_avoidable {
+        writeln!(
+            out,
+            "{:<8}  {:>24}  {:>26}  {:>21.3} m",
+            name,
+            avoidable,
+            v.contacts_in_unavoidable.get(name).copied().unwrap_or(0),
+            v.min_margin_m.get(name).copied().unwrap_or(f64::NAN)
+        )
+        .map_err(io)?;
+    }
+    for c in &v.avoidable_contacts {
+        writeln!(
+            out,
+            "  {} contact: gap {:.2} s, {} lanes, lane {}, {} side, {:.1} m/s, delay {:.2} s ({} would have kept {:.2} m)",
+            c.decision.as_str(),
+            c.cell.gap_s,
+            c.cell.lanes,
+            crate::scenario::lane_name(c.cell.lane),
+            c.cell.side.as_str(),
+            c.cell.speed_limit_mps,
+            c.cell.delay_s,
+            c.best_escape.as_str(),
+            c.best_escape_margin_m
+        )
+        .map_err(io)?;
+    }
+    Ok(())
+}
+
+fn write_envelope(
+    dir: &std::path::Path,
+    results: &[crate::envelope::CellResult],
+    summary: &EnvelopeJson<'_>,
+) -> Result<(), CliError> {
+    let mut csv = String::from(
+        "gap_s,lanes,lane,side,speed_limit_mps,delay_s,avoidable,brake_margin_m,hold_margin_m,throttle_margin_m,decision,min_distance_m,contact,peak_accel_mps2\n",
+    );
+    for r in results {
+        let c = &r.cell;
+        for run in &r.runs {
+            csv.push_str(&format!(
+                "{:.2},{},{},{},{:.2},{:.2},{},{:.4},{:.4},{:.4},{},{:.4},{},{:.4}\n",
+                c.gap_s,
+                c.lanes,
+                crate::scenario::lane_name(c.lane),
+                c.side.as_str(),
+                c.speed_limit_mps,
+                c.delay_s,
+                r.avoidable,
+                r.escapes.brake_m,
+                r.escapes.hold_m,
+                r.escapes.throttle_m,
+                run.decision.as_str(),
+                run.min_distance_m,
+                run.contact,
+                run.peak_accel_mps2
+            ));
+        }
+    }
+    write_csv_and_summary(dir, "envelope.csv", &csv, summary)?;
+    crate::figures::envelope_figures(results, dir).map_err(io)?;
     Ok(())
 }
 

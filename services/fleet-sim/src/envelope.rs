@@ -1,0 +1,604 @@
+//! The safety envelope (SPEC section 5, issue "safety envelope"): over a dense grid of
+//! accepted gaps, lanes, sides, speed limits, actuation delays and lane counts, whether
+//! physics let the vehicle avoid contact with the pedestrian, and whether each decision
+//! profile did.
+//!
+//! Avoidability is decided from the kinematics alone, never by running the controller:
+//! the vehicle cruises at its speed limit until the pedestrian steps off (found by
+//! stepping the plant with no command, exactly as the simulator would, so the instant
+//! is the simulator's own), keeps cruising for the actuation delay, then holds one
+//! constant acceleration: `-a_max` to a stop, `0`, or `+a_accel_max`. Contact is exact:
+//! the interval of time the pedestrian spends in the footprint's lateral band against
+//! the interval the footprint covers the walking line, both in closed form. A cell is
+//! avoidable when at least one of the three escapes makes no contact.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use crosswalk_controller::law::{
+    ControllerParams, DecisionProfile, Footprint, Mode, ParamsError, RightOfWayRule, RoadGeometry,
+};
+
+use crate::scenario::{lane_name, Profile, Side};
+use crate::trial::{run_trial, Crossing, TrialConfig};
+
+/// The grid's axes. Every combination of gap, speed, delay and (lane count, ego lane,
+/// side) is one cell; a two-lane road has only lane A in the ego's direction.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EnvelopeGrid {
+    pub gaps_s: Vec<f64>,
+    pub speed_limits_mps: Vec<f64>,
+    pub delays_s: Vec<f64>,
+    pub lane_counts: Vec<u8>,
+}
+
+/// `lo, lo + step, ..` up to `hi` (within a millionth of a step), each value rounded to
+/// 1e-9 so `0.05 * 3` prints as 0.15.
+fn axis(lo: f64, hi: f64, step: f64) -> Vec<f64> {
+    let count = ((hi - lo) / step + 1e-6).floor() as usize;
+    (0..=count)
+        .map(|i| ((lo + i as f64 * step) * 1e9).round() / 1e9)
+        .collect()
+}
+
+impl EnvelopeGrid {
+    /// Gap 0–12 s, speed limit 3–15 m/s, actuation delay 0–0.5 s, with these steps;
+    /// two and four lanes.
+    pub fn new(gap_step_s: f64, speed_step_mps: f64, delay_step_s: f64) -> EnvelopeGrid {
+        EnvelopeGrid {
+            gaps_s: axis(0.0, 12.0, gap_step_s),
+            speed_limits_mps: axis(3.0, 15.0, speed_step_mps),
+            delays_s: axis(0.0, 0.5, delay_step_s),
+            lane_counts: vec![2, 4],
+        }
+    }
+
+    /// The issue's dense grid: gaps every 0.05 s, speeds every 0.5 m/s, delays every
+    /// 0.1 s.
+    pub fn dense() -> EnvelopeGrid {
+        EnvelopeGrid::new(0.05, 0.5, 0.1)
+    }
+
+    /// Every cell, in a fixed order (road, side, speed, delay, gap).
+    pub fn cells(&self) -> Vec<Cell> {
+        let mut cells = Vec::new();
+        for &lanes in &self.lane_counts {
+            let road = road_with(lanes);
+            for lane in 0..road.ego_direction_lanes().min(2) {
+                for side in [Side::Same, Side::Opposite] {
+                    for &speed_limit_mps in &self.speed_limits_mps {
+                        for &delay_s in &self.delays_s {
+                            for &gap_s in &self.gaps_s {
+                                cells.push(Cell {
+                                    gap_s,
+                                    lanes,
+                                    lane,
+                                    side,
+                                    speed_limit_mps,
+                                    delay_s,
+                                });
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        cells
+    }
+}
+
+fn road_with(lanes: u8) -> RoadGeometry {
+    RoadGeometry {
+        lanes,
+        ..Profile::Simulation.road()
+    }
+}
+
+/// One point of the grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Cell {
+    /// The gap the pedestrian accepts, s.
+    pub gap_s: f64,
+    pub lanes: u8,
+    /// The ego's lane, 0 (lane A) at the curb; "A" or "B" in JSON, as the study's.
+    #[serde(serialize_with = "lane_as_name")]
+    pub lane: u8,
+    pub side: Side,
+    /// The ego's speed limit, and its speed when the pedestrian steps off, m/s.
+    pub speed_limit_mps: f64,
+    /// Actuation delay of the plant, which the controller is told, s.
+    pub delay_s: f64,
+}
+
+fn lane_as_name<S: serde::Serializer>(lane: &u8, serializer: S) -> Result<S::Ok, S::Error> {
+    serializer.serialize_str(&lane_name(*lane))
+}
+
+impl Cell {
+    /// The crossing of this cell: the `simulation` table and road with the cell's speed
+    /// limit, delay and lane count, under `decision`.
+    pub fn trial_config(
+        &self,
+        decision: DecisionProfile,
+        rule: RightOfWayRule,
+    ) -> Result<TrialConfig, ParamsError> {
+        let params = ControllerParams {
+            decision,
+            speed_limit_mps: self.speed_limit_mps,
+            brake_delay_s: self.delay_s,
+            ..Profile::Simulation.params()
+        }
+        .validate()?;
+        let mut config = TrialConfig::new(
+            params,
+            rule,
+            road_with(self.lanes),
+            self.lane,
+            self.side,
+            self.gap_s,
+        );
+        config.plant_delay_s = self.delay_s;
+        Ok(config)
+    }
+}
+
+/// A constant-acceleration escape, begun after the actuation delay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Escape {
+    /// `-a_max` to a stop, then at rest.
+    Brake,
+    /// Hold the speed limit.
+    Hold,
+    /// `+a_accel_max`.
+    Throttle,
+}
+
+impl Escape {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Escape::Brake => "brake",
+            Escape::Hold => "hold",
+            Escape::Throttle => "throttle",
+        }
+    }
+}
+
+/// The three escapes' margins: the closest the footprint comes to the pedestrian, m;
+/// 0 for contact, infinite when the pedestrian never steps off ahead of the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EscapeMargins {
+    pub brake_m: f64,
+    pub hold_m: f64,
+    pub throttle_m: f64,
+}
+
+impl EscapeMargins {
+    /// At least one escape makes no contact.
+    pub fn avoidable(&self) -> bool {
+        self.best().1 > 0.0
+    }
+
+    /// The escape with the largest margin, and that margin.
+    pub fn best(&self) -> (Escape, f64) {
+        [
+            (Escape::Brake, self.brake_m),
+            (Escape::Hold, self.hold_m),
+            (Escape::Throttle, self.throttle_m),
+        ]
+        .into_iter()
+        .fold((Escape::Brake, f64::NEG_INFINITY), |best, e| {
+            if e.1 > best.1 {
+                e
+            } else {
+                best
+            }
+        })
+    }
+}
+
+/// The instant the pedestrian steps off: the vehicle's distance and speed, and the
+/// pedestrian's position and velocity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct StepOff {
+    distance_to_stop_m: f64,
+    speed_mps: f64,
+    lateral_position_m: f64,
+    lateral_velocity_mps: f64,
+}
+
+/// Cruises the plant with no command (what the controller commands at its speed limit
+/// while the pedestrian waits on the curb, where it is not relevant) until the
+/// pedestrian steps off. `None` when it waits for the vehicle to pass instead.
+fn step_off(config: &TrialConfig) -> Option<StepOff> {
+    let mut crossing = Crossing::new(config);
+    while !crossing.is_over() {
+        let seen = crossing.observe();
+        if let Some(ped) = seen.pedestrian {
+            if ped.lateral_velocity_mps != 0.0 {
+                return Some(StepOff {
+                    distance_to_stop_m: seen.distance_to_stop_m,
+                    speed_mps: seen.speed_mps,
+                    lateral_position_m: ped.lateral_position_m,
+                    lateral_velocity_mps: ped.lateral_velocity_mps,
+                });
+            }
+        }
+        crossing.apply(0.0, Mode::Driving);
+    }
+    None
+}
+
+/// The front bumper's motion for one escape, in the stopping-point frame, from the
+/// step-off instant: speed `v0` for `delay_s`, then `accel_mps2` (to rest, if braking).
+#[derive(Debug, Clone, Copy)]
+struct EscapeMotion {
+    front_x0_m: f64,
+    v0_mps: f64,
+    delay_s: f64,
+    accel_mps2: f64,
+}
+
+impl EscapeMotion {
+    /// `(x0, v0, delay, a)`, the names of the formulas.
+    fn parts(&self) -> (f64, f64, f64, f64) {
+        (self.front_x0_m, self.v0_mps, self.delay_s, self.accel_mps2)
+    }
+
+    fn front_x_m(&self, t: f64) -> f64 {
+        let (x0, v0, delay_s, a) = self.parts();
+        if t <= delay_s {
+            return x0 + v0 * t;
+        }
+        let s = t - delay_s;
+        let x1 = x0 + v0 * delay_s;
+        if a < 0.0 && v0 + a * s <= 0.0 {
+            x1 + v0 * v0 / (-2.0 * a)
+        } else {
+            x1 + v0 * s + 0.5 * a * s * s
+        }
+    }
+
+    /// When the front first reaches `x`, if it ever does.
+    fn time_to_reach_s(&self, x: f64) -> Option<f64> {
+        let (x0, v0, delay_s, a) = self.parts();
+        if x <= x0 {
+            return Some(0.0);
+        }
+        if v0 <= 0.0 {
+            return None;
+        }
+        let x1 = x0 + v0 * delay_s;
+        if x <= x1 {
+            return Some((x - x0) / v0);
+        }
+        let s = x - x1;
+        let discriminant = v0 * v0 + 2.0 * a * s;
+        if discriminant < 0.0 {
+            // Brakes to rest short of `x`.
+            return None;
+        }
+        // The root of `v0 t + a t^2 / 2 = s` in the form that stays exact as a -> 0.
+        Some(delay_s + 2.0 * s / (v0 + discriminant.sqrt()))
+    }
+}
+
+/// The escapes' margins in this cell.
+pub fn escape_margins(config: &TrialConfig) -> EscapeMargins {
+    let Some(start) = step_off(config) else {
+        return EscapeMargins {
+            brake_m: f64::INFINITY,
+            hold_m: f64::INFINITY,
+            throttle_m: f64::INFINITY,
+        };
+    };
+    let params = &config.params;
+    let road = &config.road;
+    let footprint = Footprint {
+        length_m: params.vehicle_length_m,
+        width_m: params.vehicle_width_m,
+        centre_y_m: road.lane_centre_m(config.ego_lane),
+    };
+    let walking_line_m = road.walking_line_x_m(params.stop_offset_m);
+    let delay_steps = (config.plant_delay_s / config.step_s).round();
+    let margin = |accel_mps2: f64| {
+        let motion = EscapeMotion {
+            front_x0_m: -start.distance_to_stop_m,
+            v0_mps: start.speed_mps,
+            delay_s: delay_steps * config.step_s,
+            accel_mps2,
+        };
+        margin_m(&motion, &footprint, walking_line_m, &start, config)
+    };
+    EscapeMargins {
+        brake_m: margin(-params.max_accel_mps2),
+        hold_m: margin(0.0),
+        throttle_m: margin(params.full_throttle_accel_mps2),
+    }
+}
+
+/// 0 on contact (exact), otherwise the closest approach sampled at the simulator's step
+/// while the pedestrian is on its way.
+fn margin_m(
+    motion: &EscapeMotion,
+    footprint: &Footprint,
+    walking_line_m: f64,
+    start: &StepOff,
+    config: &TrialConfig,
+) -> f64 {
+    let y0 = start.lateral_position_m;
+    let vy = start.lateral_velocity_mps;
+    let half_width = footprint.width_m / 2.0;
+    let band = (
+        footprint.centre_y_m - half_width,
+        footprint.centre_y_m + half_width,
+    );
+    let (a, b) = ((band.0 - y0) / vy, (band.1 - y0) / vy);
+    let (in_band_from_s, in_band_until_s) = (a.min(b).max(0.0), a.max(b));
+    let covers_from_s = motion.time_to_reach_s(walking_line_m);
+    let covers_until_s = motion
+        .time_to_reach_s(walking_line_m + footprint.length_m)
+        .unwrap_or(f64::INFINITY);
+    if let Some(from) = covers_from_s {
+        if in_band_until_s >= 0.0 && from <= in_band_until_s && covers_until_s >= in_band_from_s {
+            return 0.0;
+        }
+    }
+    // Until the pedestrian reaches the far sidewalk's waiting point and leaves.
+    let finish_m = match config.side {
+        Side::Same => config.road.roadway_width_m() + config.curb_wait_m,
+        Side::Opposite => -config.curb_wait_m,
+    };
+    let walking_s = ((finish_m - y0) / vy).max(0.0);
+    let steps = (walking_s / config.step_s).ceil() as usize;
+    (0..=steps)
+        .map(|k| {
+            let t = (k as f64 * config.step_s).min(walking_s);
+            footprint.distance_to_point_m(motion.front_x_m(t), walking_line_m, y0 + vy * t)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// What one profile did in one cell.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ProfileRun {
+    pub decision: DecisionProfile,
+    pub min_distance_m: f64,
+    pub contact: bool,
+    /// Peak |acceleration| of the crossing, m/s^2.
+    pub peak_accel_mps2: f64,
+}
+
+/// One cell: the physics, and each profile's run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CellResult {
+    #[serde(flatten)]
+    pub cell: Cell,
+    pub escapes: EscapeMargins,
+    pub avoidable: bool,
+    pub runs: Vec<ProfileRun>,
+}
+
+impl CellResult {
+    pub fn run(&self, decision: DecisionProfile) -> Option<&ProfileRun> {
+        self.runs.iter().find(|r| r.decision == decision)
+    }
+}
+
+/// Decides avoidability and runs every profile of `decisions` in `cell`.
+pub fn evaluate_cell(
+    cell: &Cell,
+    decisions: &[DecisionProfile],
+    rule: RightOfWayRule,
+) -> Result<CellResult, ParamsError> {
+    let physics_config = cell.trial_config(DecisionProfile::Guarded, rule)?;
+    let escapes = escape_margins(&physics_config);
+    let runs = decisions
+        .iter()
+        .map(|&decision| {
+            let outcome = run_trial(&cell.trial_config(decision, rule)?);
+            Ok(ProfileRun {
+                decision,
+                min_distance_m: outcome.min_distance_m,
+                contact: outcome.collision,
+                peak_accel_mps2: outcome.peak_accel_mps2,
+            })
+        })
+        .collect::<Result<Vec<_>, ParamsError>>()?;
+    Ok(CellResult {
+        cell: *cell,
+        avoidable: escapes.avoidable(),
+        escapes,
+        runs,
+    })
+}
+
+/// Every cell of `cells`, on `threads` threads, in the order given.
+pub fn run_envelope(
+    cells: &[Cell],
+    decisions: &[DecisionProfile],
+    rule: RightOfWayRule,
+    threads: usize,
+) -> Result<Vec<CellResult>, ParamsError> {
+    crate::parallel::map_indexed(cells.len(), threads, |i| {
+        evaluate_cell(&cells[i], decisions, rule)
+    })
+    .into_iter()
+    .collect()
+}
+
+/// A cell where a profile made contact although an escape existed.
+#[derive(Debug, Clone, Serialize)]
+pub struct AvoidableContact {
+    pub decision: DecisionProfile,
+    #[serde(flatten)]
+    pub cell: Cell,
+    pub best_escape: Escape,
+    pub best_escape_margin_m: f64,
+}
+
+/// The envelope's verdict per profile (the issue's JSON, plus the grid and the cells
+/// that break the claim).
+#[derive(Debug, Clone, Serialize)]
+pub struct EnvelopeSummary {
+    pub cells: usize,
+    pub avoidable: usize,
+    pub contacts_in_avoidable: BTreeMap<&'static str, usize>,
+    pub contacts_in_unavoidable: BTreeMap<&'static str, usize>,
+    /// The closest each profile came to the pedestrian in an avoidable cell, m.
+    pub min_margin_m: BTreeMap<&'static str, f64>,
+    /// Up to 20 avoidable cells with a contact, per profile, closest escape first.
+    pub avoidable_contacts: Vec<AvoidableContact>,
+}
+
+const LISTED_CONTACTS: usize = 20;
+
+pub fn summarise(results: &[CellResult], decisions: &[DecisionProfile]) -> EnvelopeSummary {
+    let mut summary = EnvelopeSummary {
+        cells: results.len(),
+        avoidable: results.iter().filter(|r| r.avoidable).count(),
+        contacts_in_avoidable: BTreeMap::new(),
+        contacts_in_unavoidable: BTreeMap::new(),
+        min_margin_m: BTreeMap::new(),
+        avoidable_contacts: Vec::new(),
+    };
+    for &decision in decisions {
+        let name = decision.as_str();
+        let runs = results
+            .iter()
+            .filter_map(|r| r.run(decision).map(|run| (r, run)));
+        let (mut in_avoidable, mut in_unavoidable, mut min_margin) = (0, 0, f64::INFINITY);
+        let mut listed = Vec::new();
+        for (result, run) in runs {
+            if result.avoidable {
+                min_margin = min_margin.min(run.min_distance_m);
+            }
+            if !run.contact {
+                continue;
+            }
+            if result.avoidable {
+                in_avoidable += 1;
+                let (best_escape, best_escape_margin_m) = result.escapes.best();
+                listed.push(AvoidableContact {
+                    decision,
+                    cell: result.cell,
+                    best_escape,
+                    best_escape_margin_m,
+                });
+            } else {
+                in_unavoidable += 1;
+            }
+        }
+        listed.sort_by(|a, b| b.best_escape_margin_m.total_cmp(&a.best_escape_margin_m));
+        listed.truncate(LISTED_CONTACTS);
+        summary.avoidable_contacts.extend(listed);
+        summary.contacts_in_avoidable.insert(name, in_avoidable);
+        summary.contacts_in_unavoidable.insert(name, in_unavoidable);
+        summary.min_margin_m.insert(name, min_margin);
+    }
+    summary
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cell(gap_s: f64, lane: u8, side: Side, speed_limit_mps: f64, delay_s: f64) -> Cell {
+        Cell {
+            gap_s,
+            lanes: 4,
+            lane,
+            side,
+            speed_limit_mps,
+            delay_s,
+        }
+    }
+
+    fn margins(cell: &Cell) -> EscapeMargins {
+        let config = cell
+            .trial_config(DecisionProfile::Guarded, RightOfWayRule::CONSERVATIVE)
+            .unwrap();
+        escape_margins(&config)
+    }
+
+    #[test]
+    fn the_grid_has_the_issues_axes() {
+        let grid = EnvelopeGrid::dense();
+        assert_eq!(grid.gaps_s.len(), 241);
+        assert_eq!(grid.gaps_s[3], 0.15);
+        assert_eq!(*grid.gaps_s.last().unwrap(), 12.0);
+        assert_eq!(grid.speed_limits_mps.len(), 25);
+        assert_eq!(grid.delays_s, vec![0.0, 0.1, 0.2, 0.3, 0.4, 0.5]);
+        // Two lanes: lane A only; four lanes: A and B; both sides each.
+        assert_eq!(grid.cells().len(), 241 * 25 * 6 * (2 + 4));
+    }
+
+    #[test]
+    fn a_far_gap_is_escaped_by_braking() {
+        // 6 s at 4.5 m/s: 27 m to the crosswalk, a stop takes about 1.1 m.
+        let m = margins(&cell(6.0, 0, Side::Same, 4.5, 0.0));
+        assert!(m.brake_m > 20.0, "{m:?}");
+        assert!(m.avoidable());
+    }
+
+    #[test]
+    fn a_pedestrian_who_waits_for_the_vehicle_is_never_met() {
+        let m = margins(&cell(9.0, 0, Side::Same, 4.5, 0.0));
+        assert_eq!(m.best().1, f64::INFINITY);
+    }
+
+    #[test]
+    fn holding_speed_at_a_short_gap_meets_the_pedestrian_in_lane_a() {
+        // Lane A, same side, 1 s at 4.5 m/s: the front is 0.5 m past the stopping
+        // point, covers the walking line from 1.33 s to 2.33 s; the pedestrian is in
+        // the footprint's band (0.85..2.65 m) from 1.54 s.
+        let m = margins(&cell(1.0, 0, Side::Same, 4.5, 0.0));
+        assert_eq!(m.hold_m, 0.0, "{m:?}");
+    }
+
+    #[test]
+    fn braking_too_late_stops_on_the_path_where_holding_speed_is_long_gone() {
+        // 12 m/s, 0.5 s delay, 0.85 s gap: 10.2 m to the crosswalk; 6 m go by before
+        // the brake acts and 8 m more to stop, which leaves the car across the walking
+        // line. In lane B the pedestrian needs (4.35 + 1) / 1.2 = 4.5 s to reach the
+        // band; holding speed, the car's rear leaves the line after 1.35 s, when the
+        // pedestrian is 3.75 m short of the band.
+        let m = margins(&cell(0.85, 1, Side::Same, 12.0, 0.5));
+        assert_eq!(m.brake_m, 0.0, "{m:?}");
+        assert!((m.hold_m - 3.75).abs() < 0.1, "{m:?}");
+        assert!(m.avoidable());
+    }
+
+    #[test]
+    fn the_exact_contact_test_agrees_with_the_simulator() {
+        // Run the hold-speed escape in the simulator itself (command 0 throughout):
+        // contact there is contact here, for every gap on a coarse line.
+        for tenth in 0..80 {
+            let gap = f64::from(tenth) * 0.1;
+            let c = cell(gap, 0, Side::Same, 6.0, 0.2);
+            let config = c
+                .trial_config(DecisionProfile::Guarded, RightOfWayRule::CONSERVATIVE)
+                .unwrap();
+            let mut crossing = Crossing::new(&config);
+            while !crossing.is_over() {
+                crossing.observe();
+                crossing.apply(0.0, Mode::Driving);
+            }
+            let simulated = crossing.finish();
+            let m = escape_margins(&config);
+            if simulated.collision {
+                assert_eq!(m.hold_m, 0.0, "gap {gap}: simulator met, physics did not");
+            }
+            if m.hold_m > 0.05 {
+                assert!(!simulated.collision, "gap {gap}");
+                assert!(
+                    (simulated.min_distance_m - m.hold_m).abs() < 0.05,
+                    "gap {gap}: {} vs {}",
+                    simulated.min_distance_m,
+                    m.hold_m
+                );
+            }
+        }
+    }
+}

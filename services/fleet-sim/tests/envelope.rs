@@ -1,0 +1,110 @@
+//! The safety envelope's claim, on a grid coarse enough for the test suite but dense
+//! where contact is close: the `guarded` profile makes no contact in any cell where
+//! physics let the vehicle avoid it, and the check is sharp enough to catch the
+//! `paper` profile where it does.
+
+use crosswalk_controller::law::{DecisionProfile, RightOfWayRule};
+use crosswalk_fleet_sim::envelope::{run_envelope, summarise, EnvelopeGrid};
+
+/// Gaps every 0.05 s up to 3 s (where every contact of the dense grid lies) and every
+/// 0.5 s beyond; the slow speeds and long delays where full throttle is the only
+/// escape, and a spread of the rest.
+fn test_grid() -> EnvelopeGrid {
+    let mut gaps_s: Vec<f64> = (0..=60).map(|i| f64::from(i) * 0.05).collect();
+    gaps_s.extend((7..=24).map(|i| f64::from(i) * 0.5));
+    EnvelopeGrid {
+        gaps_s,
+        speed_limits_mps: vec![3.0, 3.5, 4.0, 4.5, 7.0, 11.0, 15.0],
+        delays_s: vec![0.0, 0.25, 0.4, 0.5],
+        lane_counts: vec![2, 4],
+    }
+}
+
+fn threads() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get())
+}
+
+#[test]
+fn guarded_makes_no_contact_where_contact_was_avoidable() {
+    let decisions = [DecisionProfile::Paper, DecisionProfile::Guarded];
+    for rule in [RightOfWayRule::CONSERVATIVE, yield_half_roadway()] {
+        let cells = test_grid().cells();
+        let results = run_envelope(&cells, &decisions, rule, threads()).expect("valid grid");
+        let summary = summarise(&results, &decisions);
+        assert_eq!(summary.cells, 79 * 7 * 4 * 6);
+        assert!(
+            summary.avoidable * 100 > summary.cells * 99,
+            "nearly every cell has an escape: {} of {}",
+            summary.avoidable,
+            summary.cells
+        );
+        let listed: Vec<_> = summary
+            .avoidable_contacts
+            .iter()
+            .filter(|c| c.decision == DecisionProfile::Guarded)
+            .collect();
+        assert_eq!(
+            summary.contacts_in_avoidable["guarded"], 0,
+            "{rule:?}: guarded contacts where an escape existed: {listed:#?}"
+        );
+        assert!(
+            summary.min_margin_m["guarded"] > 0.0,
+            "{:?}",
+            summary.min_margin_m
+        );
+        // The paper's speed-up at a_cmf (SPEC section 5) meets the pedestrian in lane A
+        // at short gaps, where braking at a_max would have stopped in the buffer.
+        assert!(
+            summary.contacts_in_avoidable["paper"] > 100,
+            "{:?}",
+            summary.contacts_in_avoidable
+        );
+    }
+}
+
+fn yield_half_roadway() -> RightOfWayRule {
+    use crosswalk_controller::law::{Obligation, Zone};
+    RightOfWayRule {
+        obligation: Obligation::Yield,
+        zone: Zone::HalfRoadway {
+            extra_lane: false,
+            extra_margin_m: 0.0,
+        },
+    }
+}
+
+#[test]
+fn every_contact_of_a_profile_is_in_a_cell_it_ran() {
+    // The verdict adds up: contacts split into avoidable and unavoidable cells, and an
+    // unavoidable cell is one where every escape makes contact.
+    let grid = EnvelopeGrid {
+        gaps_s: vec![0.0, 0.05, 1.0, 1.5],
+        speed_limits_mps: vec![3.0, 9.0],
+        delays_s: vec![0.5],
+        lane_counts: vec![4],
+    };
+    let cells = grid.cells();
+    let decisions = [DecisionProfile::Paper];
+    let results = run_envelope(&cells, &decisions, RightOfWayRule::CONSERVATIVE, 1).unwrap();
+    assert_eq!(results.len(), cells.len());
+    let summary = summarise(&results, &decisions);
+    let contacts = results
+        .iter()
+        .filter(|r| r.run(DecisionProfile::Paper).is_some_and(|run| run.contact))
+        .count();
+    assert_eq!(
+        summary.contacts_in_avoidable["paper"] + summary.contacts_in_unavoidable["paper"],
+        contacts
+    );
+    for r in results.iter().filter(|r| !r.avoidable) {
+        let e = r.escapes;
+        assert_eq!(
+            (e.brake_m, e.hold_m, e.throttle_m),
+            (0.0, 0.0, 0.0),
+            "{r:?}"
+        );
+    }
+    assert!(results
+        .iter()
+        .all(|r| r.run(DecisionProfile::Guarded).is_none()));
+}
