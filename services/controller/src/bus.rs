@@ -107,12 +107,29 @@ enum ModeEvent {
     Stop,
 }
 
-/// One declared publisher per vehicle's command key. A put on a bare key resolves its
-/// route against every declaration the session knows, and each vehicle brings its own
-/// (mode publisher, cache, token): per message that grows with the fleet. A declared
-/// publisher keeps its route.
+/// What the controller declares for each vehicle it serves: the publisher of its
+/// commands, and its perception key.
+///
+/// Zenoh 1.10.2, peer to peer: an arriving sample is routed through the receiving
+/// session's own resource for its key. A key the *sender* declared exists only in the
+/// sender's session (declarations of key expressions are not sent to peers:
+/// eclipse-zenoh/zenoh#2077), so without a resource of its own for
+/// `<prefix>/vehicle/<id>/perception` the controller has no route cached for it and
+/// matches every sample against every key under `<prefix>/vehicle` (each vehicle brings
+/// several: command, mode, the mode publisher's cache and token), once per routing
+/// table: per sample that grows with the fleet, in all the fleet grows as its square.
+/// Declaring that key here, where it is received, gives it a resource whose route is
+/// computed once and kept (until a declaration changes the routes). The command
+/// publisher is declared on a declared key for the same reason on the sending side: a
+/// put on a bare key resolves its route every time.
+struct VehicleKeys {
+    command: Publisher<'static>,
+    /// Held only to keep the key declared: dropping it undeclares it.
+    _perception: Option<KeyExpr<'static>>,
+}
+
 struct CommandPublishers {
-    shards: Vec<std::sync::Mutex<HashMap<String, Publisher<'static>>>>,
+    shards: Vec<std::sync::Mutex<HashMap<String, VehicleKeys>>>,
 }
 
 const PUBLISHER_SHARDS: usize = 16;
@@ -126,10 +143,7 @@ impl CommandPublishers {
         }
     }
 
-    fn shard(
-        &self,
-        vehicle_id: &str,
-    ) -> std::sync::MutexGuard<'_, HashMap<String, Publisher<'static>>> {
+    fn shard(&self, vehicle_id: &str) -> std::sync::MutexGuard<'_, HashMap<String, VehicleKeys>> {
         use std::hash::{Hash, Hasher};
         let mut hasher = std::collections::hash_map::DefaultHasher::new();
         vehicle_id.hash(&mut hasher);
@@ -140,7 +154,7 @@ impl CommandPublishers {
         }
     }
 
-    /// Puts `payload` on `vehicle_id`'s command key, declaring its publisher the first
+    /// Puts `payload` on `vehicle_id`'s command key, declaring its keys the first
     /// time; returns whether it did.
     fn put(
         &self,
@@ -152,28 +166,40 @@ impl CommandPublishers {
         let mut shard = self.shard(vehicle_id);
         let mut declared = false;
         if !shard.contains_key(vehicle_id) {
-            // A declared key expression travels as a number, and the subscriber's side
-            // keeps a resource for it with its route cached: without it, every sample
-            // is matched against every vehicle's keys on arrival.
             let key = session
                 .declare_keyexpr(config.command_key(vehicle_id))
                 .wait()?;
-            let publisher = session
+            let command = session
                 .declare_publisher(key)
                 .priority(Priority::RealTime)
                 .congestion_control(CongestionControl::Drop)
                 .wait()?;
-            shard.insert(vehicle_id.to_owned(), publisher);
+            // Only speed is at stake: a vehicle whose perception key cannot be
+            // declared is still served, through the subscriber's wildcard.
+            let perception = session
+                .declare_keyexpr(config.perception_key(vehicle_id))
+                .wait()
+                .map_err(|err| {
+                    tracing::debug!(vehicle = %vehicle_id, error = %err, "perception key not declared");
+                })
+                .ok();
+            shard.insert(
+                vehicle_id.to_owned(),
+                VehicleKeys {
+                    command,
+                    _perception: perception,
+                },
+            );
             declared = true;
         }
         match shard.get(vehicle_id) {
-            Some(publisher) => publisher.put(payload).wait().map(|()| declared),
+            Some(keys) => keys.command.put(payload).wait().map(|()| declared),
             None => Ok(declared),
         }
     }
 
     fn forget(&self, vehicle_id: &str) {
-        // Dropping a publisher undeclares it.
+        // Dropping a publisher or a declared key expression undeclares it.
         self.shard(vehicle_id).remove(vehicle_id);
     }
 }

@@ -285,6 +285,11 @@ impl ServiceConfig {
         format!("{}/vehicle/{}/status", self.prefix, self.vehicles)
     }
 
+    /// One vehicle's perception key: what [`Self::perception_keyexpr`] matches.
+    pub fn perception_key(&self, vehicle_id: &str) -> String {
+        format!("{}/vehicle/{vehicle_id}/perception", self.prefix)
+    }
+
     pub fn command_key(&self, vehicle_id: &str) -> String {
         format!("{}/vehicle/{vehicle_id}/command", self.prefix)
     }
@@ -345,6 +350,10 @@ mod tests {
             "crosswalk/v1/vehicle/*/perception"
         );
         assert_eq!(config.command_key("v7"), "crosswalk/v1/vehicle/v7/command");
+        assert_eq!(
+            config.perception_key("v7"),
+            "crosswalk/v1/vehicle/v7/perception"
+        );
         assert_eq!(config.liveliness_key(), "crosswalk/v1/controller/c1");
         assert_eq!(config.stale_after, Duration::from_millis(200));
         assert_eq!(config.control_period, Duration::from_millis(20));

@@ -163,9 +163,11 @@ pub fn perception_key(prefix: &str, vehicle_id: &str) -> String {
     format!("{prefix}/vehicle/{vehicle_id}/perception")
 }
 
-/// A simulated vehicle's perception publisher, on a declared key expression: the key
-/// travels as a number and the controller keeps its route cached, where a put on a bare
-/// key has its route resolved every time.
+/// A simulated vehicle's perception publisher, on a declared key expression, so this
+/// session resolves its route once rather than on every put. That is the sending side
+/// only: the declaration does not reach the controller (Zenoh 1.10.2 peer to peer,
+/// eclipse-zenoh/zenoh#2077), which declares the key itself to route it fast; see
+/// [`declare_command_key`] for this side's share.
 pub fn perception_publisher(
     session: &Session,
     prefix: &str,
@@ -180,6 +182,29 @@ pub fn perception_publisher(
         .declare_publisher(key)
         .priority(zenoh::qos::Priority::RealTime)
         .congestion_control(congestion)
+        .wait()
+        .map_err(zenoh_error)
+}
+
+pub fn command_key(prefix: &str, vehicle_id: &str) -> String {
+    format!("{prefix}/vehicle/{vehicle_id}/command")
+}
+
+/// Declares a simulated vehicle's command key in this session, where its commands
+/// arrive; keep it while the vehicle runs (dropping it undeclares it).
+///
+/// Zenoh 1.10.2, peer to peer, routes an arriving sample through the receiving
+/// session's own resource for its key; the controller's declaration stays in the
+/// controller's session. Without one here, every command would find no route cached and
+/// be matched against every key under `<prefix>/vehicle` the session knows: per command
+/// that grows with the fleet. Declared here, its route is computed once and kept.
+pub fn declare_command_key(
+    session: &Session,
+    prefix: &str,
+    vehicle_id: &str,
+) -> Result<zenoh::key_expr::KeyExpr<'static>, BusError> {
+    session
+        .declare_keyexpr(command_key(prefix, vehicle_id))
         .wait()
         .map_err(zenoh_error)
 }

@@ -18,8 +18,8 @@ use crosswalk_controller::rule_table::StateCode;
 use crosswalk_proto as wire;
 
 use crate::bus::{
-    command_keyexpr, controller_info, find_controllers, law_mode, perception, perception_publisher,
-    run_nonce, vehicle_id_of, zenoh_error, BusError, BusOptions,
+    command_keyexpr, controller_info, declare_command_key, find_controllers, law_mode, perception,
+    perception_publisher, run_nonce, vehicle_id_of, zenoh_error, BusError, BusOptions,
 };
 use crate::scenario::lane_name;
 use crate::study::{crossing_setup, study_params, StudyCrossing};
@@ -126,6 +126,9 @@ struct InFlight {
     index: usize,
     vehicle_id: String,
     publisher: zenoh::pubsub::Publisher<'static>,
+    /// Its command key, declared where the commands arrive so they are routed fast;
+    /// held only to keep it declared.
+    _command_key: zenoh::key_expr::KeyExpr<'static>,
     crossing: Crossing,
     /// The sequence of the perception awaiting its command.
     sequence: u64,
@@ -190,10 +193,12 @@ pub fn run_study_via_bus(
         // so wait for room instead.
         let publisher =
             perception_publisher(session, prefix, &vehicle_id, CongestionControl::Block)?;
+        let command_key = declare_command_key(session, prefix, &vehicle_id)?;
         Ok(InFlight {
             index,
             vehicle_id,
             publisher,
+            _command_key: command_key,
             crossing: Crossing::new(&config),
             sequence: 1,
             sent_at: Instant::now(),

@@ -25,8 +25,8 @@ use crosswalk_controller::rule_table::StateCode;
 use crosswalk_proto as wire;
 
 use crate::bus::{
-    command_keyexpr, law_mode, perception, perception_publisher, run_nonce, vehicle_id_of,
-    zenoh_error, BusError,
+    command_keyexpr, declare_command_key, law_mode, perception, perception_publisher, run_nonce,
+    vehicle_id_of, zenoh_error, BusError,
 };
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::Profile;
@@ -130,6 +130,9 @@ struct Vehicle {
     id: String,
     /// Declared once: a put on a bare key resolves its route every time.
     publisher: zenoh::pubsub::Publisher<'static>,
+    /// Its command key, declared where the commands arrive so they are routed fast;
+    /// held only to keep it declared.
+    _command_key: zenoh::key_expr::KeyExpr<'static>,
     rng: ChaCha8Rng,
     crossing: Crossing,
     sequence: u64,
@@ -217,9 +220,11 @@ pub fn run(
         let crossing = next_crossing(config, &mut rng);
         let id = format!("{nonce}{i}");
         let publisher = perception_publisher(session, prefix, &id, CongestionControl::Drop)?;
+        let command_key = declare_command_key(session, prefix, &id)?;
         fleet.push(Vehicle {
             id,
             publisher,
+            _command_key: command_key,
             rng,
             crossing,
             sequence: 0,
