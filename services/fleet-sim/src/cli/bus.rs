@@ -388,7 +388,15 @@ pub(crate) fn bench(
     });
     let report = report?;
     let rtt = LatencyUs::of(&rtt.map_err(failed)?);
-    let after = controller_info(&session, &bus.prefix, &info.instance_id).map_err(failed)?;
+    // An overloaded controller may still be working through its backlog: a few tries,
+    // and a run whose controller never answers still reports what it measured.
+    let after = (0..3).find_map(|_| controller_info(&session, &bus.prefix, &info.instance_id).ok());
+    if after.is_none() {
+        eprintln!(
+            "warning: controller {} did not answer its info query after the run: memory unknown",
+            info.instance_id
+        );
+    }
     let _ = session.close().wait();
     let bench = BenchReport {
         vehicles: report.vehicles,
@@ -413,8 +421,10 @@ pub(crate) fn bench(
         missing_commands: report.missing_commands,
         late_commands: report.late_commands,
         messages_per_s: report.messages_per_s,
-        controller: after.instance_id,
-        controller_rss_mb: after.rss_bytes.map(|b| b as f64 / (1024.0 * 1024.0)),
+        controller: info.instance_id,
+        controller_rss_mb: after
+            .and_then(|a| a.rss_bytes)
+            .map(|b| b as f64 / (1024.0 * 1024.0)),
         payload_bytes,
     };
     if json {
