@@ -7,6 +7,7 @@ use std::io::Write;
 use clap::{Parser, Subcommand, ValueEnum};
 
 use crate::law::ControllerParams;
+use crate::policy::PolicyKind;
 use crate::rule_table::{RuleTable, StateCode};
 
 #[derive(Debug, Parser)]
@@ -36,6 +37,11 @@ enum Command {
         /// paper's simulation table with the guarded profile.
         #[arg(long)]
         params: Option<std::path::PathBuf>,
+        /// The policy that drives the vehicles, `hybrid` or `pomdp`: replaces the
+        /// `policy` of the default parameters (parameters stored through `/v1/params`
+        /// still take precedence, as they do over `--params`).
+        #[arg(long, value_parser = clap::value_parser!(PolicyKind))]
+        policy: Option<PolicyKind>,
     },
     /// Print the shipped right-of-way rule table (or one state's row).
     Rules {
@@ -83,12 +89,19 @@ fn read_params(path: &std::path::Path) -> Result<ControllerParams, String> {
     Ok(raw)
 }
 
-fn serve(args: crate::config::ServeArgs, params: Option<std::path::PathBuf>) -> Result<(), String> {
+fn serve(
+    args: crate::config::ServeArgs,
+    params: Option<std::path::PathBuf>,
+    policy: Option<PolicyKind>,
+) -> Result<(), String> {
     let config = args.validate().map_err(|e| e.to_string())?;
-    let params = match params {
+    let mut params = match params {
         Some(path) => read_params(&path)?,
         None => ControllerParams::default(),
     };
+    if let Some(policy) = policy {
+        params.policy = policy;
+    }
     init_tracing(config.log_format);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -120,9 +133,13 @@ fn init_tracing(format: crate::config::LogFormat) {
 fn run(cli: Cli) -> Result<(), String> {
     let mut out = std::io::stdout().lock();
     match cli.command {
-        Command::Serve { args, params } => {
+        Command::Serve {
+            args,
+            params,
+            policy,
+        } => {
             drop(out);
-            return serve(*args, params);
+            return serve(*args, params, policy);
         }
         Command::Rules { state, json } => {
             let table = RuleTable::shipped();

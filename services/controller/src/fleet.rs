@@ -14,9 +14,10 @@ use std::sync::{Mutex, MutexGuard};
 use crosswalk_proto::{self as wire, Message};
 
 use crate::law::{
-    step_in_place, Cause, ControllerState, InputField, Inputs, Mode, PedestrianTrack, Reason,
-    RightOfWayRule, RoadGeometry, Zone, MAX_PEDESTRIANS,
+    Cause, InputField, Inputs, Mode, PedestrianTrack, Reason, RightOfWayRule, RoadGeometry, Zone,
+    MAX_PEDESTRIANS,
 };
+use crate::policy::{AnyMemory, Policy};
 use crate::rule_table::StateCode;
 use crate::settings::Settings;
 
@@ -108,7 +109,7 @@ pub enum PerceptionOutcome {
 /// What the service remembers of one vehicle.
 #[derive(Debug, Clone)]
 struct Vehicle {
-    law: ControllerState,
+    law: AnyMemory,
     last_sequence: Option<u64>,
     last_fresh_mono_ns: Option<u64>,
     last_heard_mono_ns: u64,
@@ -125,7 +126,7 @@ struct Vehicle {
 impl Vehicle {
     fn new(now: Now) -> Vehicle {
         Vehicle {
-            law: ControllerState::new(),
+            law: AnyMemory::default(),
             last_sequence: None,
             last_fresh_mono_ns: None,
             last_heard_mono_ns: now.mono_ns,
@@ -502,7 +503,9 @@ impl Fleet {
         code: Option<StateCode>,
         now: Now,
     ) -> (Decision, Cause) {
-        let command = step_in_place(&mut vehicle.law, inputs, settings.params(), rule);
+        let command = settings
+            .policy()
+            .step(&mut vehicle.law, inputs, settings.params(), rule);
         vehicle.last_law_stamp_ns = inputs.stamp_ns;
         vehicle.command_sequence += 1;
         let wire_command = wire::AccelerationCommand {

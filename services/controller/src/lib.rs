@@ -10,6 +10,8 @@ pub mod fleet;
 pub mod http;
 pub mod law;
 pub mod metrics;
+pub mod policy;
+pub mod pomdp_tables;
 pub mod rule_table;
 pub mod service;
 pub mod settings;

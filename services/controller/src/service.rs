@@ -18,6 +18,9 @@ use crate::fleet::{Fleet, FleetLimits};
 use crate::http::{self, ApiState, Tokens};
 use crate::law::ControllerParams;
 use crate::metrics::Metrics;
+use crate::policy::pomdp::PedestrianRates;
+use crate::policy::PolicyKind;
+use crate::pomdp_tables::PomdpTables;
 use crate::rule_table::RuleTable;
 use crate::settings::LiveSettings;
 use crate::store::Store;
@@ -40,6 +43,8 @@ pub enum ServiceError {
     },
     #[error("configuration sync: {0}")]
     Sync(String),
+    #[error("POMDP: {0}")]
+    Pomdp(#[from] crate::policy::pomdp::PomdpError),
 }
 
 fn duration_ns(d: std::time::Duration) -> u64 {
@@ -55,15 +60,31 @@ pub struct Instance {
 }
 
 /// Opens the store under `--data-dir`, loads the rules and parameters it holds (else
-/// `default_params`), and reads the API tokens.
+/// `default_params`), and reads the API tokens. When the parameters name the POMDP,
+/// its table is loaded from `<data-dir>/pomdp` or solved (and cached there) before
+/// the instance serves.
 pub fn open(
     config: &ServiceConfig,
     default_params: ControllerParams,
 ) -> Result<Instance, ServiceError> {
     let store = Store::open(&config.data_dir)?;
     let stored = store.load()?;
+    let tables = Arc::new(PomdpTables::new(
+        Some(config.data_dir.join("pomdp")),
+        PedestrianRates::shipped().map_err(crate::policy::pomdp::PomdpError::from)?,
+    ));
     let settings =
         http::settings_from_store(Arc::new(RuleTable::shipped()), &stored, default_params)?;
+    if settings.params().policy == PolicyKind::Pomdp {
+        // Ready before the first perception: the control loop never waits for a solve.
+        tables.policy_for(settings.params())?;
+    }
+    let settings = settings.with_pomdp_tables(tables);
+    tracing::info!(
+        policy = %settings.policy().kind(),
+        decision = settings.params().decision.as_str(),
+        "policy in force"
+    );
     let mut tokens = Tokens::none();
     if let Some(path) = &config.api_tokens_file {
         tokens = tokens.merged(Tokens::from_file(path)?)?;

@@ -8,6 +8,8 @@ use std::sync::{Arc, RwLock};
 use serde::Serialize;
 
 use crate::law::{Params, RightOfWayRule};
+use crate::policy::{AnyPolicy, HybridLaw, PolicyKind};
+use crate::pomdp_tables::PomdpTables;
 use crate::rule_table::{RuleTable, StateCode};
 
 /// A state's rule as it applies now.
@@ -30,20 +32,80 @@ pub struct Settings {
     overrides: BTreeMap<StateCode, (RightOfWayRule, u64)>,
     params: Params,
     params_revision: u64,
+    /// Where the POMDP's solved tables come from; `None`: this instance has none, and
+    /// a request for the POMDP is refused (or, arriving otherwise, drives the hybrid).
+    pomdp: Option<Arc<PomdpTables>>,
+    /// The policy `params.policy` names, resolved once per change of parameters.
+    policy: AnyPolicy,
 }
 
 impl Settings {
     pub fn new(shipped: Arc<RuleTable>, params: Params) -> Settings {
-        Settings {
+        let mut settings = Settings {
             shipped,
             overrides: BTreeMap::new(),
             params,
             params_revision: 0,
-        }
+            pomdp: None,
+            policy: AnyPolicy::Hybrid(HybridLaw),
+        };
+        settings.policy = settings.resolve_policy();
+        settings
     }
 
     pub fn params(&self) -> &Params {
         &self.params
+    }
+
+    /// The policy that drives the vehicles.
+    pub fn policy(&self) -> &AnyPolicy {
+        &self.policy
+    }
+
+    pub fn pomdp_tables(&self) -> Option<&Arc<PomdpTables>> {
+        self.pomdp.as_ref()
+    }
+
+    /// These settings with POMDP tables from `tables` (solving the one the parameters
+    /// name, if they name the POMDP and it is not solved yet).
+    pub fn with_pomdp_tables(&self, tables: Arc<PomdpTables>) -> Settings {
+        let mut next = Settings {
+            pomdp: Some(tables),
+            ..self.clone()
+        };
+        next.policy = next.resolve_policy();
+        next
+    }
+
+    /// The POMDP, when the parameters name it and it can be had; otherwise the hybrid
+    /// law, with the reason logged. Solves the table if it is not in memory or cached:
+    /// callers that must not wait prepare it first ([`PomdpTables::policy_for`]).
+    fn resolve_policy(&self) -> AnyPolicy {
+        if self.params.policy == PolicyKind::Hybrid {
+            return AnyPolicy::Hybrid(HybridLaw);
+        }
+        if let AnyPolicy::Pomdp(current) = &self.policy {
+            if current.is_solved_for(&self.params) {
+                return self.policy.clone();
+            }
+        }
+        match self
+            .pomdp
+            .as_ref()
+            .map(|tables| tables.policy_for(&self.params))
+        {
+            Some(Ok((policy, _))) => AnyPolicy::Pomdp(policy),
+            Some(Err(err)) => {
+                tracing::error!(error = %err, "POMDP unavailable: the hybrid law drives");
+                AnyPolicy::Hybrid(HybridLaw)
+            }
+            None => {
+                tracing::error!(
+                    "POMDP requested but this instance has no POMDP tables: the hybrid law drives"
+                );
+                AnyPolicy::Hybrid(HybridLaw)
+            }
+        }
     }
 
     pub fn params_revision(&self) -> u64 {
@@ -106,11 +168,13 @@ impl Settings {
     }
 
     pub fn with_params(&self, params: Params, revision: u64) -> Settings {
-        Settings {
+        let mut next = Settings {
             params,
             params_revision: revision,
             ..self.clone()
-        }
+        };
+        next.policy = next.resolve_policy();
+        next
     }
 }
 

@@ -254,4 +254,8 @@ fn params_unknown_profile_is_refused() {
 #[test]
 fn unknown_subcommand_is_refused() {
     assert_refused(&["frobnicate"], &["frobnicate", "subcommand"]);
+    assert_refused(
+        &["serve", "--policy", "qmdp"],
+        &["--policy", "qmdp", "hybrid or pomdp"],
+    );
 }

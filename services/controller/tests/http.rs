@@ -19,6 +19,9 @@ use crosswalk_controller::http::{
 };
 use crosswalk_controller::law::{ControllerParams, Obligation, RightOfWayRule, Zone};
 use crosswalk_controller::metrics::Metrics;
+use crosswalk_controller::policy::pomdp::PedestrianRates;
+use crosswalk_controller::policy::PolicyKind;
+use crosswalk_controller::pomdp_tables::PomdpTables;
 use crosswalk_controller::rule_table::{RuleTable, StateCode};
 use crosswalk_controller::settings::LiveSettings;
 use crosswalk_controller::store::Store;
@@ -77,7 +80,11 @@ fn state_in(dir: &Path, tokens: Tokens) -> (ApiState, Arc<Mutex<Vec<ConfigChange
         &stored,
         ControllerParams::SIMULATION,
     )
-    .unwrap();
+    .unwrap()
+    .with_pomdp_tables(Arc::new(PomdpTables::new(
+        Some(dir.join("pomdp")),
+        PedestrianRates::shipped().unwrap(),
+    )));
     let changes = Arc::new(Mutex::new(Vec::new()));
     let sink = Arc::clone(&changes);
     let state = ApiState {
@@ -457,6 +464,62 @@ async fn params_are_read_and_replaced_as_a_whole() {
     let reply = api.get("/v1/params").await;
     assert_eq!(reply.etag(), Some("\"1\""));
     assert_eq!(reply.json(), params_json(&new));
+}
+
+#[tokio::test]
+async fn the_policy_is_a_parameter_and_pomdp_round_trips() {
+    let api = Api::new("policy");
+    assert_eq!(api.get("/v1/params").await.json()["policy"], "hybrid");
+    let pomdp = ControllerParams {
+        policy: PolicyKind::Pomdp,
+        ..ControllerParams::SIMULATION
+    };
+    let reply = api
+        .write(Method::PUT, "/v1/params", &params_json(&pomdp))
+        .await;
+    assert_eq!(reply.status, StatusCode::OK, "{}", reply.json());
+    assert_eq!(reply.json()["policy"], "pomdp");
+    let snapshot = api.state.settings.snapshot();
+    assert_eq!(snapshot.policy().kind(), PolicyKind::Pomdp);
+    let reply = api.get("/v1/params").await;
+    assert_eq!(reply.json(), params_json(&pomdp));
+    // The table was cached beside the store.
+    let cache = api
+        .state
+        .settings
+        .snapshot()
+        .pomdp_tables()
+        .unwrap()
+        .cache_path(snapshot.params())
+        .unwrap()
+        .unwrap();
+    assert!(cache.is_file(), "{}", cache.display());
+    // The POMDP answers perceptions, with its own cause.
+    assert_ne!(mode_after_perception(&api, 1), wire::Mode::FailSafe);
+    let vehicle = api.get("/v1/vehicles/car-1").await.json();
+    assert_eq!(
+        vehicle["reason"]["cause"]["kind"], "qmdp_action",
+        "{vehicle}"
+    );
+
+    // An older document without `policy` means the hybrid.
+    let mut old = params_json(&ControllerParams::SIMULATION);
+    old.as_object_mut().unwrap().remove("policy");
+    let reply = api.write(Method::PUT, "/v1/params", &old).await;
+    assert_eq!(reply.status, StatusCode::OK, "{}", reply.json());
+    assert_eq!(reply.json()["policy"], "hybrid");
+    assert_eq!(
+        api.state.settings.snapshot().policy().kind(),
+        PolicyKind::Hybrid
+    );
+
+    // An unknown policy is refused, naming the field; nothing changes.
+    let mut bad = params_json(&ControllerParams::SIMULATION);
+    bad["policy"] = json!("qmdp");
+    let reply = api.write(Method::PUT, "/v1/params", &bad).await;
+    let body = reply.assert_error(StatusCode::UNPROCESSABLE_ENTITY, "invalid");
+    assert_eq!(body["field"], "policy", "{body}");
+    assert_eq!(api.get("/v1/params").await.json()["policy"], "hybrid");
 }
 
 /// Every write, refused with `status` and `code`; nothing changes.

@@ -54,6 +54,7 @@ use super::ops::Status;
         RuleListDoc,
         ParamsDoc,
         DecisionProfileDoc,
+        PolicyKindDoc,
         VehicleDoc,
         VehicleListDoc,
         ModeDoc,
@@ -214,8 +215,18 @@ pub enum DecisionProfileDoc {
     Guarded,
 }
 
-/// The controller parameters; every field but `full_throttle_accel_mps2` is required,
-/// units are in the names.
+/// `hybrid` (the hybrid controller, the default) or `pomdp` (the POMDP baseline solved
+/// by QMDP).
+#[derive(ToSchema)]
+#[schema(as = PolicyKind)]
+#[serde(rename_all = "snake_case")]
+pub enum PolicyKindDoc {
+    Hybrid,
+    Pomdp,
+}
+
+/// The controller parameters; every field but `full_throttle_accel_mps2` and `policy`
+/// is required, units are in the names.
 #[derive(ToSchema)]
 #[schema(as = ControllerParams)]
 pub struct ParamsDoc {
@@ -248,6 +259,9 @@ pub struct ParamsDoc {
     /// m, in [0, 10].
     pub min_clearance_m: f64,
     pub decision: DecisionProfileDoc,
+    /// The policy that drives the vehicles; `hybrid` when absent.
+    #[serde(default)]
+    pub policy: PolicyKindDoc,
 }
 
 /// A control mode.

@@ -9,6 +9,7 @@ use super::error::ApiError;
 use super::extract::{IfMatch, JsonBody};
 use super::{with_etag, with_store, ApiState, ConfigChange};
 use crate::law::ControllerParams;
+use crate::policy::PolicyKind;
 
 /// The parameters in force. The body is exactly what a PUT takes, so a client can GET,
 /// edit one field and PUT the document back with the ETag in `If-Match`.
@@ -27,9 +28,12 @@ pub async fn get(State(state): State<ApiState>) -> Response {
     with_etag(settings.params_revision(), Json(*settings.params().get()))
 }
 
-/// Replaces the parameters. Every field is required and the set is validated as a
-/// whole (e.g. `comfort_accel_mps2` must not exceed `max_accel_mps2`); the first field
-/// out of range is named in a 422. Applies to every vehicle at its next control tick.
+/// Replaces the parameters. Every field but `policy` (default `hybrid`) is required and
+/// the set is validated as a whole (e.g. `comfort_accel_mps2` must not exceed
+/// `max_accel_mps2`); the first field out of range is named in a 422. With `policy`
+/// `pomdp` the POMDP's table is loaded from the cache or solved before the answer.
+/// Applies to every vehicle at its next control tick (a vehicle whose policy changes
+/// starts the new policy with fresh memory).
 #[utoipa::path(
     put,
     path = "/v1/params",
@@ -63,6 +67,22 @@ pub async fn put(
     let wall_ns = (state.now)().wall_ns;
     let actor_name = actor.clone();
     let revision = with_store(&state, move |store, state| {
+        if params.policy == PolicyKind::Pomdp {
+            // Loaded or solved here, before anything is written, so that the settings
+            // swap below never waits for a solve and a POMDP that cannot be had is
+            // refused rather than stored.
+            let tables = state
+                .settings
+                .snapshot()
+                .pomdp_tables()
+                .cloned()
+                .ok_or_else(|| {
+                    ApiError::invalid("this instance has no POMDP tables", Some("policy"))
+                })?;
+            tables
+                .policy_for(&params)
+                .map_err(|err| ApiError::invalid(err.to_string(), Some("policy")))?;
+        }
         let expected = if_match.expected(|| Ok(store.load()?.params_revision()))?;
         let revision = store.put_params(&raw, expected, &actor_name, wall_ns)?;
         state

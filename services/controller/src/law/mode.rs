@@ -130,6 +130,8 @@ pub enum Cause {
     InvalidInput(InputField),
     /// Fail-safe: the input's stamp went backwards; the controller's memory was reset.
     ClockWentBackwards,
+    /// The POMDP policy: the action maximising the belief-weighted `Q` (SPEC section 6).
+    QmdpAction,
 }
 
 impl Cause {
@@ -150,6 +152,7 @@ impl Cause {
             Cause::StaleInput => "stale_input",
             Cause::InvalidInput(_) => "invalid_input",
             Cause::ClockWentBackwards => "clock_went_backwards",
+            Cause::QmdpAction => "qmdp_action",
         }
     }
 }

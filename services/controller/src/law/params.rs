@@ -78,6 +78,10 @@ pub struct ControllerParams {
     pub min_clearance_m: f64,
     /// Decision profile: `paper` or `guarded`.
     pub decision: DecisionProfile,
+    /// Which policy drives the vehicles: `hybrid` (this law, with `decision`) or
+    /// `pomdp` (SPEC section 6). Absent in older documents: `hybrid`.
+    #[serde(default)]
+    pub policy: crate::policy::PolicyKind,
 }
 
 impl ControllerParams {
@@ -97,6 +101,7 @@ impl ControllerParams {
         vehicle_width_m: 1.8,
         min_clearance_m: 1.0,
         decision: DecisionProfile::Guarded,
+        policy: crate::policy::PolicyKind::Hybrid,
     };
 
     /// The paper's experimental table (the Genesis G80 on a two-lane road, 0.5 s brake delay).
