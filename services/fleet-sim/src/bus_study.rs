@@ -283,7 +283,7 @@ pub fn run_study_via_bus(
             let (lane, side, _) = crossing_setup(&params, rule, seed, done.index);
             results.push(StudyCrossing {
                 index: done.index,
-                method,
+                method: method.into(),
                 lane: lane_name(lane),
                 side,
                 outcome: done.crossing.finish(),

@@ -6,6 +6,7 @@ pub mod bus_study;
 pub mod cli;
 pub mod envelope;
 pub mod figures;
+pub mod fit;
 pub mod live;
 pub mod paper_trials;
 pub mod parallel;

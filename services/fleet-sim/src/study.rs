@@ -10,17 +10,72 @@ use serde::Serialize;
 use crosswalk_controller::law::{
     ControllerParams, DecisionProfile, Mode, Params, ParamsError, RightOfWayRule,
 };
+use crosswalk_controller::policy::pomdp::{PedestrianRates, PomdpError, QmdpPolicy};
+use crosswalk_controller::policy::HybridLaw;
 
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::{lane_name, Profile, Side};
 use crate::sweep::CASES;
-use crate::trial::{run_trial, TrialConfig, TrialOutcome};
+use crate::trial::{run_trial_with, TrialConfig, TrialOutcome};
+
+/// A method the study compares: the hybrid controller with either decision profile,
+/// or the POMDP baseline (SPEC section 6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The hybrid controller, `paper` decision profile.
+    Paper,
+    /// The hybrid controller, `guarded` decision profile.
+    Guarded,
+    /// The POMDP solved by QMDP, with the shipped pedestrian rates.
+    Pomdp,
+}
+
+impl Method {
+    pub const ALL: [Method; 3] = [Method::Paper, Method::Guarded, Method::Pomdp];
+
+    /// The name in the CSV, the JSON and the figures' legends.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Paper => "paper",
+            Method::Guarded => "guarded",
+            Method::Pomdp => "pomdp",
+        }
+    }
+
+    /// The hybrid decision profile, for the hybrid methods.
+    pub fn decision(self) -> Option<DecisionProfile> {
+        match self {
+            Method::Paper => Some(DecisionProfile::Paper),
+            Method::Guarded => Some(DecisionProfile::Guarded),
+            Method::Pomdp => None,
+        }
+    }
+}
+
+impl From<DecisionProfile> for Method {
+    fn from(decision: DecisionProfile) -> Method {
+        match decision {
+            DecisionProfile::Paper => Method::Paper,
+            DecisionProfile::Guarded => Method::Guarded,
+        }
+    }
+}
+
+/// Why a study could not run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum StudyError {
+    #[error(transparent)]
+    Params(#[from] ParamsError),
+    #[error(transparent)]
+    Pomdp(#[from] PomdpError),
+}
 
 /// One crossing of the study.
 #[derive(Debug, Clone, Serialize)]
 pub struct StudyCrossing {
     pub index: usize,
-    pub method: DecisionProfile,
+    pub method: Method,
     pub lane: String,
     pub side: Side,
     #[serde(flatten)]
@@ -32,7 +87,7 @@ pub struct StudyCrossing {
 pub struct StudyCase {
     pub lane: String,
     pub side: Side,
-    pub method: DecisionProfile,
+    pub method: Method,
     pub crossings: usize,
     pub collisions: usize,
     /// The closest any crossing came, m.
@@ -41,9 +96,20 @@ pub struct StudyCase {
     pub avg_speed_mps: f64,
     /// 95th percentile of the crossings' peak |acceleration|, m/s^2.
     pub peak_accel_mps2_p95: f64,
-    /// Share of crossings that entered hard braking.
+    /// Largest peak |acceleration| of any crossing, m/s^2.
+    pub peak_accel_mps2_max: f64,
+    /// Share of crossings that entered hard braking (the hybrid's mode; the POMDP has
+    /// none and reports 0).
     pub hard_braking_share: f64,
+    /// Share of crossings whose speed fell below [`SLOWED_FRACTION`] of the speed limit.
+    pub slowed_share: f64,
+    /// Median peak deceleration of the crossings that slowed, m/s^2 (NaN if none did).
+    pub median_peak_decel_mps2_slowed: f64,
 }
+
+/// A crossing "slowed down" when its speed fell below this fraction of the limit it
+/// started at: the hybrid holds the limit exactly while driving, so any yield shows.
+pub const SLOWED_FRACTION: f64 = 0.9;
 
 /// The study's seed-derived stream for crossing `index`.
 fn crossing_rng(seed: u64, index: usize) -> ChaCha8Rng {
@@ -74,26 +140,72 @@ pub fn crossing_setup(
     (lane, side, config)
 }
 
-/// Runs `crossings` crossings for `method`, spread evenly over the four cases.
+/// Runs `crossings` crossings for the hybrid controller with `decision`, spread
+/// evenly over the four cases.
 pub fn run_study(
     crossings: usize,
-    method: DecisionProfile,
+    decision: DecisionProfile,
     rule: RightOfWayRule,
     seed: u64,
     threads: usize,
 ) -> Result<Vec<StudyCrossing>, ParamsError> {
-    let params = study_params(method)?;
+    let params = study_params(decision)?;
+    Ok(run_cases(
+        crossings,
+        decision.into(),
+        &params,
+        &HybridLaw,
+        rule,
+        seed,
+        threads,
+    ))
+}
+
+/// Runs `crossings` crossings for `method`. The POMDP is solved once, for the
+/// `simulation` table and the shipped pedestrian rates, and shared by every thread.
+pub fn run_method(
+    crossings: usize,
+    method: Method,
+    rule: RightOfWayRule,
+    seed: u64,
+    threads: usize,
+) -> Result<Vec<StudyCrossing>, StudyError> {
+    match method.decision() {
+        Some(decision) => Ok(run_study(crossings, decision, rule, seed, threads)?),
+        None => {
+            let params = study_params(DecisionProfile::default())?;
+            let rates = PedestrianRates::shipped().map_err(PomdpError::from)?;
+            let policy = QmdpPolicy::solve(&params, &rates)?;
+            Ok(run_cases(
+                crossings, method, &params, &policy, rule, seed, threads,
+            ))
+        }
+    }
+}
+
+fn run_cases<P>(
+    crossings: usize,
+    method: Method,
+    params: &Params,
+    policy: &P,
+    rule: RightOfWayRule,
+    seed: u64,
+    threads: usize,
+) -> Vec<StudyCrossing>
+where
+    P: crosswalk_controller::policy::Policy + Sync,
+{
     let run_one = |index: usize| {
-        let (lane, side, config) = crossing_setup(&params, rule, seed, index);
+        let (lane, side, config) = crossing_setup(params, rule, seed, index);
         StudyCrossing {
             index,
             method,
             lane: lane_name(lane),
             side,
-            outcome: run_trial(&config),
+            outcome: run_trial_with(&config, policy),
         }
     };
-    Ok(crate::parallel::map_indexed(crossings, threads, run_one))
+    crate::parallel::map_indexed(crossings, threads, run_one)
 }
 
 fn percentile(values: &mut [f64], q: f64) -> f64 {
@@ -108,8 +220,8 @@ fn percentile(values: &mut [f64], q: f64) -> f64 {
 /// Summaries per (lane, side, method), in the order of [`CASES`].
 pub fn summarise(crossings: &[StudyCrossing]) -> Vec<StudyCase> {
     let mut cases = Vec::new();
-    let methods: Vec<DecisionProfile> = {
-        let mut m: Vec<DecisionProfile> = crossings.iter().map(|c| c.method).collect();
+    let methods: Vec<Method> = {
+        let mut m: Vec<Method> = crossings.iter().map(|c| c.method).collect();
         m.dedup();
         m
     };
@@ -125,6 +237,12 @@ pub fn summarise(crossings: &[StudyCrossing]) -> Vec<StudyCase> {
             }
             let n = group.len();
             let mut peaks: Vec<f64> = group.iter().map(|c| c.outcome.peak_accel_mps2).collect();
+            let slowed: Vec<&&StudyCrossing> = group
+                .iter()
+                .filter(|c| c.outcome.min_speed_mps < SLOWED_FRACTION * c.outcome.start_speed_mps)
+                .collect();
+            let mut slowed_decels: Vec<f64> =
+                slowed.iter().map(|c| c.outcome.peak_decel_mps2).collect();
             cases.push(StudyCase {
                 lane,
                 side,
@@ -138,11 +256,14 @@ pub fn summarise(crossings: &[StudyCrossing]) -> Vec<StudyCase> {
                 avg_speed_mps: group.iter().map(|c| c.outcome.avg_speed_mps).sum::<f64>()
                     / n as f64,
                 peak_accel_mps2_p95: percentile(&mut peaks, 0.95),
+                peak_accel_mps2_max: peaks.iter().copied().fold(0.0, f64::max),
                 hard_braking_share: group
                     .iter()
                     .filter(|c| c.outcome.modes.contains(&Mode::HardBraking))
                     .count() as f64
                     / n as f64,
+                slowed_share: slowed.len() as f64 / n as f64,
+                median_peak_decel_mps2_slowed: percentile(&mut slowed_decels, 0.5),
             });
         }
     }

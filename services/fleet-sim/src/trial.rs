@@ -4,9 +4,9 @@
 use serde::{Deserialize, Serialize};
 
 use crosswalk_controller::law::{
-    step_in_place, ControllerState, Footprint, Inputs, Mode, Params, PedestrianTrack,
-    RightOfWayRule, RoadGeometry, Scene,
+    Footprint, Inputs, Mode, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Scene,
 };
+use crosswalk_controller::policy::{HybridLaw, Policy};
 
 use crate::pedestrian::{Pedestrian, Phase};
 use crate::plant::PointMassPlant;
@@ -105,6 +105,12 @@ pub struct TrialOutcome {
     pub peak_accel_mps2: f64,
     /// Largest actual deceleration (positive number), m/s^2.
     pub peak_decel_mps2: f64,
+    /// The speed the ego started at, m/s.
+    #[serde(default)]
+    pub start_speed_mps: f64,
+    /// The lowest speed from the start until the crossing ended, m/s.
+    #[serde(default)]
+    pub min_speed_mps: f64,
     pub collision: bool,
     /// Times the footprint entered the crosswalk while a pedestrian was in the zone (and,
     /// under a `yield` rule, without time advantage over it), outside `speed_up`.
@@ -234,6 +240,8 @@ impl Crossing {
                 avg_speed_mps: 0.0,
                 peak_accel_mps2: 0.0,
                 peak_decel_mps2: 0.0,
+                start_speed_mps: v0,
+                min_speed_mps: v0,
                 collision: false,
                 legality_violations: 0,
                 legality_violations_speed_up: 0,
@@ -414,6 +422,7 @@ impl Crossing {
                 pedestrian_lateral_position_m: track.lateral_position_m,
             });
         }
+        outcome.min_speed_mps = outcome.min_speed_mps.min(self.plant.speed_mps);
         if outcome.stop_distance_m.is_none() && self.plant.speed_mps <= AT_REST_MPS {
             outcome.stop_distance_m = Some(self.plant.distance_to_stop_m);
         }
@@ -432,25 +441,42 @@ impl Crossing {
     }
 }
 
-/// Runs one crossing.
+/// Runs one crossing with the hybrid law.
 pub fn run_trial(config: &TrialConfig) -> TrialOutcome {
-    run(config, None)
+    run(config, &HybridLaw, None)
 }
 
-/// Runs one crossing and records every step.
+/// Runs one crossing with `policy`.
+pub fn run_trial_with(config: &TrialConfig, policy: &impl Policy) -> TrialOutcome {
+    run(config, policy, None)
+}
+
+/// Runs one crossing with the hybrid law and records every step.
 pub fn run_trial_traced(config: &TrialConfig) -> (TrialOutcome, Vec<TraceSample>) {
+    run_trial_traced_with(config, &HybridLaw)
+}
+
+/// Runs one crossing with `policy` and records every step.
+pub fn run_trial_traced_with(
+    config: &TrialConfig,
+    policy: &impl Policy,
+) -> (TrialOutcome, Vec<TraceSample>) {
     let mut trace = Vec::new();
-    let outcome = run(config, Some(&mut trace));
+    let outcome = run(config, policy, Some(&mut trace));
     (outcome, trace)
 }
 
-/// The crossing with the law answering in-process.
-fn run(config: &TrialConfig, mut trace: Option<&mut Vec<TraceSample>>) -> TrialOutcome {
+/// The crossing with the policy answering in-process.
+fn run<P: Policy>(
+    config: &TrialConfig,
+    policy: &P,
+    mut trace: Option<&mut Vec<TraceSample>>,
+) -> TrialOutcome {
     let mut crossing = Crossing::new(config);
-    let mut state = ControllerState::new();
+    let mut state = P::Memory::default();
     while !crossing.is_over() {
         let observation = crossing.observe();
-        let command = step_in_place(
+        let command = policy.step(
             &mut state,
             &observation.inputs(),
             &config.params,
@@ -468,7 +494,9 @@ fn run(config: &TrialConfig, mut trace: Option<&mut Vec<TraceSample>>) -> TrialO
 mod tests {
     use super::*;
     use crate::scenario::Profile;
-    use crosswalk_controller::law::{ControllerParams, DecisionProfile};
+    use crosswalk_controller::law::{
+        step_in_place, ControllerParams, ControllerState, DecisionProfile,
+    };
 
     fn config(profile: Profile, decision: DecisionProfile, side: Side, gap_s: f64) -> TrialConfig {
         let params = ControllerParams {

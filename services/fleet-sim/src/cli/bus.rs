@@ -122,7 +122,7 @@ pub(crate) fn study(
     bus: BusOptions,
     args: LockStepArgs,
     crossings: usize,
-    requested: Option<DecisionProfile>,
+    requested: Vec<DecisionProfile>,
     rule: RightOfWayRule,
     code: StateCode,
     seed: u64,
@@ -130,10 +130,10 @@ pub(crate) fn study(
     let lock_step = args.lock_step()?;
     let api = args.api()?;
     let (session, _, info) = connect(&bus)?;
-    let methods = match (requested, &api) {
-        (Some(one), _) => vec![one],
-        (None, Some(_)) => vec![DecisionProfile::Paper, DecisionProfile::Guarded],
-        (None, None) => vec![info.params.decision],
+    let methods = match (requested.is_empty(), &api) {
+        (false, _) => requested,
+        (true, Some(_)) => vec![DecisionProfile::Paper, DecisionProfile::Guarded],
+        (true, None) => vec![info.params.decision],
     };
     let mut previous = None;
     let run_all = || -> Result<Vec<StudyCrossing>, CliError> {

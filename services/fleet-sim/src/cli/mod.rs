@@ -12,6 +12,7 @@ use crosswalk_controller::rule_table::{RuleTable, StateCode};
 
 use crate::paper_trials::replay_all;
 use crate::scenario::{Profile, Side};
+use crate::study::Method;
 use crate::sweep::{gap_grid, summarise, sweep, SweepRow};
 use crate::trial::{run_trial, TrialConfig};
 
@@ -44,6 +45,24 @@ enum SideArg {
 enum DecisionArg {
     Paper,
     Guarded,
+}
+
+/// A method of the study: the hybrid controller with a decision profile, or the POMDP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum MethodArg {
+    HybridPaper,
+    HybridGuarded,
+    Pomdp,
+}
+
+impl From<MethodArg> for Method {
+    fn from(arg: MethodArg) -> Method {
+        match arg {
+            MethodArg::HybridPaper => Method::Paper,
+            MethodArg::HybridGuarded => Method::Guarded,
+            MethodArg::Pomdp => Method::Pomdp,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
@@ -118,10 +137,15 @@ enum Command {
         /// Crossings per method, spread evenly over the four cases.
         #[arg(long, default_value_t = 750)]
         crossings: usize,
-        /// One method; both when omitted (through the bus without --controller-api:
-        /// the method the controller is set to).
-        #[arg(long, value_enum)]
+        /// One hybrid decision profile (the same as --method hybrid-paper or
+        /// hybrid-guarded).
+        #[arg(long, value_enum, conflicts_with = "method")]
         decision: Option<DecisionArg>,
+        /// Methods to run, comma-separated; all three in-process when neither this nor
+        /// --decision is given (through the bus: the hybrid ones, or without
+        /// --controller-api the method the controller is set to).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        method: Vec<MethodArg>,
         #[arg(long, value_enum, default_value = "in-process")]
         via: Via,
         #[arg(long, default_value_t = 1)]
@@ -160,6 +184,23 @@ enum Command {
         json: bool,
         #[command(flatten)]
         bus: crate::bus::BusArgs,
+    },
+    /// Fit the POMDP's pedestrian chain (relevant or not, per 0.5 s) to this
+    /// simulator's pedestrian model; the controller embeds the result.
+    FitPedestrian {
+        /// Write the rates here (JSON), e.g. services/controller/data/pedestrian_rates.json.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Simulated pedestrians per case (lane A/B x same/opposite side).
+        #[arg(long, default_value_t = 5000)]
+        pedestrians_per_case: u64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Jurisdiction whose rule decides relevance.
+        #[arg(long, default_value = "CA")]
+        state: String,
+        #[arg(long)]
+        json: bool,
     },
     /// Sweep accepted gaps over the paper's four cases with the simulation table.
     /// Decide, on a dense grid of gaps, lanes, sides, speed limits, delays and lane
@@ -411,6 +452,7 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
         Command::Study {
             crossings,
             decision,
+            method,
             via,
             seed,
             state,
@@ -426,33 +468,51 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                     "--crossings must be between 1 and 10000000, got {crossings}"
                 )));
             }
-            let requested: Option<DecisionProfile> = decision.map(Into::into);
+            let mut requested: Vec<Method> = match decision {
+                Some(decision) => vec![Method::from(DecisionProfile::from(decision))],
+                None => method.into_iter().map(Method::from).collect(),
+            };
+            requested.dedup();
             let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
             let started = std::time::Instant::now();
             let all = match via {
                 Via::InProcess => {
-                    let methods = match requested {
-                        Some(one) => vec![one],
-                        None => vec![DecisionProfile::Paper, DecisionProfile::Guarded],
+                    let methods = if requested.is_empty() {
+                        Method::ALL.to_vec()
+                    } else {
+                        requested
                     };
                     let mut all = Vec::new();
                     for method in methods {
                         all.extend(
-                            crate::study::run_study(crossings, method, rule, seed, threads)
+                            crate::study::run_method(crossings, method, rule, seed, threads)
                                 .map_err(|e| usage(e.to_string()))?,
                         );
                     }
                     all
                 }
-                Via::Zenoh => bus::study(
-                    bus.validate().map_err(|e| usage(e.to_string()))?,
-                    lock_step,
-                    crossings,
-                    requested,
-                    rule,
-                    code,
-                    seed,
-                )?,
+                Via::Zenoh => {
+                    let decisions = requested
+                        .iter()
+                        .map(|m| {
+                            m.decision().ok_or_else(|| {
+                                usage(format!(
+                                    "--method {}: the study through the bus runs the hybrid methods only",
+                                    m.as_str()
+                                ))
+                            })
+                        })
+                        .collect::<Result<Vec<DecisionProfile>, CliError>>()?;
+                    bus::study(
+                        bus.validate().map_err(|e| usage(e.to_string()))?,
+                        lock_step,
+                        crossings,
+                        decisions,
+                        rule,
+                        code,
+                        seed,
+                    )?
+                }
             };
             let elapsed = started.elapsed().as_secs_f64();
             let cases = crate::study::summarise(&all);
@@ -480,11 +540,11 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                     summary.crossings, summary.crossings_per_s
                 )
                 .map_err(io)?;
-                writeln!(out, "method   lane  side      crossings  collisions  min dist  avg speed  p95 |a|  hard braking").map_err(io)?;
+                writeln!(out, "method   lane  side      crossings  collisions  min dist  avg speed  p95 |a|  max |a|  hard braking  slowed  median decel (slowed)").map_err(io)?;
                 for c in &summary.cases {
                     writeln!(
                         out,
-                        "{:<8} {:<5} {:<8}  {:>9}  {:>10}  {:>6.2} m  {:>5.2} m/s  {:>7.2}  {:>11.1} %",
+                        "{:<8} {:<5} {:<8}  {:>9}  {:>10}  {:>6.2} m  {:>5.2} m/s  {:>7.2}  {:>7.2}  {:>11.1} %  {:>5.1} %  {:>10.2} m/s2",
                         c.method.as_str(),
                         c.lane,
                         c.side.as_str(),
@@ -493,7 +553,10 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                         c.min_distance_m,
                         c.avg_speed_mps,
                         c.peak_accel_mps2_p95,
-                        100.0 * c.hard_braking_share
+                        c.peak_accel_mps2_max,
+                        100.0 * c.hard_braking_share,
+                        100.0 * c.slowed_share,
+                        c.median_peak_decel_mps2_slowed
                     )
                     .map_err(io)?;
                 }
@@ -560,6 +623,66 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                         dir.display()
                     )
                     .map_err(io)?;
+                }
+            }
+        }
+        Command::FitPedestrian {
+            out: out_path,
+            pedestrians_per_case,
+            seed,
+            state,
+            json,
+        } => {
+            let rule = rule_for(&state)?;
+            if pedestrians_per_case == 0 || pedestrians_per_case > 1_000_000 {
+                return Err(usage(format!(
+                    "--pedestrians-per-case must be between 1 and 1000000, got {pedestrians_per_case}"
+                )));
+            }
+            let config = crate::fit::FitConfig {
+                pedestrians_per_case,
+                seed,
+                rule,
+                state_code: state.to_ascii_uppercase(),
+                step_s: 0.5,
+                command: format!(
+                    "crosswalk-fleet-sim fit-pedestrian --pedestrians-per-case {pedestrians_per_case} --seed {seed} --state {}",
+                    state.to_ascii_uppercase()
+                ),
+            };
+            let rates = crate::fit::fit_pedestrian_rates(&config).map_err(io)?;
+            if let Some(path) = &out_path {
+                let mut text = serde_json::to_string_pretty(&rates).map_err(io)?;
+                text.push('\n');
+                if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir)
+                        .map_err(|e| io(format!("{}: {e}", dir.display())))?;
+                }
+                std::fs::write(path, text).map_err(|e| io(format!("{}: {e}", path.display())))?;
+            }
+            if json {
+                print_json(out, &rates)?;
+            } else {
+                writeln!(
+                    out,
+                    "onset  P(c: false -> true) = {:.5} per {} s ({} of {} steps)",
+                    rates.onset.probability,
+                    rates.step_s,
+                    rates.onset.transitions,
+                    rates.onset.exposure_steps
+                )
+                .map_err(io)?;
+                writeln!(
+                    out,
+                    "exit   P(c: true -> false) = {:.5} per {} s ({} of {} steps)",
+                    rates.exit.probability,
+                    rates.step_s,
+                    rates.exit.transitions,
+                    rates.exit.exposure_steps
+                )
+                .map_err(io)?;
+                if let Some(path) = &out_path {
+                    writeln!(out, "wrote {}", path.display()).map_err(io)?;
                 }
             }
         }
@@ -733,11 +856,11 @@ struct StudySummary {
 }
 
 /// Columns every per-crossing CSV shares, after its own leading ones.
-const OUTCOME_COLUMNS: &str = "accepted_gap_s,modes,min_distance_m,avg_speed_mps,peak_accel_mps2,collision,legality_violations,legality_violations_speed_up,stop_distance_m";
+const OUTCOME_COLUMNS: &str = "accepted_gap_s,modes,min_distance_m,avg_speed_mps,peak_accel_mps2,collision,legality_violations,legality_violations_speed_up,stop_distance_m,peak_decel_mps2,min_speed_mps";
 
 fn outcome_columns(o: &crate::trial::TrialOutcome) -> String {
     format!(
-        "{:.4},{},{:.4},{:.4},{:.4},{},{},{},{}",
+        "{:.4},{},{:.4},{:.4},{:.4},{},{},{},{},{:.4},{:.4}",
         o.accepted_gap_s,
         modes_text(&o.modes).replace(" > ", ">"),
         o.min_distance_m,
@@ -747,7 +870,9 @@ fn outcome_columns(o: &crate::trial::TrialOutcome) -> String {
         o.legality_violations,
         o.legality_violations_speed_up,
         o.stop_distance_m
-            .map_or(String::new(), |d| format!("{d:.4}"))
+            .map_or(String::new(), |d| format!("{d:.4}")),
+        o.peak_decel_mps2,
+        o.min_speed_mps
     )
 }
 
