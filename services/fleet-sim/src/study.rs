@@ -90,6 +90,9 @@ pub struct StudyCase {
     pub method: Method,
     pub crossings: usize,
     pub collisions: usize,
+    /// Crossings whose rear had not cleared the crosswalk when the crossing was cut off
+    /// (`TrialConfig::max_duration_s`).
+    pub uncleared: usize,
     /// The closest any crossing came, m.
     pub min_distance_m: f64,
     /// Mean of the crossings' average speeds, m/s.
@@ -249,6 +252,7 @@ pub fn summarise(crossings: &[StudyCrossing]) -> Vec<StudyCase> {
                 method,
                 crossings: n,
                 collisions: group.iter().filter(|c| c.outcome.collision).count(),
+                uncleared: group.iter().filter(|c| !c.outcome.cleared).count(),
                 min_distance_m: group
                     .iter()
                     .map(|c| c.outcome.min_distance_m)

@@ -110,6 +110,9 @@ impl AnyPolicy {
 }
 
 /// The memory of whichever policy last drove the vehicle.
+// The hybrid's state stays inline: it is the default policy, one per vehicle in the
+// fleet's map, and a box would add an indirection to every tick.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum AnyMemory {
     Hybrid(ControllerState),

@@ -202,6 +202,14 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Solve the POMDP (SPEC section 6) for the simulation table and the shipped
+    /// pedestrian rates, `--repeat` times, and report the value iteration and its time.
+    SolvePomdp {
+        #[arg(long, default_value_t = 5)]
+        repeat: u32,
+        #[arg(long)]
+        json: bool,
+    },
     /// Sweep accepted gaps over the paper's four cases with the simulation table.
     /// Decide, on a dense grid of gaps, lanes, sides, speed limits, delays and lane
     /// counts, where physics lets the vehicle avoid contact, and run the profiles there.
@@ -540,16 +548,17 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                     summary.crossings, summary.crossings_per_s
                 )
                 .map_err(io)?;
-                writeln!(out, "method   lane  side      crossings  collisions  min dist  avg speed  p95 |a|  max |a|  hard braking  slowed  median decel (slowed)").map_err(io)?;
+                writeln!(out, "method   lane  side      crossings  collisions  uncleared  min dist  avg speed  p95 |a|  max |a|  hard braking  slowed  median decel (slowed)").map_err(io)?;
                 for c in &summary.cases {
                     writeln!(
                         out,
-                        "{:<8} {:<5} {:<8}  {:>9}  {:>10}  {:>6.2} m  {:>5.2} m/s  {:>7.2}  {:>7.2}  {:>11.1} %  {:>5.1} %  {:>10.2} m/s2",
+                        "{:<8} {:<5} {:<8}  {:>9}  {:>10}  {:>9}  {:>6.2} m  {:>5.2} m/s  {:>7.2}  {:>7.2}  {:>11.1} %  {:>5.1} %  {:>10.2} m/s2",
                         c.method.as_str(),
                         c.lane,
                         c.side.as_str(),
                         c.crossings,
                         c.collisions,
+                        c.uncleared,
                         c.min_distance_m,
                         c.avg_speed_mps,
                         c.peak_accel_mps2_p95,
@@ -624,6 +633,58 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                     )
                     .map_err(io)?;
                 }
+            }
+        }
+        Command::SolvePomdp { repeat, json } => {
+            if repeat == 0 || repeat > 1000 {
+                return Err(usage(format!(
+                    "--repeat must be between 1 and 1000, got {repeat}"
+                )));
+            }
+            let params = crate::study::study_params(DecisionProfile::default())
+                .map_err(|e| usage(e.to_string()))?;
+            let rates =
+                crosswalk_controller::policy::pomdp::PedestrianRates::shipped().map_err(io)?;
+            let model =
+                crosswalk_controller::policy::pomdp::model_for(&params, &rates).map_err(io)?;
+            let mut times_ms = Vec::new();
+            let mut last = None;
+            for _ in 0..repeat {
+                let started = std::time::Instant::now();
+                let table = crosswalk_controller::policy::pomdp::solve(&model).map_err(io)?;
+                times_ms.push(started.elapsed().as_secs_f64() * 1e3);
+                last = Some(table);
+            }
+            let table = last.ok_or_else(|| usage("nothing solved"))?;
+            let mut sorted = times_ms.clone();
+            sorted.sort_by(f64::total_cmp);
+            let report = SolveReport {
+                model_key: format!("{:016x}", model.key()),
+                states: model.state_count(),
+                actions: crosswalk_controller::policy::pomdp::ACTION_COUNT,
+                sweeps: table.iterations(),
+                residual: table.residual(),
+                bellman_residual: crosswalk_controller::policy::pomdp::bellman_residual(&table),
+                median_ms: sorted[sorted.len() / 2],
+                min_ms: sorted[0],
+                max_ms: sorted[sorted.len() - 1],
+                times_ms,
+            };
+            if json {
+                print_json(out, &report)?;
+            } else {
+                writeln!(
+                    out,
+                    "{} states x {} actions, {} sweeps to residual {:.2e} (Bellman residual of Q {:.2e})",
+                    report.states, report.actions, report.sweeps, report.residual, report.bellman_residual
+                )
+                .map_err(io)?;
+                writeln!(
+                    out,
+                    "solve time over {repeat} runs: median {:.1} ms, min {:.1} ms, max {:.1} ms (model {})",
+                    report.median_ms, report.min_ms, report.max_ms, report.model_key
+                )
+                .map_err(io)?;
             }
         }
         Command::FitPedestrian {
@@ -844,6 +905,20 @@ fn write_envelope(
     write_csv_and_summary(dir, "envelope.csv", &csv, summary)?;
     crate::figures::envelope_figures(results, dir).map_err(io)?;
     Ok(())
+}
+
+#[derive(Serialize)]
+struct SolveReport {
+    model_key: String,
+    states: usize,
+    actions: usize,
+    sweeps: u32,
+    residual: f64,
+    bellman_residual: f64,
+    median_ms: f64,
+    min_ms: f64,
+    max_ms: f64,
+    times_ms: Vec<f64>,
 }
 
 #[derive(Serialize)]

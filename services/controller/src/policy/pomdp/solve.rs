@@ -199,7 +199,8 @@ pub fn solve(model: &PomdpModel) -> Result<QTable, SolveError> {
             break;
         }
     }
-    if !(residual < model.tolerance) {
+    // A NaN residual is no convergence either.
+    if residual.is_nan() || residual >= model.tolerance {
         return Err(SolveError {
             iterations,
             residual,
