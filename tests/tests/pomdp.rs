@@ -26,9 +26,15 @@ fn the_pomdp_study_covers_the_four_cases_without_a_collision() {
         assert_eq!(case.collisions, 0, "{case:?}");
         assert!(case.min_distance_m > 0.0, "{case:?}");
     }
+    // The finding the README reports: with the chain fitted to this simulator's
+    // pedestrian, the POMDP stops before the stopping point and waits there until the
+    // cut-off (waiting forever costs it less than the chance of meeting a pedestrian
+    // in the crosswalk). If this changes, so must the README.
     assert!(
-        crossings.iter().all(|c| c.outcome.cleared),
-        "every crossing ends"
+        crossings
+            .iter()
+            .all(|c| !c.outcome.cleared && c.outcome.stop_distance_m.is_some_and(|d| d > 0.0)),
+        "the POMDP now gets through: update the README's findings"
     );
 }
 
@@ -60,8 +66,23 @@ fn at_a_gap_the_pedestrian_never_gets_the_pomdp_slows_and_the_hybrid_does_not() 
         assert!(!pomdp.collision);
         pomdp_outcomes.push(pomdp);
     }
-    // One policy for all four cases: with nobody relevant the case does not matter.
-    assert!(pomdp_outcomes.windows(2).all(|w| w[0] == w[1]));
+    // One policy for all four cases: with nobody relevant the case does not matter to
+    // the car (only the distances to the waiting pedestrian differ).
+    assert!(pomdp_outcomes.windows(2).all(|w| {
+        (
+            w[0].avg_speed_mps,
+            w[0].min_speed_mps,
+            w[0].peak_decel_mps2,
+            &w[0].modes,
+            w[0].stop_distance_m,
+        ) == (
+            w[1].avg_speed_mps,
+            w[1].min_speed_mps,
+            w[1].peak_decel_mps2,
+            &w[1].modes,
+            w[1].stop_distance_m,
+        )
+    }));
 }
 
 /// "It is able to decelerate at rates below a_cmf." Where it slows for a pedestrian
