@@ -71,6 +71,11 @@ CROSSWALK_API_TOKEN=$token "$sim" study --via zenoh "${bus[@]}" \
     --controller-api "http://127.0.0.1:$http_port" \
     --crossings "$crossings" --seed "$seed" --out "$out/study" | tee "$out/summary.txt"
 echo >> "$out/summary.txt"
+# The POMDP baseline is not served through the bus study yet: the same crossings
+# in-process, all three methods, so Fig. 4 and 5 overlay it on the hybrid's.
+"$sim" study --crossings "$crossings" --seed "$seed" --out "$out/study-with-pomdp" \
+    | tee -a "$out/summary.txt"
+echo >> "$out/summary.txt"
 "$sim" paper-trials --out "$out/trials" | tee -a "$out/summary.txt"
 echo >> "$out/summary.txt"
 "$sim" sweep --gap-step 0.05 --out "$out/sweep" | tee -a "$out/summary.txt"
@@ -79,8 +84,9 @@ echo >> "$out/summary.txt"
 
 echo
 echo "wrote $out:"
-echo "  summary.txt                     the four tables above"
+echo "  summary.txt                     the tables above"
 echo "  study/   study.csv summary.json fig4_study_same_side.{svg,png} fig5_study_opposite_side.{svg,png}"
+echo "  study-with-pomdp/  the same, in-process, with the POMDP baseline as a third method"
 echo "  trials/  trials.csv summary.json fig7_trials.{svg,png}"
 echo "  sweep/   sweep.csv summary.json"
 echo "  envelope/ envelope.csv summary.json envelope_paper.{svg,png} envelope_guarded.{svg,png}"

@@ -71,8 +71,11 @@ async fn the_study_through_the_bus_equals_the_study_in_process_crossing_for_cros
     bus.extend(bus_args(&controller));
     let (code, bus_json) = sim(bus).await;
     assert_eq!(code, 0, "{bus_json}");
+    // The bus serves the hybrid methods; in-process the study adds the POMDP unless told.
     let (code, local_json) = sim(args(&[
         "study",
+        "--method",
+        "hybrid-paper,hybrid-guarded",
         "--crossings",
         "40",
         "--seed",
