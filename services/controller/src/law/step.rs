@@ -191,6 +191,29 @@ fn seconds_to_ns(seconds: f64) -> u64 {
     }
 }
 
+/// Why a tick must fail safe, if it must, checked in SPEC section 5's order: a clock
+/// that went back, stale input, input the service refused, a field out of range, an
+/// invalid rule. Every policy runs these same checks.
+pub fn input_fault(
+    last_stamp_ns: Option<u64>,
+    inputs: &Inputs<'_>,
+    rule: &RightOfWayRule,
+) -> Option<Cause> {
+    if last_stamp_ns.is_some_and(|last| inputs.stamp_ns < last) {
+        Some(Cause::ClockWentBackwards)
+    } else if inputs.input_stale {
+        Some(Cause::StaleInput)
+    } else if let Some(field) = inputs.rejected {
+        Some(Cause::InvalidInput(field))
+    } else if let Err(field) = inputs.check() {
+        Some(Cause::InvalidInput(field))
+    } else if rule.validate().is_err() {
+        Some(Cause::InvalidInput(InputField::Rule))
+    } else {
+        None
+    }
+}
+
 /// The pure law: same state and inputs, same new state and command, bit for bit.
 pub fn step(
     state: &ControllerState,
@@ -231,23 +254,13 @@ pub fn step_in_place(
         ..
     } = durations;
 
-    let invalid = if state.last_stamp_ns.is_some_and(|last| now_ns < last) {
+    let invalid = input_fault(state.last_stamp_ns, inputs, rule);
+    if invalid == Some(Cause::ClockWentBackwards) {
         // A clock that jumps back makes the history meaningless: forget it.
         state.history.clear();
         state.tracks.clear();
         state.estimate = None;
-        Some(Cause::ClockWentBackwards)
-    } else if inputs.input_stale {
-        Some(Cause::StaleInput)
-    } else if let Some(field) = inputs.rejected {
-        Some(Cause::InvalidInput(field))
-    } else if let Err(field) = inputs.check() {
-        Some(Cause::InvalidInput(field))
-    } else if rule.validate().is_err() {
-        Some(Cause::InvalidInput(InputField::Rule))
-    } else {
-        None
-    };
+    }
     state.last_stamp_ns = Some(now_ns);
 
     let accel = if let Some(cause) = invalid {

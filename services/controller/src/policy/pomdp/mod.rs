@@ -14,7 +14,7 @@
 use serde::Serialize;
 
 use crate::law::{
-    Cause, Command, InputField, Inputs, Mode, Params, Reason, RightOfWayRule, Scene, TrackMemory,
+    input_fault, Cause, Command, Inputs, Mode, Params, Reason, RightOfWayRule, Scene, TrackMemory,
 };
 
 pub mod filter;
@@ -279,23 +279,13 @@ impl Policy for QmdpPolicy {
     ) -> Command {
         let previous_mode = memory.mode;
         let now_ns = inputs.stamp_ns;
-        // The same checks, in the same order, as the hybrid law's (SPEC section 5).
-        let invalid = if memory.last_stamp_ns.is_some_and(|last| now_ns < last) {
+        // The hybrid law's own checks, in its order (SPEC section 5).
+        let invalid = input_fault(memory.last_stamp_ns, inputs, rule);
+        if invalid == Some(Cause::ClockWentBackwards) {
             memory.tracks.clear();
             memory.estimate = None;
             memory.belief = None;
-            Some(Cause::ClockWentBackwards)
-        } else if inputs.input_stale {
-            Some(Cause::StaleInput)
-        } else if let Some(field) = inputs.rejected {
-            Some(Cause::InvalidInput(field))
-        } else if let Err(field) = inputs.check() {
-            Some(Cause::InvalidInput(field))
-        } else if rule.validate().is_err() {
-            Some(Cause::InvalidInput(InputField::Rule))
-        } else {
-            None
-        };
+        }
         memory.last_stamp_ns = Some(now_ns);
         let accel = match invalid {
             Some(cause) => fail_safe(memory, now_ns, params, rule, cause),
