@@ -79,6 +79,18 @@ pub fn zenoh_config(config: &ZenohOptions) -> Result<Config, BusError> {
             .insert_json5("scouting/multicast/enabled", "false")
             .map_err(bad)?;
     }
+    if let Some(credentials) = &config.credentials {
+        let quoted = |text: &str| serde_json::to_string(text).unwrap_or_default();
+        zenoh
+            .insert_json5("transport/auth/usrpwd/user", &quoted(&credentials.user))
+            .map_err(bad)?;
+        zenoh
+            .insert_json5(
+                "transport/auth/usrpwd/password",
+                &quoted(credentials.password.expose()),
+            )
+            .map_err(bad)?;
+    }
     Ok(zenoh)
 }
 

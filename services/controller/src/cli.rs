@@ -3,8 +3,9 @@
 //! whether a parameter file is valid.
 
 use std::io::Write;
+use std::time::Duration;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 
 use crate::law::ControllerParams;
 use crate::policy::PolicyKind;
@@ -51,6 +52,15 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Probe a running service's HTTP endpoint (a container healthcheck needing no curl):
+    /// exits 0 on a 200 answer, 1 otherwise.
+    Healthcheck {
+        #[arg(long, default_value = "http://127.0.0.1:8080/healthz")]
+        url: String,
+        /// Give up after this long, ms.
+        #[arg(long, default_value_t = 2000)]
+        timeout_ms: u64,
+    },
     /// Print a parameter table, or validate a parameter file (JSON).
     Params {
         #[arg(long, value_enum, default_value = "simulation")]
@@ -59,6 +69,11 @@ enum Command {
         #[arg(long)]
         check: Option<std::path::PathBuf>,
     },
+}
+
+/// The command-line parser, for tools that check deployment files against it.
+pub fn command() -> clap::Command {
+    Cli::command()
 }
 
 /// Runs the command line; returns the process exit code (2 for bad arguments or input).
@@ -71,6 +86,23 @@ pub fn main() -> i32 {
             return code;
         }
     };
+    if let Command::Healthcheck { url, timeout_ms } = &cli.command {
+        return match crate::http::probe::get_status(url, Duration::from_millis(*timeout_ms)) {
+            Ok(200) => 0,
+            Ok(status) => {
+                eprintln!("unhealthy: {url} answered {status}");
+                1
+            }
+            Err(crate::http::probe::ProbeError::BadUrl(message)) => {
+                eprintln!("error: --url: {message}");
+                2
+            }
+            Err(err) => {
+                eprintln!("unhealthy: {url}: {err}");
+                1
+            }
+        };
+    }
     match run(cli) {
         Ok(()) => 0,
         Err(message) => {
@@ -170,6 +202,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 }
             }
         }
+        Command::Healthcheck { .. } => unreachable!("answered before run"),
         Command::Params { profile, check } => {
             let params = match check {
                 Some(path) => read_params(&path)?,

@@ -41,6 +41,35 @@ pub struct ZenohArgs {
     /// Disable Zenoh multicast scouting (tests and explicit deployments).
     #[arg(long)]
     pub no_multicast_scouting: bool,
+    /// User name for Zenoh user/password authentication (the router's ACL grants by it).
+    #[arg(long, env = "CROSSWALK_ZENOH_USER", requires = "zenoh_password_file")]
+    pub zenoh_user: Option<String>,
+    /// File holding the Zenoh password (a mounted secret): its first line, trimmed.
+    #[arg(long, env = "CROSSWALK_ZENOH_PASSWORD_FILE", requires = "zenoh_user")]
+    pub zenoh_password_file: Option<PathBuf>,
+}
+
+/// A password read from a file: kept out of `Debug` output and logs.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Secret(String);
+
+impl Secret {
+    pub fn expose(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Secret(..)")
+    }
+}
+
+/// Zenoh user/password credentials.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ZenohCredentials {
+    pub user: String,
+    pub password: Secret,
 }
 
 /// The validated Zenoh flags.
@@ -51,6 +80,20 @@ pub struct ZenohOptions {
     pub listen: Vec<String>,
     pub mode: Option<ZenohMode>,
     pub multicast_scouting: bool,
+    pub credentials: Option<ZenohCredentials>,
+}
+
+fn read_password(path: &std::path::Path) -> Result<Secret, ConfigError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| error("zenoh-password-file", format!("{}: {e}", path.display())))?;
+    let password = text.lines().next().unwrap_or("").trim();
+    if password.is_empty() {
+        return Err(error(
+            "zenoh-password-file",
+            format!("{}: the first line is empty", path.display()),
+        ));
+    }
+    Ok(Secret(password.to_owned()))
 }
 
 impl ZenohArgs {
@@ -66,12 +109,40 @@ impl ZenohArgs {
                 ));
             }
         }
+        let credentials = match (self.zenoh_user, self.zenoh_password_file) {
+            (None, None) => None,
+            (Some(user), Some(path)) => {
+                if user.is_empty() || user.contains(':') || user.chars().any(char::is_whitespace) {
+                    return Err(error(
+                        "zenoh-user",
+                        format!("{user:?}: a user name is non-empty, without ':' or spaces"),
+                    ));
+                }
+                Some(ZenohCredentials {
+                    user,
+                    password: read_password(&path)?,
+                })
+            }
+            (Some(_), None) => {
+                return Err(error(
+                    "zenoh-password-file",
+                    "--zenoh-user needs a password file",
+                ))
+            }
+            (None, Some(_)) => {
+                return Err(error(
+                    "zenoh-user",
+                    "--zenoh-password-file needs a user name",
+                ))
+            }
+        };
         Ok(ZenohOptions {
             zenoh_config: self.zenoh_config,
             connect: self.connect,
             listen: self.listen,
             mode: self.mode,
             multicast_scouting: !self.no_multicast_scouting,
+            credentials,
         })
     }
 }

@@ -58,6 +58,8 @@ impl BusArgs {
 pub enum BusError {
     #[error("zenoh: {0}")]
     Zenoh(String),
+    #[error("events log: {0}")]
+    Events(String),
     #[error("no controller on {prefix}/controller/* within {waited:?}: start `crosswalk-controller serve` with the same --prefix and Zenoh endpoints")]
     NoController { prefix: String, waited: Duration },
     #[error("controller {instance}: {message}")]

@@ -6,6 +6,11 @@
 //!
 //! Vehicles are spread evenly over the period, as a real fleet's unsynchronised
 //! clocks are, so the controller sees a steady stream rather than one burst per period.
+//!
+//! A vehicle that has heard no command for the command timeout (its controller dead,
+//! or the router) does what a real one must: it enters its own FAIL_SAFE and brakes
+//! with the law's fail-safe brake until commands come back. Each entry and recovery
+//! can be logged as a JSON line, which is how a deployment test times them.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -20,7 +25,9 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use crosswalk_controller::law::{DecisionProfile, Mode, Params, RightOfWayRule};
+use crosswalk_controller::law::{
+    fail_safe_accel, DecisionProfile, Kinematics, Mode, Params, RightOfWayRule,
+};
 use crosswalk_controller::rule_table::StateCode;
 use crosswalk_proto as wire;
 
@@ -34,7 +41,7 @@ use crate::sweep::CASES;
 use crate::trial::{Crossing, TrialConfig};
 
 /// What to run.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct LiveConfig {
     pub vehicles: usize,
     pub rate_hz: f64,
@@ -45,6 +52,11 @@ pub struct LiveConfig {
     /// The parameters the vehicles' plants and scenarios are drawn from (speed limit,
     /// delay, footprint); the controller decides with its own.
     pub params: Params,
+    /// Vehicle ids start with these, in turn (`a-`, `b-`: one per controller shard);
+    /// `[""]` for plain ids.
+    pub id_prefixes: Vec<String>,
+    /// A vehicle without a command for this long enters its own FAIL_SAFE.
+    pub command_timeout: Duration,
 }
 
 /// Latency percentiles, µs.
@@ -96,6 +108,46 @@ pub struct LiveReport {
     /// Commands that answered an older perception than the last one sent.
     pub late_commands: u64,
     pub messages_per_s: f64,
+    /// Times a vehicle entered its own FAIL_SAFE for want of commands.
+    pub vehicle_fail_safe_entries: u64,
+    /// Steps driven in that FAIL_SAFE.
+    pub vehicle_fail_safe_steps: u64,
+}
+
+/// A line of the events log.
+#[derive(Debug, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+enum Event<'a> {
+    Started {
+        wall_ns: u64,
+        vehicles: usize,
+        vehicle_ids: &'a [String],
+    },
+    /// No command for the command timeout: the vehicle brakes on its own.
+    FailSafe {
+        wall_ns: u64,
+        vehicle_id: &'a str,
+        silent_ms: f64,
+    },
+    /// Commands again after a FAIL_SAFE of its own.
+    Commanded {
+        wall_ns: u64,
+        vehicle_id: &'a str,
+        fail_safe_ms: f64,
+    },
+}
+
+fn log_event(
+    events: &mut Option<&mut dyn std::io::Write>,
+    event: &Event<'_>,
+) -> Result<(), BusError> {
+    let Some(out) = events else {
+        return Ok(());
+    };
+    let line = serde_json::to_string(event).map_err(|e| BusError::Events(e.to_string()))?;
+    writeln!(out, "{line}")
+        .and_then(|()| out.flush())
+        .map_err(|e| BusError::Events(e.to_string()))
 }
 
 /// The answer a vehicle is waiting for, shared with the subscriber callback.
@@ -138,6 +190,12 @@ struct Vehicle {
     sequence: u64,
     held: (f64, Mode),
     next_due: Instant,
+    /// When a command last answered one of its perceptions.
+    last_answer: Instant,
+    /// Since when it has been braking on its own, if it is.
+    own_fail_safe_since: Option<Instant>,
+    /// What it last reported of itself: the fail-safe brake is computed from it.
+    last_seen: Kinematics,
 }
 
 fn next_crossing(config: &LiveConfig, rng: &mut ChaCha8Rng) -> Crossing {
@@ -165,8 +223,17 @@ pub fn run(
     prefix: &str,
     config: &LiveConfig,
     progress: Progress<'_>,
+    mut events: Option<&mut dyn std::io::Write>,
 ) -> Result<LiveReport, BusError> {
     let nonce = run_nonce("live");
+    let prefixes: &[String] = if config.id_prefixes.is_empty() {
+        &[String::new()]
+    } else {
+        &config.id_prefixes
+    };
+    let ids: Vec<String> = (0..config.vehicles)
+        .map(|i| format!("{}{nonce}{i}", prefixes[i % prefixes.len()]))
+        .collect();
     let inbox = Arc::new(Inbox {
         mailboxes: (0..config.vehicles)
             .map(|_| Mutex::new(Mailbox::default()))
@@ -175,50 +242,55 @@ pub fn run(
         received: AtomicU64::new(0),
         late: AtomicU64::new(0),
     });
-    let callback_inbox = Arc::clone(&inbox);
-    let callback_prefix = prefix.to_owned();
-    let callback_nonce = nonce.clone();
-    let subscriber = session
-        .declare_subscriber(command_keyexpr(prefix, &nonce))
-        .callback(move |sample: Sample| {
-            let arrived = Instant::now();
-            let Some(index) = vehicle_id_of(&callback_prefix, sample.key_expr().as_str())
-                .and_then(|id| id.strip_prefix(&callback_nonce))
-                .and_then(|n| n.parse::<usize>().ok())
-            else {
-                return;
-            };
-            let Ok(command) = wire::AccelerationCommand::decode(&*sample.payload().to_bytes())
-            else {
-                return;
-            };
-            let Some(mailbox) = callback_inbox.mailboxes.get(index) else {
-                return;
-            };
-            callback_inbox.received.fetch_add(1, Ordering::Relaxed);
-            let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
-            let mut mailbox = lock(mailbox);
-            if command.perception_sequence != mailbox.awaiting || mailbox.answer.is_some() {
-                callback_inbox.late.fetch_add(1, Ordering::Relaxed);
-                return;
-            }
-            mailbox.answer = Some((command.accel_mps2, mode));
-            if let Some(sent_at) = mailbox.sent_at {
-                let ns = arrived.saturating_duration_since(sent_at).as_nanos();
-                let _ = lock(&callback_inbox.latency).record(u64::try_from(ns).unwrap_or(u64::MAX));
-            }
-        })
-        .wait()
-        .map_err(zenoh_error)?;
+    let mut subscribers = Vec::with_capacity(prefixes.len());
+    for id_prefix in prefixes {
+        let callback_inbox = Arc::clone(&inbox);
+        let callback_prefix = prefix.to_owned();
+        let callback_start = format!("{id_prefix}{nonce}");
+        let subscriber = session
+            .declare_subscriber(command_keyexpr(prefix, &callback_start))
+            .callback(move |sample: Sample| {
+                let arrived = Instant::now();
+                let Some(index) = vehicle_id_of(&callback_prefix, sample.key_expr().as_str())
+                    .and_then(|id| id.strip_prefix(&callback_start))
+                    .and_then(|n| n.parse::<usize>().ok())
+                else {
+                    return;
+                };
+                let Ok(command) = wire::AccelerationCommand::decode(&*sample.payload().to_bytes())
+                else {
+                    return;
+                };
+                let Some(mailbox) = callback_inbox.mailboxes.get(index) else {
+                    return;
+                };
+                callback_inbox.received.fetch_add(1, Ordering::Relaxed);
+                let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
+                let mut mailbox = lock(mailbox);
+                if command.perception_sequence != mailbox.awaiting || mailbox.answer.is_some() {
+                    callback_inbox.late.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                mailbox.answer = Some((command.accel_mps2, mode));
+                if let Some(sent_at) = mailbox.sent_at {
+                    let ns = arrived.saturating_duration_since(sent_at).as_nanos();
+                    let _ =
+                        lock(&callback_inbox.latency).record(u64::try_from(ns).unwrap_or(u64::MAX));
+                }
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+        subscribers.push(subscriber);
+    }
 
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
     let started = Instant::now();
     let mut fleet: Vec<Vehicle> = Vec::with_capacity(config.vehicles);
-    for i in 0..config.vehicles {
+    for (i, id) in ids.iter().enumerate() {
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         rng.set_stream(i as u64);
         let crossing = next_crossing(config, &mut rng);
-        let id = format!("{nonce}{i}");
+        let id = id.clone();
         let publisher = perception_publisher(session, prefix, &id, CongestionControl::Drop)?;
         let command_key = declare_command_key(session, prefix, &id)?;
         fleet.push(Vehicle {
@@ -230,6 +302,12 @@ pub fn run(
             sequence: 0,
             held: (0.0, Mode::Driving),
             next_due: started + period.mul_f64(i as f64 / config.vehicles.max(1) as f64),
+            last_answer: started,
+            own_fail_safe_since: None,
+            last_seen: Kinematics {
+                distance_to_stop_m: f64::INFINITY,
+                speed_mps: 0.0,
+            },
         });
     }
     // Declaring a large fleet takes a while; the clock starts once it is on the bus.
@@ -237,7 +315,16 @@ pub fn run(
     let spread = config.vehicles.max(1) as f64;
     for (i, vehicle) in fleet.iter_mut().enumerate() {
         vehicle.next_due = started + period.mul_f64(i as f64 / spread);
+        vehicle.last_answer = started;
     }
+    log_event(
+        &mut events,
+        &Event::Started {
+            wall_ns: wall_ns(),
+            vehicles: config.vehicles,
+            vehicle_ids: &ids,
+        },
+    )?;
     let mut report = LiveReport {
         vehicles: config.vehicles,
         rate_hz: config.rate_hz,
@@ -253,6 +340,8 @@ pub fn run(
         missing_commands: 0,
         late_commands: 0,
         messages_per_s: 0.0,
+        vehicle_fail_safe_entries: 0,
+        vehicle_fail_safe_steps: 0,
     };
     let end = started + config.duration;
     let mut next_progress = started + Duration::from_secs(1);
@@ -274,11 +363,46 @@ pub fn run(
                 match answer {
                     Some(answer) => {
                         vehicle.held = answer;
+                        vehicle.last_answer = now;
                         report.answered_in_time += 1;
+                        if let Some(since) = vehicle.own_fail_safe_since.take() {
+                            log_event(
+                                &mut events,
+                                &Event::Commanded {
+                                    wall_ns: wall_ns(),
+                                    vehicle_id: &vehicle.id,
+                                    fail_safe_ms: ms(now - since),
+                                },
+                            )?;
+                        }
                     }
-                    None => report.missing_commands += 1,
+                    None => {
+                        report.missing_commands += 1;
+                        let silent = now.saturating_duration_since(vehicle.last_answer);
+                        if vehicle.own_fail_safe_since.is_none() && silent >= config.command_timeout
+                        {
+                            vehicle.own_fail_safe_since = Some(now);
+                            report.vehicle_fail_safe_entries += 1;
+                            log_event(
+                                &mut events,
+                                &Event::FailSafe {
+                                    wall_ns: wall_ns(),
+                                    vehicle_id: &vehicle.id,
+                                    silent_ms: ms(silent),
+                                },
+                            )?;
+                        }
+                    }
                 }
-                let (accel, mode) = vehicle.held;
+                let (accel, mode) = if vehicle.own_fail_safe_since.is_some() {
+                    report.vehicle_fail_safe_steps += 1;
+                    (
+                        fail_safe_accel(Some(vehicle.last_seen), &config.params),
+                        Mode::FailSafe,
+                    )
+                } else {
+                    vehicle.held
+                };
                 if !vehicle.crossing.apply(accel, mode) {
                     let finished = std::mem::replace(
                         &mut vehicle.crossing,
@@ -293,6 +417,10 @@ pub fn run(
             }
             vehicle.sequence += 1;
             let observation = vehicle.crossing.observe();
+            vehicle.last_seen = Kinematics {
+                distance_to_stop_m: observation.distance_to_stop_m,
+                speed_mps: observation.speed_mps,
+            };
             let mut message = perception(
                 &vehicle.id,
                 vehicle.sequence,
@@ -341,7 +469,9 @@ pub fn run(
         let _ = vehicle.publisher.undeclare().wait();
     }
     std::thread::sleep(Duration::from_millis(50));
-    subscriber.undeclare().wait().map_err(zenoh_error)?;
+    for subscriber in subscribers {
+        subscriber.undeclare().wait().map_err(zenoh_error)?;
+    }
     report.duration_s = elapsed.as_secs_f64();
     report.latency_us = LatencyUs::of(&lock(&inbox.latency));
     report.commands_received = inbox.received.load(Ordering::Relaxed);
@@ -357,6 +487,10 @@ pub fn vehicle_params(method: DecisionProfile) -> Result<Params, BusError> {
         instance: "-".to_owned(),
         message: e.to_string(),
     })
+}
+
+fn ms(duration: Duration) -> f64 {
+    duration.as_secs_f64() * 1e3
 }
 
 fn wall_ns() -> u64 {

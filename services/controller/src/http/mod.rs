@@ -41,6 +41,7 @@ mod extract;
 mod openapi;
 mod ops;
 mod params;
+pub mod probe;
 mod rules;
 mod vehicles;
 

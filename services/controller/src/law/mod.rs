@@ -25,7 +25,7 @@ pub use rule::{
 };
 pub use scene::Scene;
 pub use step::{
-    input_fault, step, step_in_place, ControllerState, Inputs, MAX_DISTANCE_TO_STOP_M,
-    MAX_SPEED_MPS,
+    fail_safe_accel, input_fault, step, step_in_place, ControllerState, Inputs,
+    MAX_DISTANCE_TO_STOP_M, MAX_SPEED_MPS,
 };
 pub use tracks::{TrackMemory, MAX_PEDESTRIANS};

@@ -420,13 +420,20 @@ fn fail_safe(
         }
         state.enter(Mode::FailSafe, reason);
     }
-    let Some(est) = estimate else {
-        return -params.comfort_accel_mps2;
-    };
-    let Kinematics {
+    fail_safe_accel(estimate.map(|est| est.kinematics), params)
+}
+
+/// The FAIL_SAFE brake (SPEC 5): `a_cmf`, harder if that is what stops the vehicle
+/// before the stopping point. A vehicle whose commands stop arriving applies the same
+/// brake on its own, so the controller's and the vehicle's fail-safe agree.
+pub fn fail_safe_accel(kinematics: Option<Kinematics>, params: &Params) -> f64 {
+    let Some(Kinematics {
         distance_to_stop_m: d,
         speed_mps: v,
-    } = est.kinematics;
+    }) = kinematics
+    else {
+        return -params.comfort_accel_mps2;
+    };
     if v <= 0.0 {
         return 0.0;
     }

@@ -193,6 +193,16 @@ pub(crate) struct LiveArgs {
     /// Jurisdiction the vehicles drive in.
     #[arg(long, default_value = "CA")]
     state: String,
+    /// Vehicle ids start with this (repeatable: vehicles take the prefixes in turn), so
+    /// controllers started with `--vehicles 'a-$*'`, `--vehicles 'b-$*'` share the fleet.
+    #[arg(long = "id-prefix")]
+    id_prefixes: Vec<String>,
+    /// A vehicle without a command this long enters its own FAIL_SAFE and brakes, ms.
+    #[arg(long, default_value_t = 200)]
+    command_timeout_ms: u64,
+    /// Log each vehicle's own FAIL_SAFE entry and recovery here, as JSON lines.
+    #[arg(long)]
+    events: Option<std::path::PathBuf>,
 }
 
 impl LiveArgs {
@@ -215,6 +225,28 @@ impl LiveArgs {
         }
         let duration = super::check_seconds("--duration", self.duration, 0.1, 86_400.0)?;
         let code = StateCode::parse(&self.state).map_err(|e| usage(format!("--state: {e}")))?;
+        if self.id_prefixes.len() > 64 {
+            return Err(usage("--id-prefix: at most 64 prefixes"));
+        }
+        if let Some(bad) = self.id_prefixes.iter().find(|p| {
+            p.is_empty()
+                || p.len() > 64
+                || p.chars().any(|c| {
+                    matches!(c, '/' | '*' | '$' | '#' | '?' | '[' | ']')
+                        || c.is_whitespace()
+                        || c.is_control()
+                })
+        }) {
+            return Err(usage(format!(
+                "--id-prefix {bad:?}: a prefix is 1 to 64 characters of a key-expression chunk, without / * $ # ? [ ] or spaces"
+            )));
+        }
+        if !(10..=60_000).contains(&self.command_timeout_ms) {
+            return Err(usage(format!(
+                "--command-timeout-ms must be between 10 and 60000, got {}",
+                self.command_timeout_ms
+            )));
+        }
         Ok(LiveConfig {
             vehicles: self.vehicles,
             rate_hz: self.rate_hz,
@@ -225,6 +257,8 @@ impl LiveArgs {
             params: params
                 .validate()
                 .map_err(|e| CliError::Io(format!("the controller's parameters: {e}")))?,
+            id_prefixes: self.id_prefixes.clone(),
+            command_timeout: Duration::from_millis(self.command_timeout_ms),
         })
     }
 
@@ -239,7 +273,15 @@ fn live_run(
     session: &Session,
     bus: &BusOptions,
     config: &LiveConfig,
+    events: Option<&std::path::Path>,
 ) -> Result<LiveReport, CliError> {
+    let mut events = match events {
+        Some(path) => Some(std::io::BufWriter::new(
+            std::fs::File::create(path)
+                .map_err(|e| CliError::Io(format!("--events {}: {e}", path.display())))?,
+        )),
+        None => None,
+    };
     let seconds = config.duration.as_secs();
     let bar = progress_bar(seconds.max(1), "s");
     bar.set_message(format!(
@@ -268,7 +310,14 @@ fn live_run(
             );
         }
     };
-    let report = crate::live::run(session, &bus.prefix, config, &mut progress).map_err(failed)?;
+    let report = crate::live::run(
+        session,
+        &bus.prefix,
+        config,
+        &mut progress,
+        events.as_mut().map(|w| w as &mut dyn Write),
+    )
+    .map_err(failed)?;
     bar.finish_and_clear();
     Ok(report)
 }
@@ -282,7 +331,7 @@ pub(crate) fn run(
     args.precheck()?;
     let (session, _, info) = connect(&bus)?;
     let config = args.config(&info.params)?;
-    let report = live_run(&session, &bus, &config)?;
+    let report = live_run(&session, &bus, &config, args.events.as_deref())?;
     let _ = session.close().wait();
     if json {
         print_json(out, &report)?;
@@ -314,6 +363,10 @@ pub(crate) fn run(
             report.late_commands
         ),
         format!("messages             {:.0} /s", report.messages_per_s),
+        format!(
+            "own fail-safe        {} entries, {} steps",
+            report.vehicle_fail_safe_entries, report.vehicle_fail_safe_steps
+        ),
     ];
     for line in lines {
         writeln!(out, "{line}").map_err(io)?;
@@ -380,7 +433,7 @@ pub(crate) fn bench(
                 until,
             )
         });
-        let report = live_run(&session, &bus, &config);
+        let report = live_run(&session, &bus, &config, args.events.as_deref());
         let rtt = pinger
             .join()
             .unwrap_or_else(|_| Err(BusError::Zenoh("the round-trip thread panicked".to_owned())));

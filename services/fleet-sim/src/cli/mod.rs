@@ -4,7 +4,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use serde::Serialize;
 
 use crosswalk_controller::law::{ControllerParams, DecisionProfile, Mode, RightOfWayRule};
@@ -27,6 +27,11 @@ mod bus;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+}
+
+/// The command-line parser, for tools that check deployment files against it.
+pub fn command() -> clap::Command {
+    Cli::command()
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
