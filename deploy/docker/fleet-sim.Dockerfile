@@ -1,0 +1,37 @@
+# syntax=docker/dockerfile:1
+#
+# The fleet simulator (load generator and study driver). Build from the repository root:
+#
+#   docker build -f deploy/docker/fleet-sim.Dockerfile -t crosswalk/fleet-sim:0.1.0 .
+#
+# Nothing here was built on the machine that wrote it: it has no container engine.
+# tests/tests/deploy_manifests.rs checks the commands given to this image against the
+# real command-line parser.
+
+FROM rust:1.95-bookworm AS builder
+WORKDIR /src
+# protoc comes vendored with the protoc-bin-vendored crate and SQLite is bundled by
+# rusqlite, so the builder needs nothing beyond the Rust image.
+COPY . .
+# The target directory is a cache mount, not a layer: copy the binary out in this step.
+RUN --mount=type=cache,target=/usr/local/cargo/registry,sharing=locked \
+    --mount=type=cache,target=/src/target,sharing=locked \
+    cargo build --release --locked -p crosswalk-fleet-sim \
+    && install -m 0755 target/release/crosswalk-fleet-sim /usr/local/bin/crosswalk-fleet-sim
+
+FROM debian:bookworm-slim AS runtime
+# The same fixed uid/gid (10001) as the controller image.
+RUN groupadd --system --gid 10001 crosswalk \
+    && useradd --system --uid 10001 --gid 10001 --no-create-home \
+        --home-dir /var/lib/crosswalk --shell /usr/sbin/nologin crosswalk \
+    && install -d -o 10001 -g 10001 -m 0750 /var/lib/crosswalk
+COPY --from=builder /usr/local/bin/crosswalk-fleet-sim /usr/local/bin/crosswalk-fleet-sim
+USER 10001:10001
+# `study --out`, `envelope --out` and the like write here.
+WORKDIR /var/lib/crosswalk
+# No health check: the simulator runs to completion (a bench, a study) and serves
+# nothing, no HTTP and no port, so there is nothing to probe. Its exit code is the
+# result: compose's --exit-code-from and a Kubernetes Job read it.
+HEALTHCHECK NONE
+ENTRYPOINT ["crosswalk-fleet-sim"]
+CMD ["--help"]
