@@ -241,7 +241,7 @@ fn parse(argv: &[String], what: &str) -> Parsed {
         .clone()
         .try_get_matches_from(argv.iter().map(OsString::from))
         .unwrap_or_else(|e| panic!("{what}: {argv:?} does not parse:\n{e}"));
-    let (subcommand, sub_matches) = matches
+    let (subcommand, given) = matches
         .subcommand()
         .unwrap_or_else(|| panic!("{what}: {argv:?} names no subcommand"));
     let definition = command
@@ -269,7 +269,8 @@ fn parse(argv: &[String], what: &str) -> Parsed {
     }
     Parsed {
         subcommand: subcommand.to_owned(),
-        matches: sub_matches.clone(),
+        // The flags as the manifest gives them (not the stand-in password file).
+        matches: given.clone(),
         definition,
     }
 }
@@ -320,7 +321,8 @@ fn url_host_port(url: &str, what: &str) -> (String, u16) {
 
 fn url_path(url: &str) -> String {
     let rest = url.split_once("://").map_or(url, |(_, r)| r);
-    rest.find('/').map_or("/".to_owned(), |i| rest[i..].to_owned())
+    rest.find('/')
+        .map_or("/".to_owned(), |i| rest[i..].to_owned())
 }
 
 /// The port of a `host:port` socket address (`--http`).
@@ -362,13 +364,13 @@ struct Stage {
 }
 
 impl Stage {
-    fn all(&self, keyword: &str) -> impl Iterator<Item = &Instruction> {
+    fn all<'a>(&'a self, keyword: &'a str) -> impl Iterator<Item = &'a Instruction> {
         self.instructions
             .iter()
             .filter(move |i| i.keyword == keyword)
     }
 
-    fn last(&self, keyword: &str) -> Option<&Instruction> {
+    fn last<'a>(&'a self, keyword: &'a str) -> Option<&'a Instruction> {
         self.all(keyword).last()
     }
 }
@@ -398,7 +400,9 @@ impl Dockerfile {
                 continue;
             }
             joined.push_str(trimmed);
-            let (keyword, args) = joined.split_once(char::is_whitespace).unwrap_or((&joined, ""));
+            let (keyword, args) = joined
+                .split_once(char::is_whitespace)
+                .unwrap_or((&joined, ""));
             let instruction = Instruction {
                 line: start,
                 keyword: keyword.to_ascii_uppercase(),
@@ -409,7 +413,10 @@ impl Dockerfile {
                 let name = match words.as_slice() {
                     [_, as_, name] if as_.eq_ignore_ascii_case("as") => Some(name.to_string()),
                     [_] => None,
-                    _ => panic!("{rel}:{start}: FROM {:?} is not `image [AS name]`", instruction.args),
+                    _ => panic!(
+                        "{rel}:{start}: FROM {:?} is not `image [AS name]`",
+                        instruction.args
+                    ),
                 };
                 stages.push(Stage {
                     from: words[0].to_owned(),
@@ -444,7 +451,10 @@ impl Dockerfile {
     }
 
     fn at(&self, instruction: &Instruction) -> String {
-        format!("{}:{} ({})", self.path, instruction.line, instruction.keyword)
+        format!(
+            "{}:{} ({})",
+            self.path, instruction.line, instruction.keyword
+        )
     }
 
     /// The JSON (exec) form of an instruction's arguments.
@@ -517,10 +527,12 @@ impl Dockerfile {
 
     /// The runtime stage's user as a uid, after checking it is not root.
     fn user_id(&self) -> u32 {
-        let instruction = self
-            .runtime()
-            .last("USER")
-            .unwrap_or_else(|| panic!("{}: the runtime stage has no USER: it runs as root", self.path));
+        let instruction = self.runtime().last("USER").unwrap_or_else(|| {
+            panic!(
+                "{}: the runtime stage has no USER: it runs as root",
+                self.path
+            )
+        });
         let user = instruction.args.split(':').next().unwrap_or("");
         let uid: u32 = user.parse().unwrap_or_else(|_| {
             panic!(
@@ -600,7 +612,10 @@ fn image_binary(dockerfile: &Dockerfile) -> String {
         .map(|w| w[1])
         .collect();
     let [package] = packages.as_slice() else {
-        panic!("{}: build exactly one package with -p, got {packages:?}", dockerfile.at(build));
+        panic!(
+            "{}: build exactly one package with -p, got {packages:?}",
+            dockerfile.at(build)
+        );
     };
     let package_bins = bins.get(*package).unwrap_or_else(|| {
         panic!(
@@ -633,7 +648,10 @@ enum Source {
     /// A compose named volume.
     Volume,
     /// A compose secret: its name and its `file:` (relative to the repository).
-    ComposeSecret { name: String, file: String },
+    ComposeSecret {
+        name: String,
+        file: String,
+    },
     /// A Kubernetes ConfigMap or Secret volume: its kind, name, and `items` (key → path;
     /// empty: every key as a file of its own name).
     Keys {
@@ -655,8 +673,15 @@ struct Mount {
 #[derive(Debug)]
 enum Resolved {
     RepoFile(PathBuf),
-    ComposeSecret { name: String, file: String },
-    Key { kind: &'static str, name: String, key: String },
+    ComposeSecret {
+        name: String,
+        file: String,
+    },
+    Key {
+        kind: &'static str,
+        name: String,
+        key: String,
+    },
     Writable,
 }
 
@@ -692,18 +717,31 @@ impl Container {
         let mount = self
             .mounts
             .iter()
-            .filter(|m| path == m.target || path.starts_with(&format!("{}/", m.target.trim_end_matches('/'))))
+            .filter(|m| {
+                path == m.target
+                    || path.starts_with(&format!("{}/", m.target.trim_end_matches('/')))
+            })
             .max_by_key(|m| m.target.len())
             .unwrap_or_else(|| panic!("{}: {path} is on no volume or mount", self.origin));
         let rest = path[mount.target.len()..].trim_start_matches('/');
         match &mount.source {
+            // A file mounted on its own: `join("")` would add a trailing slash.
+            Source::Repo(file) if rest.is_empty() => Resolved::RepoFile(file.clone()),
             Source::Repo(dir) => Resolved::RepoFile(dir.join(rest)),
             Source::Volume | Source::EmptyDir => {
-                assert!(!mount.read_only, "{}: {path} is on a read-only mount", self.origin);
+                assert!(
+                    !mount.read_only,
+                    "{}: {path} is on a read-only mount",
+                    self.origin
+                );
                 Resolved::Writable
             }
             Source::ComposeSecret { name, file } => {
-                assert!(rest.is_empty(), "{}: {path} is inside secret {name}, a file", self.origin);
+                assert!(
+                    rest.is_empty(),
+                    "{}: {path} is inside secret {name}, a file",
+                    self.origin
+                );
                 Resolved::ComposeSecret {
                     name: name.clone(),
                     file: file.clone(),
@@ -724,7 +762,11 @@ impl Container {
                             )
                         })
                 };
-                assert!(!key.is_empty(), "{}: {path} is a {kind} folder, not a file", self.origin);
+                assert!(
+                    !key.is_empty(),
+                    "{}: {path} is a {kind} folder, not a file",
+                    self.origin
+                );
                 Resolved::Key {
                     kind,
                     name: name.clone(),
@@ -821,7 +863,10 @@ fn built_images() -> BTreeMap<String, String> {
             .unwrap_or_else(|| panic!("{what}: builds an image without naming it (image:)"));
         let dockerfile = repo_relative(&context.join(dockerfile));
         if let Some(other) = images.insert(image.to_owned(), dockerfile.clone()) {
-            assert_eq!(other, dockerfile, "{what}: image {image} is built from two Dockerfiles");
+            assert_eq!(
+                other, dockerfile,
+                "{what}: image {image} is built from two Dockerfiles"
+            );
         }
     }
     images
@@ -850,7 +895,9 @@ fn compose_containers() -> Vec<Container> {
             .unwrap_or_else(|| panic!("{origin}: no image"))
             .to_owned();
         let command: Vec<String> = match &spec["command"] {
-            Value::String(s) => panic!("{origin}: command {s:?}: use the list form, which compose does not split"),
+            Value::String(s) => {
+                panic!("{origin}: command {s:?}: use the list form, which compose does not split")
+            }
             other => strings(other, &format!("{origin}: command"))
                 .iter()
                 .map(|a| compose_literal(a, &format!("{origin}: command")))
@@ -859,7 +906,11 @@ fn compose_containers() -> Vec<Container> {
         let argv = if image.starts_with(OUR_IMAGES) {
             let dockerfile = dockerfile_of_image(&image, &origin);
             let mut argv = dockerfile.entrypoint();
-            argv.extend(if command.is_empty() { dockerfile.cmd() } else { command });
+            argv.extend(if command.is_empty() {
+                dockerfile.cmd()
+            } else {
+                command
+            });
             argv
         } else {
             command
@@ -873,7 +924,9 @@ fn compose_containers() -> Vec<Container> {
             Value::Array(list) => list
                 .iter()
                 .map(|item| {
-                    let item = item.as_str().unwrap_or_else(|| panic!("{origin}: environment item {item}"));
+                    let item = item
+                        .as_str()
+                        .unwrap_or_else(|| panic!("{origin}: environment item {item}"));
                     let (k, v) = item.split_once('=').unwrap_or((item, ""));
                     (k.to_owned(), v.to_owned())
                 })
@@ -892,8 +945,17 @@ fn compose_containers() -> Vec<Container> {
             let (kind, source, target, read_only) = match volume {
                 Value::String(short) => {
                     let parts: Vec<&str> = short.split(':').collect();
-                    let kind = if parts[0].starts_with('.') || parts[0].starts_with('/') { "bind" } else { "volume" };
-                    (kind.to_owned(), parts[0].to_owned(), parts.get(1).copied().unwrap_or("").to_owned(), parts.get(2) == Some(&"ro"))
+                    let kind = if parts[0].starts_with('.') || parts[0].starts_with('/') {
+                        "bind"
+                    } else {
+                        "volume"
+                    };
+                    (
+                        kind.to_owned(),
+                        parts[0].to_owned(),
+                        parts.get(1).copied().unwrap_or("").to_owned(),
+                        parts.get(2) == Some(&"ro"),
+                    )
                 }
                 long => (
                     long["type"].as_str().unwrap_or("volume").to_owned(),
@@ -902,7 +964,10 @@ fn compose_containers() -> Vec<Container> {
                     long["read_only"].as_bool().unwrap_or(false),
                 ),
             };
-            assert!(target.starts_with('/'), "{origin}: volume {volume}: no absolute target");
+            assert!(
+                target.starts_with('/'),
+                "{origin}: volume {volume}: no absolute target"
+            );
             let source = match kind.as_str() {
                 "bind" => {
                     let path = compose_path(&source);
@@ -922,21 +987,38 @@ fn compose_containers() -> Vec<Container> {
                 }
                 other => panic!("{origin}: volume type {other} is not checked by this test"),
             };
-            mounts.push(Mount { target, source, read_only });
+            mounts.push(Mount {
+                target,
+                source,
+                read_only,
+            });
         }
         for secret in spec["secrets"].as_array().into_iter().flatten() {
             let (name, target) = match secret {
                 Value::String(name) => (name.clone(), name.clone()),
                 long => (
-                    long["source"].as_str().unwrap_or_else(|| panic!("{origin}: secret {long}: source")).to_owned(),
-                    long["target"].as_str().or(long["source"].as_str()).unwrap_or("").to_owned(),
+                    long["source"]
+                        .as_str()
+                        .unwrap_or_else(|| panic!("{origin}: secret {long}: source"))
+                        .to_owned(),
+                    long["target"]
+                        .as_str()
+                        .or(long["source"].as_str())
+                        .unwrap_or("")
+                        .to_owned(),
                 ),
             };
-            let target = if target.starts_with('/') { target } else { format!("/run/secrets/{target}") };
+            let target = if target.starts_with('/') {
+                target
+            } else {
+                format!("/run/secrets/{target}")
+            };
             let file = secrets
                 .get(&name)
                 .and_then(|s| s["file"].as_str())
-                .unwrap_or_else(|| panic!("{origin}: secret {name} is not a top-level secret with a file"));
+                .unwrap_or_else(|| {
+                    panic!("{origin}: secret {name} is not a top-level secret with a file")
+                });
             mounts.push(Mount {
                 target,
                 source: Source::ComposeSecret {
@@ -954,7 +1036,9 @@ fn compose_containers() -> Vec<Container> {
                     let text = scalar(short).unwrap_or_default();
                     let text = text.split('/').next().unwrap_or("").to_owned();
                     let container = text.rsplit(':').next().unwrap_or("");
-                    container.parse().unwrap_or_else(|_| panic!("{origin}: ports {text:?}"))
+                    container
+                        .parse()
+                        .unwrap_or_else(|_| panic!("{origin}: ports {text:?}"))
                 }
             };
             ports.insert(container_port.to_string(), container_port);
@@ -1007,11 +1091,23 @@ fn kustomization() -> Kustomization {
         .collect();
     let mut config_maps = BTreeMap::new();
     for generator in doc["configMapGenerator"].as_array().into_iter().flatten() {
-        let name = generator["name"].as_str().expect("configMapGenerator name").to_owned();
+        let name = generator["name"]
+            .as_str()
+            .expect("configMapGenerator name")
+            .to_owned();
         let mut keys = BTreeMap::new();
-        for file in strings(&generator["files"], &format!("{KUSTOMIZATION}: configMapGenerator {name}")) {
+        for file in strings(
+            &generator["files"],
+            &format!("{KUSTOMIZATION}: configMapGenerator {name}"),
+        ) {
             let (key, path) = file.split_once('=').unwrap_or_else(|| {
-                (Path::new(&file).file_name().and_then(|f| f.to_str()).unwrap_or(""), file.as_str())
+                (
+                    Path::new(&file)
+                        .file_name()
+                        .and_then(|f| f.to_str())
+                        .unwrap_or(""),
+                    file.as_str(),
+                )
             });
             let path = base.join(path).display().to_string();
             assert!(
@@ -1033,10 +1129,15 @@ fn k8s_objects() -> Vec<(String, Value)> {
     let kustomization = kustomization();
     let mut objects = Vec::new();
     for file in &kustomization.resources {
-        assert!(root().join(file).is_file(), "{KUSTOMIZATION}: resource {file} does not exist");
+        assert!(
+            root().join(file).is_file(),
+            "{KUSTOMIZATION}: resource {file} does not exist"
+        );
         for doc in yaml(file) {
             assert!(
-                doc["apiVersion"].is_string() && doc["kind"].is_string() && doc["metadata"]["name"].is_string(),
+                doc["apiVersion"].is_string()
+                    && doc["kind"].is_string()
+                    && doc["metadata"]["name"].is_string(),
                 "{file}: a document without apiVersion, kind and metadata.name"
             );
             objects.push((file.clone(), doc));
@@ -1056,7 +1157,9 @@ fn k8s_name(object: &Value) -> String {
 /// The pod template of a Deployment or Job.
 fn pod_spec(object: &Value) -> Option<&Value> {
     match object["kind"].as_str() {
-        Some("Deployment" | "Job" | "StatefulSet" | "DaemonSet") => Some(&object["spec"]["template"]["spec"]),
+        Some("Deployment" | "Job" | "StatefulSet" | "DaemonSet") => {
+            Some(&object["spec"]["template"]["spec"])
+        }
         _ => None,
     }
 }
@@ -1092,8 +1195,16 @@ fn k8s_containers() -> Vec<Container> {
             let args = strings(&spec["args"], &format!("{origin}: args"));
             let argv = if image.starts_with(OUR_IMAGES) {
                 let dockerfile = dockerfile_of_image(&image, &origin);
-                let mut argv = if command.is_empty() { dockerfile.entrypoint() } else { command };
-                argv.extend(if args.is_empty() && spec["command"].is_null() { dockerfile.cmd() } else { args });
+                let mut argv = if command.is_empty() {
+                    dockerfile.entrypoint()
+                } else {
+                    command
+                };
+                argv.extend(if args.is_empty() && spec["command"].is_null() {
+                    dockerfile.cmd()
+                } else {
+                    args
+                });
                 argv
             } else {
                 command.into_iter().chain(args).collect()
@@ -1117,10 +1228,13 @@ fn k8s_containers() -> Vec<Container> {
             let mut mounts = Vec::new();
             for mount in spec["volumeMounts"].as_array().into_iter().flatten() {
                 let name = mount["name"].as_str().unwrap_or("");
-                let volume = volumes
-                    .get(name)
-                    .unwrap_or_else(|| panic!("{origin}: volumeMount {name} names no volume of the pod"));
-                assert!(mount.get("subPath").is_none(), "{origin}: volumeMount {name}: subPath is not checked by this test");
+                let volume = volumes.get(name).unwrap_or_else(|| {
+                    panic!("{origin}: volumeMount {name} names no volume of the pod")
+                });
+                assert!(
+                    mount.get("subPath").is_none(),
+                    "{origin}: volumeMount {name}: subPath is not checked by this test"
+                );
                 let items = |v: &Value| -> Vec<(String, String)> {
                     v["items"]
                         .as_array()
@@ -1162,8 +1276,12 @@ fn k8s_containers() -> Vec<Container> {
                 .into_iter()
                 .flatten()
                 .map(|p| {
-                    let number = port_number(&p["containerPort"], &format!("{origin}: containerPort"));
-                    (p["name"].as_str().map_or(number.to_string(), str::to_owned), number)
+                    let number =
+                        port_number(&p["containerPort"], &format!("{origin}: containerPort"));
+                    (
+                        p["name"].as_str().map_or(number.to_string(), str::to_owned),
+                        number,
+                    )
                 })
                 .collect();
             let mut check_commands = Vec::new();
@@ -1238,8 +1356,12 @@ fn our_commands(container: &Container) -> (Parsed, Vec<(Vec<String>, Parsed)>) {
 }
 
 fn zenoh_config(path: &Path, what: &str) -> zenoh::Config {
-    zenoh::Config::from_file(path)
-        .unwrap_or_else(|e| panic!("{what}: {} does not load as a Zenoh configuration: {e}", repo_relative(path)))
+    zenoh::Config::from_file(path).unwrap_or_else(|e| {
+        panic!(
+            "{what}: {} does not load as a Zenoh configuration: {e}",
+            repo_relative(path)
+        )
+    })
 }
 
 /// Every string in a Zenoh configuration value (endpoints may be a list or per mode).
@@ -1252,7 +1374,9 @@ fn config_strings(config: &zenoh::Config, key: &str) -> Vec<String> {
             _ => {}
         }
     }
-    let json = config.get_json(key).unwrap_or_else(|e| panic!("zenoh config: {key}: {e}"));
+    let json = config
+        .get_json(key)
+        .unwrap_or_else(|e| panic!("zenoh config: {key}: {e}"));
     let value: Value = serde_json::from_str(&json).expect("get_json returns JSON");
     let mut out = Vec::new();
     collect(&value, &mut out);
@@ -1260,7 +1384,9 @@ fn config_strings(config: &zenoh::Config, key: &str) -> Vec<String> {
 }
 
 fn config_value(config: &zenoh::Config, key: &str) -> Value {
-    let json = config.get_json(key).unwrap_or_else(|e| panic!("zenoh config: {key}: {e}"));
+    let json = config
+        .get_json(key)
+        .unwrap_or_else(|e| panic!("zenoh config: {key}: {e}"));
     serde_json::from_str(&json).expect("get_json returns JSON")
 }
 
@@ -1271,7 +1397,11 @@ fn router_port() -> u16 {
         .iter()
         .map(|e| endpoint_host_port(e, &format!("{ROUTER_CONFIG}: listen")).1)
         .collect();
-    assert_eq!(ports.len(), 1, "{ROUTER_CONFIG}: listen on one port, got {ports:?}");
+    assert_eq!(
+        ports.len(),
+        1,
+        "{ROUTER_CONFIG}: listen on one port, got {ports:?}"
+    );
     ports.into_iter().next().expect("one port")
 }
 
@@ -1288,7 +1418,12 @@ fn router_config_arg(container: &Container) -> String {
     let at = argv
         .iter()
         .position(|a| a == "-c" || a == "--config")
-        .unwrap_or_else(|| panic!("{}: zenohd is not given its configuration (-c FILE): {argv:?}", container.origin));
+        .unwrap_or_else(|| {
+            panic!(
+                "{}: zenohd is not given its configuration (-c FILE): {argv:?}",
+                container.origin
+            )
+        });
     argv.get(at + 1)
         .unwrap_or_else(|| panic!("{}: -c without a file", container.origin))
         .clone()
@@ -1298,7 +1433,11 @@ fn router_config_arg(container: &Container) -> String {
 fn mounted_repo_file(container: &Container, path: &str, kustomization: &Kustomization) -> PathBuf {
     match container.resolve(path) {
         Resolved::RepoFile(file) => file,
-        Resolved::Key { kind: "ConfigMap", name, key } => {
+        Resolved::Key {
+            kind: "ConfigMap",
+            name,
+            key,
+        } => {
             let keys = kustomization.config_maps.get(&name).unwrap_or_else(|| {
                 panic!(
                     "{}: {path}: ConfigMap {name} is not generated by {KUSTOMIZATION} ({:?})",
@@ -1307,11 +1446,18 @@ fn mounted_repo_file(container: &Container, path: &str, kustomization: &Kustomiz
                 )
             });
             let file = keys.get(&key).unwrap_or_else(|| {
-                panic!("{}: {path}: ConfigMap {name} has no key {key} ({:?})", container.origin, keys.keys().collect::<Vec<_>>())
+                panic!(
+                    "{}: {path}: ConfigMap {name} has no key {key} ({:?})",
+                    container.origin,
+                    keys.keys().collect::<Vec<_>>()
+                )
             });
             root().join(file)
         }
-        other => panic!("{}: {path} should be a configuration file of the repository, is {other:?}", container.origin),
+        other => panic!(
+            "{}: {path} should be a configuration file of the repository, is {other:?}",
+            container.origin
+        ),
     }
 }
 
@@ -1323,7 +1469,10 @@ fn every_command_a_container_runs_parses_with_the_binarys_own_parser() {
     let containers = all_containers();
     let ours: Vec<&Container> = containers.iter().filter(|c| c.ours()).collect();
     assert!(
-        ours.iter().filter(|c| c.origin.starts_with(COMPOSE)).count() >= 3,
+        ours.iter()
+            .filter(|c| c.origin.starts_with(COMPOSE))
+            .count()
+            >= 3,
         "{COMPOSE}: expected the two controllers and the simulator"
     );
     for container in &ours {
@@ -1360,7 +1509,12 @@ fn every_command_a_container_runs_parses_with_the_binarys_own_parser() {
         }
         if let Some((check, instruction)) = dockerfile.healthcheck() {
             let parsed = parse(&check, &dockerfile.at(instruction));
-            assert_eq!(parsed.subcommand, "healthcheck", "{}: not the `healthcheck` subcommand", dockerfile.at(instruction));
+            assert_eq!(
+                parsed.subcommand,
+                "healthcheck",
+                "{}: not the `healthcheck` subcommand",
+                dockerfile.at(instruction)
+            );
         }
     }
 }
@@ -1378,7 +1532,10 @@ fn every_environment_variable_set_is_one_the_binary_reads() {
             // zenohd reads its log filter; its configuration comes from -c.
             BTreeSet::from(["RUST_LOG".to_owned()])
         } else {
-            panic!("{}: image {} is neither ours nor the Zenoh router", container.origin, container.image)
+            panic!(
+                "{}: image {} is neither ours nor the Zenoh router",
+                container.origin, container.image
+            )
         };
         for name in container.env.keys() {
             assert!(
@@ -1396,7 +1553,11 @@ fn every_environment_variable_set_is_one_the_binary_reads() {
         for stage in dockerfile.stages.iter().skip(dockerfile.stages.len() - 1) {
             for env in stage.all("ENV") {
                 let name = env.args.split(['=', ' ']).next().unwrap_or("");
-                assert!(allowed.contains(name), "{}: ENV {name} is not read by {binary}", dockerfile.at(env));
+                assert!(
+                    allowed.contains(name),
+                    "{}: ENV {name} is not read by {binary}",
+                    dockerfile.at(env)
+                );
             }
         }
     }
@@ -1427,8 +1588,12 @@ fn every_file_a_container_is_given_is_mounted_from_a_file_that_exists() {
             continue;
         }
         // The Zenoh configuration: mounted, from the client configuration, and it loads.
-        let path = zenoh_config_path(&container, &main)
-            .unwrap_or_else(|| panic!("{}: no Zenoh configuration (ZENOH_CONFIG or --zenoh-config)", container.origin));
+        let path = zenoh_config_path(&container, &main).unwrap_or_else(|| {
+            panic!(
+                "{}: no Zenoh configuration (ZENOH_CONFIG or --zenoh-config)",
+                container.origin
+            )
+        });
         let file = mounted_repo_file(&container, &path, &kustomization);
         assert_eq!(
             repo_relative(&file),
@@ -1457,10 +1622,17 @@ fn every_file_a_container_is_given_is_mounted_from_a_file_that_exists() {
     // Every manifest is part of the kustomization, so `kubectl apply -k deploy` applies all.
     let listed: BTreeSet<String> = kustomization.resources.iter().cloned().collect();
     for entry in std::fs::read_dir(root().join("deploy/k8s")).expect("deploy/k8s") {
-        let name = entry.expect("an entry").file_name().to_string_lossy().into_owned();
+        let name = entry
+            .expect("an entry")
+            .file_name()
+            .to_string_lossy()
+            .into_owned();
         if name.ends_with(".yaml") || name.ends_with(".yml") {
             let rel = format!("deploy/k8s/{name}");
-            assert!(listed.contains(&rel), "{rel} is not in {KUSTOMIZATION}'s resources");
+            assert!(
+                listed.contains(&rel),
+                "{rel} is not in {KUSTOMIZATION}'s resources"
+            );
         }
     }
 }
@@ -1473,7 +1645,10 @@ fn the_zenoh_configurations_load_and_point_at_the_router() {
         .filter(|p| p.extension().is_some_and(|x| x == "json5"))
         .collect();
     files.sort();
-    assert!(files.len() >= 2, "deploy/zenoh: expected router.json5 and client.json5");
+    assert!(
+        files.len() >= 2,
+        "deploy/zenoh: expected router.json5 and client.json5"
+    );
     for file in &files {
         let what = repo_relative(file);
         let config = zenoh_config(file, &what);
@@ -1484,9 +1659,17 @@ fn the_zenoh_configurations_load_and_point_at_the_router() {
         );
     }
     let router = zenoh_config(&root().join(ROUTER_CONFIG), ROUTER_CONFIG);
-    assert_eq!(config_value(&router, "mode"), "router", "{ROUTER_CONFIG}: mode");
+    assert_eq!(
+        config_value(&router, "mode"),
+        "router",
+        "{ROUTER_CONFIG}: mode"
+    );
     let client = zenoh_config(&root().join(CLIENT_CONFIG), CLIENT_CONFIG);
-    assert_eq!(config_value(&client, "mode"), "client", "{CLIENT_CONFIG}: mode");
+    assert_eq!(
+        config_value(&client, "mode"),
+        "client",
+        "{CLIENT_CONFIG}: mode"
+    );
     let port = router_port();
     let connect = config_strings(&client, "connect/endpoints");
     assert!(!connect.is_empty(), "{CLIENT_CONFIG}: no connect endpoint");
@@ -1499,13 +1682,21 @@ fn the_zenoh_configurations_load_and_point_at_the_router() {
         .collect();
     for endpoint in &connect {
         let (host, endpoint_port) = endpoint_host_port(endpoint, CLIENT_CONFIG);
-        assert_eq!(endpoint_port, port, "{CLIENT_CONFIG}: {endpoint} is not the router's port {port} ({ROUTER_CONFIG})");
+        assert_eq!(
+            endpoint_port, port,
+            "{CLIENT_CONFIG}: {endpoint} is not the router's port {port} ({ROUTER_CONFIG})"
+        );
         let service = host.split('.').next().unwrap_or(&host);
         assert!(
-            compose["services"].get(service).is_some_and(|s| s["image"].as_str().is_some_and(|i| i.starts_with(ROUTER_IMAGE))),
+            compose["services"].get(service).is_some_and(|s| s["image"]
+                .as_str()
+                .is_some_and(|i| i.starts_with(ROUTER_IMAGE))),
             "{CLIENT_CONFIG}: {endpoint}: {service} is not the router's service in {COMPOSE}"
         );
-        assert!(k8s_services.contains(service), "{CLIENT_CONFIG}: {endpoint}: {service} is not a Kubernetes Service");
+        assert!(
+            k8s_services.contains(service),
+            "{CLIENT_CONFIG}: {endpoint}: {service} is not a Kubernetes Service"
+        );
         assert!(
             host == service || host == format!("{service}.{NAMESPACE}.svc.cluster.local"),
             "{CLIENT_CONFIG}: {endpoint}: {host} resolves in neither compose nor namespace {NAMESPACE}"
@@ -1528,14 +1719,27 @@ fn the_ports_agree_from_the_flag_to_the_service() {
     let mut argv = controller_dockerfile.entrypoint();
     argv.extend(controller_dockerfile.cmd());
     let default = parse(&argv, &format!("{path}: CMD"));
-    let http = default.value("http").unwrap_or_else(|| panic!("{path}: CMD without --http"));
-    assert_eq!(socket_port(&http, path), http_port, "{path}: CMD --http {http} is not EXPOSE {http_port}");
-    let (check, instruction) = controller_dockerfile.healthcheck().unwrap_or_else(|| panic!("{path}: HEALTHCHECK NONE"));
+    let http = default
+        .value("http")
+        .unwrap_or_else(|| panic!("{path}: CMD without --http"));
+    assert_eq!(
+        socket_port(&http, path),
+        http_port,
+        "{path}: CMD --http {http} is not EXPOSE {http_port}"
+    );
+    let (check, instruction) = controller_dockerfile
+        .healthcheck()
+        .unwrap_or_else(|| panic!("{path}: HEALTHCHECK NONE"));
     let url = parse(&check, &controller_dockerfile.at(instruction))
         .value("url")
         .unwrap_or_else(|| panic!("{}: no --url", controller_dockerfile.at(instruction)));
     let (host, check_port) = url_host_port(&url, &controller_dockerfile.at(instruction));
-    assert_eq!(check_port, http_port, "{}: {url} is not EXPOSE {http_port}", controller_dockerfile.at(instruction));
+    assert_eq!(
+        check_port,
+        http_port,
+        "{}: {url} is not EXPOSE {http_port}",
+        controller_dockerfile.at(instruction)
+    );
     assert!(
         ["127.0.0.1", "localhost", "[::1]"].contains(&host.as_str()),
         "{}: {url}: the check runs inside the container, so it asks loopback",
@@ -1547,7 +1751,7 @@ fn the_ports_agree_from_the_flag_to_the_service() {
     for container in all_containers() {
         let origin = &container.origin;
         if container.is_router() {
-            for (_, p) in &container.ports {
+            for p in container.ports.values() {
                 assert_eq!(*p, port, "{origin}: port {p} is not the router's listening port {port} ({ROUTER_CONFIG})");
             }
             assert!(
@@ -1555,10 +1759,17 @@ fn the_ports_agree_from_the_flag_to_the_service() {
                 "{origin}: no containerPort {port}"
             );
             for probe in &container.tcp_probes {
-                assert_eq!(resolve_port(&container, probe), port, "{origin}: the tcp probe is not on {port}");
+                assert_eq!(
+                    resolve_port(&container, probe),
+                    port,
+                    "{origin}: the tcp probe is not on {port}"
+                );
             }
             if !origin.starts_with(COMPOSE) {
-                assert!(!container.tcp_probes.is_empty(), "{origin}: no tcp probe on {port}");
+                assert!(
+                    !container.tcp_probes.is_empty(),
+                    "{origin}: no tcp probe on {port}"
+                );
             }
             continue;
         }
@@ -1574,31 +1785,59 @@ fn the_ports_agree_from_the_flag_to_the_service() {
             );
             continue;
         }
-        let http = main.value("http").unwrap_or_else(|| panic!("{origin}: serve without --http"));
+        let http = main
+            .value("http")
+            .unwrap_or_else(|| panic!("{origin}: serve without --http"));
         let listen = socket_port(&http, origin);
         assert!(
             http.starts_with("0.0.0.0:") || http.starts_with("[::]:"),
             "{origin}: --http {http} is not reachable from outside the container"
         );
-        assert_eq!(listen, http_port, "{origin}: --http {http} is not the image's EXPOSE {http_port}");
+        assert_eq!(
+            listen, http_port,
+            "{origin}: --http {http} is not the image's EXPOSE {http_port}"
+        );
         assert_eq!(
             container.ports.values().copied().collect::<Vec<_>>(),
             vec![listen],
             "{origin}: the container port is not --http's {listen}"
         );
         for (argv, check) in &checks {
-            let url = check.value("url").unwrap_or_else(|| panic!("{origin}: {argv:?} without --url"));
-            assert_eq!(url_host_port(&url, origin).1, listen, "{origin}: health check {url} is not --http's port {listen}");
+            let url = check
+                .value("url")
+                .unwrap_or_else(|| panic!("{origin}: {argv:?} without --url"));
+            assert_eq!(
+                url_host_port(&url, origin).1,
+                listen,
+                "{origin}: health check {url} is not --http's port {listen}"
+            );
         }
         for (kind, _, probe_port) in &container.http_probes {
-            assert_eq!(resolve_port(&container, probe_port), listen, "{origin}: {kind} is not on --http's port {listen}");
+            assert_eq!(
+                resolve_port(&container, probe_port),
+                listen,
+                "{origin}: {kind} is not on --http's port {listen}"
+            );
         }
         if origin.starts_with(COMPOSE) {
             let service = origin.rsplit(' ').next().unwrap_or("");
-            for mapping in compose["services"][service]["ports"].as_array().into_iter().flatten() {
+            for mapping in compose["services"][service]["ports"]
+                .as_array()
+                .into_iter()
+                .flatten()
+            {
                 let text = scalar(mapping).unwrap_or_default();
-                let published = text.rsplitn(2, ':').nth(1).unwrap_or("").rsplit(':').next().unwrap_or("").to_owned();
-                assert!(host_ports.insert(published.clone()), "{origin}: host port {published} is published twice");
+                let published = text
+                    .rsplit_once(':')
+                    .map_or("", |(published, _)| published)
+                    .rsplit(':')
+                    .next()
+                    .unwrap_or("")
+                    .to_owned();
+                assert!(
+                    host_ports.insert(published.clone()),
+                    "{origin}: host port {published} is published twice"
+                );
             }
         }
     }
@@ -1608,16 +1847,26 @@ fn the_ports_agree_from_the_flag_to_the_service() {
     let containers = k8s_containers();
     for (file, service) in objects.iter().filter(|(_, o)| o["kind"] == "Service") {
         let name = k8s_name(service);
-        let selector = service["spec"]["selector"].as_object().cloned().unwrap_or_default();
+        let selector = service["spec"]["selector"]
+            .as_object()
+            .cloned()
+            .unwrap_or_default();
         assert!(!selector.is_empty(), "{file}: {name} selects no pod");
         let selected: Vec<&(String, Value)> = objects
             .iter()
             .filter(|(_, o)| {
                 pod_spec(o).is_some()
-                    && selector.iter().all(|(k, v)| o["spec"]["template"]["metadata"]["labels"][k] == *v)
+                    && selector
+                        .iter()
+                        .all(|(k, v)| o["spec"]["template"]["metadata"]["labels"][k] == *v)
             })
             .collect();
-        assert_eq!(selected.len(), 1, "{file}: {name} selects {} workloads, not one", selected.len());
+        assert_eq!(
+            selected.len(),
+            1,
+            "{file}: {name} selects {} workloads, not one",
+            selected.len()
+        );
         let workload = k8s_name(&selected[0].1);
         let pod_containers: Vec<&Container> = containers
             .iter()
@@ -1625,16 +1874,27 @@ fn the_ports_agree_from_the_flag_to_the_service() {
             .collect();
         for service_port in service["spec"]["ports"].as_array().into_iter().flatten() {
             let target = &service_port["targetPort"];
-            let target = if target.is_null() { &service_port["port"] } else { target };
+            let target = if target.is_null() {
+                &service_port["port"]
+            } else {
+                target
+            };
             let resolved = pod_containers
                 .iter()
                 .find_map(|c| match target {
                     Value::String(n) => c.ports.get(n).copied(),
-                    v => v.as_u64().and_then(|p| c.ports.values().find(|cp| u64::from(**cp) == p).copied()),
+                    v => v
+                        .as_u64()
+                        .and_then(|p| c.ports.values().find(|cp| u64::from(**cp) == p).copied()),
                 })
-                .unwrap_or_else(|| panic!("{file}: {name} targetPort {target} is no container port of {workload}"));
+                .unwrap_or_else(|| {
+                    panic!("{file}: {name} targetPort {target} is no container port of {workload}")
+                });
             if pod_containers.iter().any(|c| c.is_router()) {
-                assert_eq!(resolved, port, "{file}: {name} does not reach the router's port {port}");
+                assert_eq!(
+                    resolved, port,
+                    "{file}: {name} does not reach the router's port {port}"
+                );
                 assert_eq!(
                     port_number(&service_port["port"], &name),
                     port,
@@ -1648,10 +1908,12 @@ fn the_ports_agree_from_the_flag_to_the_service() {
 /// A probe's port, resolving a port name through the container's ports.
 fn resolve_port(container: &Container, port: &Value) -> u16 {
     match port {
-        Value::String(name) => *container
-            .ports
-            .get(name)
-            .unwrap_or_else(|| panic!("{}: probe port {name} is not a named container port", container.origin)),
+        Value::String(name) => *container.ports.get(name).unwrap_or_else(|| {
+            panic!(
+                "{}: probe port {name} is not a named container port",
+                container.origin
+            )
+        }),
         other => port_number(other, &container.origin),
     }
 }
@@ -1668,12 +1930,18 @@ fn the_images_are_the_ones_the_dockerfiles_build() {
             dockerfile.path
         );
         let runtime = dockerfile.runtime();
-        assert_eq!(runtime.from, "debian:bookworm-slim", "{}: runtime base", dockerfile.path);
+        assert_eq!(
+            runtime.from, "debian:bookworm-slim",
+            "{}: runtime base",
+            dockerfile.path
+        );
         let builder = &dockerfile.stages[0];
-        let rust = builder
-            .from
-            .strip_prefix("rust:")
-            .unwrap_or_else(|| panic!("{}: the builder is not a rust image: {}", dockerfile.path, builder.from));
+        let rust = builder.from.strip_prefix("rust:").unwrap_or_else(|| {
+            panic!(
+                "{}: the builder is not a rust image: {}",
+                dockerfile.path, builder.from
+            )
+        });
         assert!(
             rust.ends_with("-bookworm"),
             "{}: builder {} is not bookworm, the runtime's glibc",
@@ -1684,7 +1952,8 @@ fn the_images_are_the_ones_the_dockerfiles_build() {
             .as_str()
             .expect("workspace rust-version")
             .to_owned();
-        let version = |v: &str| -> Vec<u32> { v.split('.').map(|p| p.parse().unwrap_or(0)).collect() };
+        let version =
+            |v: &str| -> Vec<u32> { v.split('.').map(|p| p.parse().unwrap_or(0)).collect() };
         assert!(
             version(rust.trim_end_matches("-bookworm")) >= version(&wanted),
             "{}: builder {} is older than the workspace's rust-version {wanted}",
@@ -1714,7 +1983,10 @@ fn the_images_are_the_ones_the_dockerfiles_build() {
                 container.origin, container.image, zenoh[0]
             );
         } else {
-            panic!("{}: image {} is neither ours nor the Zenoh router", container.origin, container.image);
+            panic!(
+                "{}: image {} is neither ours nor the Zenoh router",
+                container.origin, container.image
+            );
         }
     }
 }
@@ -1729,14 +2001,17 @@ fn containers_run_as_the_images_non_root_user_with_the_images_data_folder() {
         };
         let name = k8s_name(&object);
         let context = &pod["securityContext"];
-        assert_eq!(context["runAsNonRoot"], true, "{file}: {name}: runAsNonRoot");
+        assert_eq!(
+            context["runAsNonRoot"], true,
+            "{file}: {name}: runAsNonRoot"
+        );
         let uid = context["runAsUser"].as_u64().unwrap_or(0);
         assert_ne!(uid, 0, "{file}: {name}: runAsUser");
-        let uses_ours = pod["containers"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .any(|c| c["image"].as_str().is_some_and(|i| i.starts_with(OUR_IMAGES)));
+        let uses_ours = pod["containers"].as_array().into_iter().flatten().any(|c| {
+            c["image"]
+                .as_str()
+                .is_some_and(|i| i.starts_with(OUR_IMAGES))
+        });
         if uses_ours {
             assert!(
                 uids.contains(&(uid as u32)),
@@ -1750,9 +2025,18 @@ fn containers_run_as_the_images_non_root_user_with_the_images_data_folder() {
             .chain(pod["containers"].as_array().into_iter().flatten())
         {
             let security = &container["securityContext"];
-            let what = format!("{file}: {name} container {}", container["name"].as_str().unwrap_or("?"));
-            assert_eq!(security["readOnlyRootFilesystem"], true, "{what}: readOnlyRootFilesystem");
-            assert_eq!(security["allowPrivilegeEscalation"], false, "{what}: allowPrivilegeEscalation");
+            let what = format!(
+                "{file}: {name} container {}",
+                container["name"].as_str().unwrap_or("?")
+            );
+            assert_eq!(
+                security["readOnlyRootFilesystem"], true,
+                "{what}: readOnlyRootFilesystem"
+            );
+            assert_eq!(
+                security["allowPrivilegeEscalation"], false,
+                "{what}: allowPrivilegeEscalation"
+            );
             for kind in ["requests", "limits"] {
                 for resource in ["cpu", "memory"] {
                     assert!(
@@ -1769,45 +2053,77 @@ fn containers_run_as_the_images_non_root_user_with_the_images_data_folder() {
         if object["kind"] == "Namespace" {
             assert_eq!(object["metadata"]["name"], NAMESPACE, "{file}: {name}");
         } else {
-            assert_eq!(object["metadata"]["namespace"], NAMESPACE, "{file}: {name}: namespace");
+            assert_eq!(
+                object["metadata"]["namespace"], NAMESPACE,
+                "{file}: {name}: namespace"
+            );
         }
     }
 }
 
 #[test]
 fn the_probes_and_checks_ask_routes_the_controller_serves() {
-    let document = serde_json::to_value(crosswalk_controller::http::openapi()).expect("the OpenAPI document");
+    let document =
+        serde_json::to_value(crosswalk_controller::http::openapi()).expect("the OpenAPI document");
     let paths = document["paths"].as_object().expect("paths");
     let served = |path: &str| paths.get(path).is_some_and(|p| p.get("get").is_some());
     for container in all_containers().iter().filter(|c| c.ours()) {
         for (kind, path, _) in &container.http_probes {
-            assert!(served(path), "{}: {kind} GET {path} is not a route of the controller", container.origin);
+            assert!(
+                served(path),
+                "{}: {kind} GET {path} is not a route of the controller",
+                container.origin
+            );
         }
         let (main, checks) = our_commands(container);
-        let urls = checks
-            .iter()
-            .filter_map(|(_, c)| c.value("url"))
-            .chain((main.subcommand == "healthcheck").then(|| main.value("url")).flatten());
+        let urls = checks.iter().filter_map(|(_, c)| c.value("url")).chain(
+            (main.subcommand == "healthcheck")
+                .then(|| main.value("url"))
+                .flatten(),
+        );
         for url in urls {
             let path = url_path(&url);
-            assert!(served(&path), "{}: health check {url}: GET {path} is not a route of the controller", container.origin);
+            assert!(
+                served(&path),
+                "{}: health check {url}: GET {path} is not a route of the controller",
+                container.origin
+            );
         }
     }
     for dockerfile in dockerfiles() {
         if let Some((check, instruction)) = dockerfile.healthcheck() {
-            let url = parse(&check, &dockerfile.at(instruction)).value("url").unwrap_or_default();
-            assert!(served(&url_path(&url)), "{}: {url} is not a route of the controller", dockerfile.at(instruction));
+            let url = parse(&check, &dockerfile.at(instruction))
+                .value("url")
+                .unwrap_or_default();
+            assert!(
+                served(&url_path(&url)),
+                "{}: {url} is not a route of the controller",
+                dockerfile.at(instruction)
+            );
         }
     }
     // Kubernetes probes both: liveness on /healthz, readiness on /readyz.
-    for container in k8s_containers().iter().filter(|c| c.ours() && !c.http_probes.is_empty()) {
+    for container in k8s_containers()
+        .iter()
+        .filter(|c| c.ours() && !c.http_probes.is_empty())
+    {
         let by_kind: BTreeMap<&str, &str> = container
             .http_probes
             .iter()
             .map(|(k, p, _)| (k.as_str(), p.as_str()))
             .collect();
-        assert_eq!(by_kind.get("livenessProbe"), Some(&"/healthz"), "{}: livenessProbe", container.origin);
-        assert_eq!(by_kind.get("readinessProbe"), Some(&"/readyz"), "{}: readinessProbe", container.origin);
+        assert_eq!(
+            by_kind.get("livenessProbe"),
+            Some(&"/healthz"),
+            "{}: livenessProbe",
+            container.origin
+        );
+        assert_eq!(
+            by_kind.get("readinessProbe"),
+            Some(&"/readyz"),
+            "{}: readinessProbe",
+            container.origin
+        );
     }
 }
 
@@ -1816,7 +2132,11 @@ fn the_simulator_drives_every_shard_and_waits_until_they_are_ready() {
     // Compose: `--id-prefix P` for each controller's `--vehicles P$*`, and the simulator
     // starts once every controller is healthy.
     for platform in ["compose", "kubernetes"] {
-        let containers = if platform == "compose" { compose_containers() } else { k8s_containers() };
+        let containers = if platform == "compose" {
+            compose_containers()
+        } else {
+            k8s_containers()
+        };
         let mut shards = BTreeMap::new();
         let mut simulators = Vec::new();
         for container in containers.iter().filter(|c| c.ours()) {
@@ -1830,10 +2150,19 @@ fn the_simulator_drives_every_shard_and_waits_until_they_are_ready() {
                 _ => {}
             }
         }
-        assert_eq!(shards.len(), 2, "{platform}: two controller shards, got {:?}", shards.keys().collect::<Vec<_>>());
+        assert_eq!(
+            shards.len(),
+            2,
+            "{platform}: two controller shards, got {:?}",
+            shards.keys().collect::<Vec<_>>()
+        );
         assert_eq!(simulators.len(), 1, "{platform}: one simulator");
         let (simulator, parsed) = &simulators[0];
-        let prefixes: BTreeSet<String> = parsed.values("id-prefix").into_iter().map(|p| format!("{p}$*")).collect();
+        let prefixes: BTreeSet<String> = parsed
+            .values("id-prefix")
+            .into_iter()
+            .map(|p| format!("{p}$*"))
+            .collect();
         let filters: BTreeSet<String> = shards.keys().cloned().collect();
         assert_eq!(
             prefixes, filters,
@@ -1846,12 +2175,22 @@ fn the_simulator_drives_every_shard_and_waits_until_they_are_ready() {
             for shard in shards.values() {
                 let controller = shard.origin.rsplit(' ').next().unwrap_or("");
                 assert_eq!(
-                    compose["services"][service]["depends_on"][controller]["condition"], "service_healthy",
-                    "{}: does not wait for {controller} to be healthy", simulator.origin
+                    compose["services"][service]["depends_on"][controller]["condition"],
+                    "service_healthy",
+                    "{}: does not wait for {controller} to be healthy",
+                    simulator.origin
                 );
-                assert!(!shard.check_commands.is_empty(), "{}: no healthcheck to wait for", shard.origin);
+                assert!(
+                    !shard.check_commands.is_empty(),
+                    "{}: no healthcheck to wait for",
+                    shard.origin
+                );
             }
-            assert_eq!(compose["services"][service]["restart"], "no", "{}: restart", simulator.origin);
+            assert_eq!(
+                compose["services"][service]["restart"], "no",
+                "{}: restart",
+                simulator.origin
+            );
         } else {
             // Init containers wait on each controller's Service.
             let objects = k8s_objects();
@@ -1860,7 +2199,14 @@ fn the_simulator_drives_every_shard_and_waits_until_they_are_ready() {
                 .filter(|c| c.ours() && c.origin.contains(" container wait"))
                 .collect();
             for shard in shards.values() {
-                let workload = shard.origin.split(": ").nth(1).unwrap_or("").split(" container").next().unwrap_or("");
+                let workload = shard
+                    .origin
+                    .split(": ")
+                    .nth(1)
+                    .unwrap_or("")
+                    .split(" container")
+                    .next()
+                    .unwrap_or("");
                 let service = objects
                     .iter()
                     .find(|(_, o)| {
@@ -1868,21 +2214,30 @@ fn the_simulator_drives_every_shard_and_waits_until_they_are_ready() {
                             && o["spec"]["selector"].as_object().is_some_and(|sel| {
                                 objects.iter().any(|(_, w)| {
                                     k8s_name(w) == workload
-                                        && sel.iter().all(|(k, v)| w["spec"]["template"]["metadata"]["labels"][k] == *v)
+                                        && sel.iter().all(|(k, v)| {
+                                            w["spec"]["template"]["metadata"]["labels"][k] == *v
+                                        })
                                 })
                             })
                     })
                     .unwrap_or_else(|| panic!("{}: no Service selects it", shard.origin));
                 let service_name = service.1["metadata"]["name"].as_str().unwrap_or("");
-                let service_port = port_number(&service.1["spec"]["ports"][0]["port"], service_name);
+                let service_port =
+                    port_number(&service.1["spec"]["ports"][0]["port"], service_name);
                 let waited = waits.iter().any(|w| {
                     let (parsed, _) = our_commands(w);
                     parsed.value("url").is_some_and(|url| {
                         let (host, port) = url_host_port(&url, &w.origin);
-                        host.split('.').next() == Some(service_name) && port == service_port && url_path(&url) == "/readyz"
+                        host.split('.').next() == Some(service_name)
+                            && port == service_port
+                            && url_path(&url) == "/readyz"
                     })
                 });
-                assert!(waited, "{}: no init container waits for http://{service_name}:{service_port}/readyz", simulator.origin);
+                assert!(
+                    waited,
+                    "{}: no init container waits for http://{service_name}:{service_port}/readyz",
+                    simulator.origin
+                );
             }
         }
     }
@@ -1917,7 +2272,9 @@ fn generated_secrets() -> BTreeMap<String, String> {
     let dir = std::env::temp_dir().join(format!(
         "crosswalk-deploy-secrets-{}-{}",
         std::process::id(),
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos())
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos())
     ));
     std::fs::create_dir_all(&dir).expect("a temporary folder");
     let script = dir.join("make-secrets.sh");
@@ -1942,18 +2299,36 @@ fn generated_secrets() -> BTreeMap<String, String> {
             .collect()
     };
     let first = run(&[]);
-    assert!(first.status.success(), "{MAKE_SECRETS}: failed: {}", String::from_utf8_lossy(&first.stderr));
+    assert!(
+        first.status.success(),
+        "{MAKE_SECRETS}: failed: {}",
+        String::from_utf8_lossy(&first.stderr)
+    );
     let generated = read_all();
     // Not overwritten without --force; replaced with it.
     let again = run(&[]);
-    assert!(again.status.success(), "{MAKE_SECRETS}: a second run failed");
-    assert_eq!(read_all(), generated, "{MAKE_SECRETS}: a second run without --force changed the secrets");
+    assert!(
+        again.status.success(),
+        "{MAKE_SECRETS}: a second run failed"
+    );
+    assert_eq!(
+        read_all(),
+        generated,
+        "{MAKE_SECRETS}: a second run without --force changed the secrets"
+    );
     let forced = run(&["--force"]);
     assert!(forced.status.success(), "{MAKE_SECRETS}: --force failed");
     let replaced = read_all();
-    assert_eq!(replaced.keys().collect::<Vec<_>>(), generated.keys().collect::<Vec<_>>());
+    assert_eq!(
+        replaced.keys().collect::<Vec<_>>(),
+        generated.keys().collect::<Vec<_>>()
+    );
     for (name, content) in &replaced {
-        assert_ne!(Some(content), generated.get(name), "{MAKE_SECRETS}: --force kept {name}");
+        assert_ne!(
+            Some(content),
+            generated.get(name),
+            "{MAKE_SECRETS}: --force kept {name}"
+        );
     }
     std::fs::remove_dir_all(&dir).ok();
     replaced
@@ -1966,7 +2341,9 @@ fn documented_secret_keys() -> BTreeMap<String, String> {
     let command = readme
         .split("kubectl create secret generic")
         .nth(1)
-        .unwrap_or_else(|| panic!("{README}: no `kubectl create secret generic {K8S_SECRET}` command"));
+        .unwrap_or_else(|| {
+            panic!("{README}: no `kubectl create secret generic {K8S_SECRET}` command")
+        });
     let command: String = command
         .lines()
         .take_while(|l| l.trim_end().ends_with('\\') || !l.trim().is_empty())
@@ -1997,9 +2374,9 @@ fn no_secret_is_committed_and_make_secrets_writes_the_dictionary() {
         .lines()
         .filter(|l| !l.trim().is_empty())
         .map(|l| {
-            let (user, password) = l
-                .split_once(':')
-                .unwrap_or_else(|| panic!("{MAKE_SECRETS}: zenoh-users line {l:?} is not user:password"));
+            let (user, password) = l.split_once(':').unwrap_or_else(|| {
+                panic!("{MAKE_SECRETS}: zenoh-users line {l:?} is not user:password")
+            });
             (user.to_owned(), password.to_owned())
         })
         .collect();
@@ -2033,41 +2410,70 @@ fn no_secret_is_committed_and_make_secrets_writes_the_dictionary() {
                 i + 1
             );
             let entry = line.trim().split_once(':').filter(|(user, password)| {
-                users.contains_key(*user) && !password.is_empty() && !password.contains(char::is_whitespace)
+                users.contains_key(*user)
+                    && !password.is_empty()
+                    && !password.contains(char::is_whitespace)
                     && password.chars().all(|c| c.is_ascii_alphanumeric())
             });
-            assert!(entry.is_none(), "{rel}:{}: looks like a password dictionary entry", i + 1);
+            assert!(
+                entry.is_none(),
+                "{rel}:{}: looks like a password dictionary entry",
+                i + 1
+            );
         }
         for password in users.values() {
-            assert!(!text.contains(password.as_str()), "{rel}: holds a generated password");
+            assert!(
+                !text.contains(password.as_str()),
+                "{rel}: holds a generated password"
+            );
         }
     }
     // The secrets folder is ignored by git and by the image builds.
-    let ignored = |file: &str| read(file).lines().any(|l| l.trim().trim_matches('/') == SECRETS_DIR);
-    assert!(ignored(".gitignore"), ".gitignore: {SECRETS_DIR} is not ignored");
-    assert!(ignored(".dockerignore"), ".dockerignore: {SECRETS_DIR} is not left out of the build context");
+    let ignored = |file: &str| {
+        read(file)
+            .lines()
+            .any(|l| l.trim().trim_matches('/') == SECRETS_DIR)
+    };
+    assert!(
+        ignored(".gitignore"),
+        ".gitignore: {SECRETS_DIR} is not ignored"
+    );
+    assert!(
+        ignored(".dockerignore"),
+        ".dockerignore: {SECRETS_DIR} is not left out of the build context"
+    );
     // The README's Secret is made from these files.
     for (key, path) in documented_secret_keys() {
-        let name = path.strip_prefix(&format!("{SECRETS_DIR}/")).unwrap_or_else(|| {
-            panic!("{README}: --from-file={key}={path}: not a file of {SECRETS_DIR}")
-        });
-        assert!(secrets.contains_key(name), "{README}: --from-file={key}={path}: {MAKE_SECRETS} writes no {name}");
+        let name = path
+            .strip_prefix(&format!("{SECRETS_DIR}/"))
+            .unwrap_or_else(|| {
+                panic!("{README}: --from-file={key}={path}: not a file of {SECRETS_DIR}")
+            });
+        assert!(
+            secrets.contains_key(name),
+            "{README}: --from-file={key}={path}: {MAKE_SECRETS} writes no {name}"
+        );
     }
 }
 
 #[test]
 fn every_secret_a_service_is_given_is_mounted_where_it_looks() {
     let documented = documented_secret_keys();
-    let generated: BTreeSet<String> = ["zenoh-users", "zenoh-controller-password", "zenoh-simulator-password"]
-        .map(String::from)
-        .into();
+    let generated: BTreeSet<String> = [
+        "zenoh-users",
+        "zenoh-controller-password",
+        "zenoh-simulator-password",
+    ]
+    .map(String::from)
+    .into();
     let router = zenoh_config(&root().join(ROUTER_CONFIG), ROUTER_CONFIG);
     let dictionary = config_value(&router, "transport/auth/usrpwd/dictionary_file");
     let dictionary = dictionary
         .as_str()
         .unwrap_or_else(|| panic!("{ROUTER_CONFIG}: no transport.auth.usrpwd.dictionary_file"))
         .to_owned();
-    let check = |container: &Container, path: &str, wanted_file: &str| match container.resolve(path) {
+    let check = |container: &Container, path: &str, wanted_file: &str| match container.resolve(path)
+    {
         Resolved::ComposeSecret { name, file } => {
             assert_eq!(
                 file,
@@ -2076,8 +2482,16 @@ fn every_secret_a_service_is_given_is_mounted_where_it_looks() {
                 container.origin
             );
         }
-        Resolved::Key { kind: "Secret", name, key } => {
-            assert_eq!(name, K8S_SECRET, "{}: {path} is from Secret {name}", container.origin);
+        Resolved::Key {
+            kind: "Secret",
+            name,
+            key,
+        } => {
+            assert_eq!(
+                name, K8S_SECRET,
+                "{}: {path} is from Secret {name}",
+                container.origin
+            );
             let made_from = documented.get(&key).unwrap_or_else(|| {
                 panic!("{}: {path} is key {key} of {K8S_SECRET}, which {README}'s command does not create", container.origin)
             });
@@ -2107,11 +2521,18 @@ fn every_secret_a_service_is_given_is_mounted_where_it_looks() {
             );
             continue;
         };
-        let user = main
-            .value("zenoh-user")
-            .unwrap_or_else(|| panic!("{}: --zenoh-password-file without --zenoh-user", container.origin));
+        let user = main.value("zenoh-user").unwrap_or_else(|| {
+            panic!(
+                "{}: --zenoh-password-file without --zenoh-user",
+                container.origin
+            )
+        });
         let wanted = format!("zenoh-{user}-password");
-        assert!(generated.contains(&wanted), "{}: user {user} has no password file of make-secrets.sh", container.origin);
+        assert!(
+            generated.contains(&wanted),
+            "{}: user {user} has no password file of make-secrets.sh",
+            container.origin
+        );
         check(&container, &file, &wanted);
         checked += 1;
     }

@@ -1,0 +1,960 @@
+//! The deployment's topology with real processes and a real network: the `zenohd` router
+//! (with `deploy/zenoh/router.json5`, its access control and user/password
+//! authentication) in one network namespace, two controller shards in two others and
+//! the fleet simulator in a fourth, each joined to the router by a veth pair; every
+//! service uses `deploy/zenoh/client.json5`. The test's own sessions (an observer and a
+//! rogue) reach the router over one more veth from the test's namespace.
+//!
+//! It checks what a deployment promises: every vehicle is answered by exactly one
+//! shard; the ACL denies a rogue's commands; a killed controller's vehicles enter their
+//! own FAIL_SAFE within the stale timeout and a restarted controller takes them back; a
+//! restarted router carries traffic again within 2 s.
+//!
+//! Needs root (network namespaces) and `zenohd` 1.10.2 (`deploy/local/install-zenohd.sh`).
+//! Where namespaces cannot be made it says so and passes without running.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use zenoh::sample::Sample;
+use zenoh::{Config, Session, Wait};
+
+const ZENOHD_VERSION: &str = "1.10.2";
+const STALE_MS: u64 = 200;
+const RATE_HZ: f64 = 20.0;
+const VEHICLES: usize = 8;
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap_or_else(|| panic!("tests/ has no parent"))
+        .to_path_buf()
+}
+
+/// A workspace binary: `cargo test --workspace` builds the services' binaries beside
+/// the test executables' `deps/` folder.
+fn workspace_bin(name: &str) -> PathBuf {
+    let dir = match std::env::var_os("CROSSWALK_BIN_DIR") {
+        Some(dir) => PathBuf::from(dir),
+        None => std::env::current_exe()
+            .ok()
+            .and_then(|exe| Some(exe.parent()?.parent()?.to_path_buf()))
+            .unwrap_or_else(|| panic!("cannot locate the target directory")),
+    };
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} is missing: run `cargo test --workspace` (it builds the service binaries) or set CROSSWALK_BIN_DIR",
+        path.display()
+    );
+    path
+}
+
+/// `zenohd` at the version the workspace's zenoh speaks: `$ZENOHD`, the PATH, or cargo's
+/// bin folder.
+fn zenohd() -> PathBuf {
+    let mut candidates: Vec<PathBuf> = Vec::new();
+    if let Some(path) = std::env::var_os("ZENOHD") {
+        candidates.push(PathBuf::from(path));
+    }
+    if let Some(paths) = std::env::var_os("PATH") {
+        candidates.extend(std::env::split_paths(&paths).map(|p| p.join("zenohd")));
+    }
+    if let Some(home) = std::env::var_os("HOME") {
+        candidates.push(PathBuf::from(home).join(".cargo/bin/zenohd"));
+    }
+    for candidate in candidates {
+        let Ok(out) = Command::new(&candidate).arg("--version").output() else {
+            continue;
+        };
+        let text = String::from_utf8_lossy(&out.stdout);
+        if text.contains(&format!("zenohd v{ZENOHD_VERSION}")) {
+            return candidate;
+        }
+    }
+    panic!(
+        "no zenohd {ZENOHD_VERSION} found ($ZENOHD, PATH, ~/.cargo/bin): run deploy/local/install-zenohd.sh"
+    );
+}
+
+fn wall_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn run(args: &[&str]) -> Result<(), String> {
+    let out = Command::new(args[0])
+        .args(&args[1..])
+        .output()
+        .map_err(|e| format!("{}: {e}", args[0]))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "`{}` failed: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+fn ip(args: &[&str]) {
+    let mut all = vec!["ip"];
+    all.extend_from_slice(args);
+    run(&all).unwrap_or_else(|e| panic!("{e}"));
+}
+
+/// The namespaces and links of one run; dropped, it kills what runs in them and deletes
+/// them (a veth pair goes with its namespace).
+struct Network {
+    tag: String,
+    namespaces: Vec<String>,
+    /// `10.<octet>.<link>.0/24` per link.
+    octet: u8,
+    children: Vec<Child>,
+}
+
+/// The router's namespace, and the hosts that link to it.
+const ROUTER: &str = "r";
+const HOSTS: [(&str, u8); 3] = [("a", 1), ("b", 2), ("s", 3)];
+const TEST_LINK: u8 = 4;
+const SIM_LINK: u8 = 3;
+const TLS_PORT: u16 = 7443;
+
+impl Network {
+    /// `None` where this process may not create network namespaces.
+    fn create() -> Option<Network> {
+        let pid = std::process::id();
+        let tag = format!("cw{}", pid % 1_000_000);
+        let probe = format!("{tag}probe");
+        if let Err(err) = run(&["ip", "netns", "add", &probe]) {
+            eprintln!(
+                "SKIPPED netns_topology: cannot create network namespaces here ({err}); run as root with iproute2"
+            );
+            return None;
+        }
+        let _ = run(&["ip", "netns", "del", &probe]);
+        let mut net = Network {
+            tag: tag.clone(),
+            namespaces: Vec::new(),
+            octet: 200 + (pid % 50) as u8,
+            children: Vec::new(),
+        };
+        let router = net.ns(ROUTER);
+        ip(&["netns", "add", &router]);
+        net.namespaces.push(router.clone());
+        ip(&["-n", &router, "link", "set", "lo", "up"]);
+        for (host, link) in HOSTS {
+            let ns = net.ns(host);
+            ip(&["netns", "add", &ns]);
+            net.namespaces.push(ns.clone());
+            ip(&["-n", &ns, "link", "set", "lo", "up"]);
+            let (near, far) = (format!("{tag}r{host}"), format!("{tag}{host}r"));
+            ip(&[
+                "link", "add", &near, "netns", &router, "type", "veth", "peer", "name", &far,
+                "netns", &ns,
+            ]);
+            net.address(Some(&router), &near, link, 1);
+            net.address(Some(&ns), &far, link, 2);
+        }
+        // The test's own link, from this namespace.
+        let (near, far) = (format!("{tag}rt"), format!("{tag}tr"));
+        ip(&[
+            "link", "add", &near, "netns", &router, "type", "veth", "peer", "name", &far,
+        ]);
+        net.address(Some(&router), &near, TEST_LINK, 1);
+        net.address(None, &far, TEST_LINK, 2);
+        Some(net)
+    }
+
+    fn ns(&self, host: &str) -> String {
+        format!("{}{host}", self.tag)
+    }
+
+    fn address(&self, ns: Option<&str>, device: &str, link: u8, host: u8) {
+        let address = format!("10.{}.{link}.{host}/24", self.octet);
+        let mut prefix = vec![];
+        if let Some(ns) = ns {
+            prefix = vec!["-n", ns];
+        }
+        let mut add = prefix.clone();
+        add.extend(["addr", "add", &address, "dev", device]);
+        ip(&add);
+        let mut up = prefix;
+        up.extend(["link", "set", device, "up"]);
+        ip(&up);
+    }
+
+    fn router_ip(&self, link: u8) -> String {
+        format!("10.{}.{link}.1", self.octet)
+    }
+
+    /// The router's TCP endpoint as seen over `link`.
+    fn router_endpoint(&self, link: u8) -> String {
+        format!("tcp/{}:7447", self.router_ip(link))
+    }
+
+    /// The router's TLS endpoint as seen over `link`.
+    fn router_tls_endpoint(&self, link: u8) -> String {
+        format!("tls/{}:{TLS_PORT}", self.router_ip(link))
+    }
+
+    /// Starts `program` in host `host`'s namespace, output to `log`.
+    fn spawn(&mut self, host: &str, program: &Path, args: &[String], log: &Path) -> usize {
+        let out = std::fs::File::create(log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
+        let err = out.try_clone().unwrap_or_else(|e| panic!("{e}"));
+        let child = Command::new("ip")
+            .args(["netns", "exec", &self.ns(host)])
+            .arg(program)
+            .args(args)
+            .stdout(Stdio::from(out))
+            .stderr(Stdio::from(err))
+            .spawn()
+            .unwrap_or_else(|e| panic!("{}: {e}", program.display()));
+        self.children.push(child);
+        self.children.len() - 1
+    }
+
+    /// SIGKILL: `ip netns exec` execs the program, so the child is the program itself.
+    fn kill(&mut self, index: usize) {
+        let child = &mut self.children[index];
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
+
+impl Drop for Network {
+    fn drop(&mut self) {
+        for child in &mut self.children {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        for ns in &self.namespaces {
+            let _ = run(&["ip", "netns", "del", ns]);
+        }
+    }
+}
+
+/// The test's own certificate authority and the router's certificate, made for this run
+/// only (no key is ever committed), plus a second authority the router's certificate
+/// does not chain to.
+struct TestCertificates {
+    ca: PathBuf,
+    other_ca: PathBuf,
+    router_certificate: PathBuf,
+    router_key: PathBuf,
+}
+
+fn openssl(dir: &Path, args: &[&str]) {
+    let out = Command::new("openssl")
+        .current_dir(dir)
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("openssl (needed to make the test's TLS certificates): {e}"));
+    assert!(
+        out.status.success(),
+        "openssl {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+const EC_KEY: [&str; 5] = [
+    "-newkey",
+    "ec",
+    "-pkeyopt",
+    "ec_paramgen_curve:prime256v1",
+    "-nodes",
+];
+
+fn make_certificates(dir: &Path, router_ips: &[String]) -> TestCertificates {
+    for (name, subject) in [
+        ("ca", "/CN=crosswalk test CA"),
+        ("other-ca", "/CN=someone else"),
+    ] {
+        let (key, cert) = (format!("{name}.key"), format!("{name}.pem"));
+        let mut args = vec!["req", "-x509"];
+        args.extend(EC_KEY);
+        args.extend([
+            "-keyout", &key, "-out", &cert, "-days", "1", "-subj", subject,
+        ]);
+        openssl(dir, &args);
+    }
+    let mut args = vec!["req"];
+    args.extend(EC_KEY);
+    args.extend([
+        "-keyout",
+        "router.key",
+        "-out",
+        "router.csr",
+        "-subj",
+        "/CN=zenoh-router",
+    ]);
+    openssl(dir, &args);
+    let san: Vec<String> = router_ips.iter().map(|ip| format!("IP:{ip}")).collect();
+    std::fs::write(
+        dir.join("router.ext"),
+        format!(
+            "basicConstraints=CA:FALSE\nkeyUsage=digitalSignature\nextendedKeyUsage=serverAuth\nsubjectAltName={}\n",
+            san.join(",")
+        ),
+    )
+    .unwrap_or_else(|e| panic!("{e}"));
+    openssl(
+        dir,
+        &[
+            "x509",
+            "-req",
+            "-in",
+            "router.csr",
+            "-CA",
+            "ca.pem",
+            "-CAkey",
+            "ca.key",
+            "-CAcreateserial",
+            "-out",
+            "router.pem",
+            "-days",
+            "1",
+            "-extfile",
+            "router.ext",
+        ],
+    );
+    TestCertificates {
+        ca: dir.join("ca.pem"),
+        other_ca: dir.join("other-ca.pem"),
+        router_certificate: dir.join("router.pem"),
+        router_key: dir.join("router.key"),
+    }
+}
+
+fn random_password() -> String {
+    use std::io::Read;
+    let mut bytes = [0u8; 16];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut bytes))
+        .unwrap_or_else(|e| panic!("/dev/urandom: {e}"));
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A session of the test's own, authenticated as `user`, connecting once (no retry);
+/// over TLS, `root_ca` is the authority it trusts.
+fn session_with(
+    endpoint: &str,
+    credentials: Option<(&str, &str)>,
+    root_ca: Option<&Path>,
+) -> zenoh::Result<Session> {
+    let mut config = Config::default();
+    let set = |config: &mut Config, key: &str, value: String| {
+        config
+            .insert_json5(key, &value)
+            .unwrap_or_else(|e| panic!("{key}: {e}"))
+    };
+    set(&mut config, "mode", "\"client\"".into());
+    set(
+        &mut config,
+        "connect/endpoints",
+        format!("[\"{endpoint}\"]"),
+    );
+    set(&mut config, "scouting/multicast/enabled", "false".into());
+    set(&mut config, "connect/timeout_ms", "3000".into());
+    set(&mut config, "connect/exit_on_failure", "true".into());
+    if let Some((user, password)) = credentials {
+        set(
+            &mut config,
+            "transport/auth/usrpwd/user",
+            format!("{user:?}"),
+        );
+        set(
+            &mut config,
+            "transport/auth/usrpwd/password",
+            format!("{password:?}"),
+        );
+    }
+    if let Some(root_ca) = root_ca {
+        set(
+            &mut config,
+            "transport/link/tls/root_ca_certificate",
+            format!("{:?}", root_ca.display().to_string()),
+        );
+    }
+    zenoh::open(config).wait()
+}
+
+fn session(endpoint: &str, credentials: Option<(&str, &str)>) -> zenoh::Result<Session> {
+    session_with(endpoint, credentials, None)
+}
+
+/// Retries opening a session until the router answers.
+fn session_when_up(endpoint: &str, user: &str, password: &str) -> Session {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        match session(endpoint, Some((user, password))) {
+            Ok(session) => return session,
+            Err(err) if Instant::now() < deadline => {
+                eprintln!("router not up yet: {err}");
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            Err(err) => panic!("no session with the router at {endpoint}: {err}"),
+        }
+    }
+}
+
+fn controllers_alive(session: &Session) -> BTreeSet<String> {
+    let mut alive = BTreeSet::new();
+    if let Ok(replies) = session
+        .liveliness()
+        .get("crosswalk/v1/controller/*")
+        .timeout(Duration::from_secs(1))
+        .wait()
+    {
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                alive.insert(
+                    sample
+                        .key_expr()
+                        .as_str()
+                        .rsplit('/')
+                        .next()
+                        .unwrap_or("")
+                        .to_owned(),
+                );
+            }
+        }
+    }
+    alive
+}
+
+fn await_controllers(session: &Session, wanted: &[&str], within: Duration) {
+    let deadline = Instant::now() + within;
+    loop {
+        let alive = controllers_alive(session);
+        if wanted.iter().all(|w| alive.contains(*w)) {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "controllers {wanted:?} not all alive within {within:?}: {alive:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Vehicle id → how many controllers answered its status query.
+fn status_answers(session: &Session) -> BTreeMap<String, usize> {
+    let mut answers = BTreeMap::new();
+    let replies = session
+        .get("crosswalk/v1/vehicle/*/status")
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .unwrap_or_else(|e| panic!("status query: {e}"));
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            let key = sample.key_expr().as_str();
+            let id = key
+                .strip_prefix("crosswalk/v1/vehicle/")
+                .and_then(|rest| rest.strip_suffix("/status"))
+                .unwrap_or_else(|| panic!("status reply on {key}"));
+            *answers.entry(id.to_owned()).or_insert(0) += 1;
+        }
+    }
+    answers
+}
+
+fn info_vehicles(session: &Session, instance: &str) -> u64 {
+    let replies = session
+        .get(format!("crosswalk/v1/controller/{instance}/info"))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .unwrap_or_else(|e| panic!("info query: {e}"));
+    let reply = replies
+        .recv()
+        .unwrap_or_else(|e| panic!("no info from {instance}: {e}"));
+    let sample = reply
+        .result()
+        .unwrap_or_else(|e| panic!("info error from {instance}: {e:?}"));
+    let info: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes())
+        .unwrap_or_else(|e| panic!("info from {instance}: {e}"));
+    info["vehicles"]
+        .as_u64()
+        .unwrap_or_else(|| panic!("info from {instance} without vehicles: {info}"))
+}
+
+/// Counts what arrives on `key` at a subscriber of the test's.
+struct Counter {
+    count: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Counter {
+    fn new(session: &Session, key: &str) -> Counter {
+        let count = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let seen = std::sync::Arc::clone(&count);
+        let subscriber = session
+            .declare_subscriber(key.to_owned())
+            .callback(move |_: Sample| {
+                seen.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            })
+            .wait()
+            .unwrap_or_else(|e| panic!("subscriber {key}: {e}"));
+        Counter {
+            count,
+            _subscriber: subscriber,
+        }
+    }
+
+    fn get(&self) -> u64 {
+        self.count.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+fn put_times(session: &Session, key: &str, times: usize) {
+    for _ in 0..times {
+        session
+            .put(key, vec![0u8; 16])
+            .wait()
+            .unwrap_or_else(|e| panic!("put {key}: {e}"));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// TLS, seen from the test's link: a client that trusts the test's authority gets in,
+/// with its password; one that trusts another authority, or has no password, does not.
+fn check_tls(endpoint: &str, certificates: &TestCertificates, passwords: &BTreeMap<&str, String>) {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let trusted = loop {
+        match session_with(
+            endpoint,
+            Some(("vehicle", &passwords["vehicle"])),
+            Some(&certificates.ca),
+        ) {
+            Ok(session) => break session,
+            Err(err) if Instant::now() < deadline => {
+                eprintln!("router's TLS listener not up yet: {err}");
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            Err(err) => panic!("no TLS session with the router at {endpoint}: {err}"),
+        }
+    };
+    let _ = trusted.close().wait();
+    assert!(
+        session_with(
+            endpoint,
+            Some(("vehicle", &passwords["vehicle"])),
+            Some(&certificates.other_ca)
+        )
+        .is_err(),
+        "a client that does not trust the router's authority connected over TLS"
+    );
+    assert!(
+        session_with(endpoint, None, Some(&certificates.ca)).is_err(),
+        "a TLS session without credentials was let in"
+    );
+}
+
+/// The ACL, seen from the test's link: who may put what, and who may connect at all.
+fn check_access_control(endpoint: &str, passwords: &BTreeMap<&str, String>) {
+    assert!(
+        session(endpoint, None).is_err(),
+        "a session without credentials was let in"
+    );
+    assert!(
+        session(endpoint, Some(("simulator", "not-the-password"))).is_err(),
+        "a session with a wrong password was let in"
+    );
+    let observer = session_when_up(endpoint, "vehicle", &passwords["vehicle"]);
+    let rogue = session_when_up(endpoint, "simulator", &passwords["simulator"]);
+    let controller = session_when_up(endpoint, "controller", &passwords["controller"]);
+    let commands = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/command");
+    let modes = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/mode");
+    let perceptions = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/perception");
+    std::thread::sleep(Duration::from_millis(500));
+
+    put_times(&rogue, "crosswalk/v1/vehicle/acl-probe/command", 20);
+    put_times(&rogue, "crosswalk/v1/vehicle/acl-probe/mode", 20);
+    // The same session may put what a vehicle puts: the path works, the ACL picks.
+    put_times(&rogue, "crosswalk/v1/vehicle/acl-probe/perception", 20);
+    put_times(&controller, "crosswalk/v1/vehicle/acl-probe/command", 20);
+    // A controller may not pose as a vehicle.
+    put_times(&controller, "crosswalk/v1/vehicle/acl-probe/perception", 20);
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(modes.get(), 0, "the ACL let a simulator put on .../mode");
+    assert_eq!(
+        commands.get(),
+        20,
+        "commands at the observer: the controller's 20 and none of the rogue's"
+    );
+    assert_eq!(
+        perceptions.get(),
+        20,
+        "perceptions at the observer: the simulator's 20 and none of the controller's"
+    );
+    for s in [observer, rogue, controller] {
+        let _ = s.close().wait();
+    }
+}
+
+#[derive(Debug)]
+struct VehicleEvent {
+    kind: String,
+    vehicle_id: String,
+    wall_ns: u64,
+}
+
+fn read_events(path: &Path) -> Vec<VehicleEvent> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    text.lines()
+        .filter_map(|line| {
+            let value: serde_json::Value =
+                serde_json::from_str(line).unwrap_or_else(|e| panic!("event {line:?}: {e}"));
+            Some(VehicleEvent {
+                kind: value["event"].as_str()?.to_owned(),
+                vehicle_id: value["vehicle_id"].as_str()?.to_owned(),
+                wall_ns: value["wall_ns"].as_u64()?,
+            })
+        })
+        .collect()
+}
+
+fn ms_after(t: u64, since: u64) -> f64 {
+    (t as f64 - since as f64) / 1e6
+}
+
+#[test]
+fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
+    let Some(mut net) = Network::create() else {
+        return;
+    };
+    let zenohd = zenohd();
+    let controller_bin = workspace_bin("crosswalk-controller");
+    let sim_bin = workspace_bin("crosswalk-fleet-sim");
+    let root = repo_root();
+    let router_config = root.join("deploy/zenoh/router.json5");
+    let client_config = root.join("deploy/zenoh/client.json5");
+    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+
+    // Fresh credentials for this run only.
+    let passwords: BTreeMap<&str, String> = ["controller", "simulator", "vehicle"]
+        .into_iter()
+        .map(|user| (user, random_password()))
+        .collect();
+    let dictionary: String = passwords
+        .iter()
+        .map(|(u, p)| format!("{u}:{p}\n"))
+        .collect();
+    std::fs::write(dir.join("users"), dictionary).unwrap_or_else(|e| panic!("{e}"));
+    for (user, password) in &passwords {
+        std::fs::write(
+            dir.join(format!("{user}.password")),
+            format!("{password}\n"),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+    }
+    let certificates =
+        make_certificates(&dir, &[net.router_ip(SIM_LINK), net.router_ip(TEST_LINK)]);
+    let s = |text: &str| text.to_owned();
+    let quoted = |path: &Path| format!("{:?}", path.display().to_string());
+    let router_args = vec![
+        s("-c"),
+        router_config.display().to_string(),
+        format!(
+            "--cfg=transport/auth/usrpwd/dictionary_file:{}",
+            quoted(&dir.join("users"))
+        ),
+        // The deployment's TCP listener, and TLS beside it with the test's certificate.
+        format!("--cfg=listen/endpoints:[\"tcp/[::]:7447\",\"tls/[::]:{TLS_PORT}\"]"),
+        format!(
+            "--cfg=transport/link/tls/listen_certificate:{}",
+            quoted(&certificates.router_certificate)
+        ),
+        format!(
+            "--cfg=transport/link/tls/listen_private_key:{}",
+            quoted(&certificates.router_key)
+        ),
+    ];
+    let start_router = |net: &mut Network, generation: u32| {
+        net.spawn(
+            ROUTER,
+            &zenohd,
+            &router_args,
+            &dir.join(format!("router-{generation}.log")),
+        )
+    };
+    let mut router = start_router(&mut net, 0);
+    let test_endpoint = net.router_endpoint(TEST_LINK);
+    check_access_control(&test_endpoint, &passwords);
+    check_tls(
+        &net.router_tls_endpoint(TEST_LINK),
+        &certificates,
+        &passwords,
+    );
+    let observer = session_when_up(&test_endpoint, "vehicle", &passwords["vehicle"]);
+
+    let octet = net.octet;
+    let net_endpoint = move |link: u8| format!("tcp/10.{octet}.{link}.1:7447");
+    let controller_args = |shard: &str, link: u8| -> Vec<String> {
+        vec![
+            s("serve"),
+            s("--zenoh-config"),
+            client_config.display().to_string(),
+            s("--connect"),
+            net_endpoint(link),
+            s("--zenoh-user"),
+            s("controller"),
+            s("--zenoh-password-file"),
+            dir.join("controller.password").display().to_string(),
+            s("--vehicles"),
+            format!("{shard}-$*"),
+            s("--instance-id"),
+            format!("shard-{shard}"),
+            s("--stale-after-ms"),
+            STALE_MS.to_string(),
+            s("--http"),
+            s("127.0.0.1:8080"),
+            s("--data-dir"),
+            dir.join(format!("data-{shard}")).display().to_string(),
+        ]
+    };
+    let a_args = controller_args("a", 1);
+    let b_args = controller_args("b", 2);
+    let mut controller_a = net.spawn(
+        "a",
+        &controller_bin,
+        &a_args,
+        &dir.join("controller-a-0.log"),
+    );
+    net.spawn("b", &controller_bin, &b_args, &dir.join("controller-b.log"));
+    await_controllers(&observer, &["shard-a", "shard-b"], Duration::from_secs(20));
+
+    // The simulator reaches the router over TLS: the deployment's client configuration,
+    // trusting the test's authority.
+    let sim_config = dir.join("sim-client.json5");
+    let mut tls_client = Config::from_file(&client_config)
+        .unwrap_or_else(|e| panic!("{}: {e}", client_config.display()));
+    tls_client
+        .insert_json5(
+            "transport/link/tls/root_ca_certificate",
+            &quoted(&certificates.ca),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+    std::fs::write(&sim_config, tls_client.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    let events = dir.join("events.jsonl");
+    let report = dir.join("report.json");
+    let sim_args = vec![
+        s("run"),
+        s("--zenoh-config"),
+        sim_config.display().to_string(),
+        s("--connect"),
+        net.router_tls_endpoint(SIM_LINK),
+        s("--zenoh-user"),
+        s("simulator"),
+        s("--zenoh-password-file"),
+        dir.join("simulator.password").display().to_string(),
+        s("--vehicles"),
+        VEHICLES.to_string(),
+        s("--rate-hz"),
+        RATE_HZ.to_string(),
+        s("--duration"),
+        s("20"),
+        s("--id-prefix"),
+        s("a-"),
+        s("--id-prefix"),
+        s("b-"),
+        s("--command-timeout-ms"),
+        STALE_MS.to_string(),
+        s("--events"),
+        events.display().to_string(),
+        s("--json"),
+    ];
+    // The simulator's JSON report goes to stdout: a file of its own.
+    let sim = {
+        let out = std::fs::File::create(&report).unwrap_or_else(|e| panic!("{e}"));
+        let err = std::fs::File::create(dir.join("sim.log")).unwrap_or_else(|e| panic!("{e}"));
+        let child = Command::new("ip")
+            .args(["netns", "exec", &net.ns("s")])
+            .arg(&sim_bin)
+            .args(&sim_args)
+            .stdout(Stdio::from(out))
+            .stderr(Stdio::from(err))
+            .spawn()
+            .unwrap_or_else(|e| panic!("{}: {e}", sim_bin.display()));
+        net.children.push(child);
+        net.children.len() - 1
+    };
+
+    // Steady state: every vehicle answered by exactly one shard.
+    let deadline = Instant::now() + Duration::from_secs(15);
+    let answers = loop {
+        std::thread::sleep(Duration::from_millis(500));
+        let answers = status_answers(&observer);
+        if answers.len() >= VEHICLES || Instant::now() > deadline {
+            break answers;
+        }
+    };
+    assert_eq!(
+        answers.len(),
+        VEHICLES,
+        "vehicles with a status: {answers:?}"
+    );
+    assert!(
+        answers.values().all(|&n| n == 1),
+        "a vehicle answered by more than one shard: {answers:?}"
+    );
+    let per_shard = (
+        info_vehicles(&observer, "shard-a"),
+        info_vehicles(&observer, "shard-b"),
+    );
+    assert_eq!(
+        per_shard,
+        (VEHICLES as u64 / 2, VEHICLES as u64 / 2),
+        "vehicles per shard (a, b)"
+    );
+    std::thread::sleep(Duration::from_secs(1));
+
+    // Kill shard a; its vehicles fail safe on their own; restart it.
+    let killed_a = wall_ns();
+    net.kill(controller_a);
+    std::thread::sleep(Duration::from_millis(1500));
+    let restarted_a = wall_ns();
+    controller_a = net.spawn(
+        "a",
+        &controller_bin,
+        &a_args,
+        &dir.join("controller-a-1.log"),
+    );
+    await_controllers(&observer, &["shard-a"], Duration::from_secs(20));
+    std::thread::sleep(Duration::from_secs(2));
+    let _ = controller_a;
+
+    // Restart the router, after long enough down for every vehicle to fail safe, so
+    // that every vehicle's return is timed.
+    assert!(
+        matches!(net.children[sim].try_wait(), Ok(None)),
+        "the simulator ended before the router restart: lengthen its run"
+    );
+    let _ = observer.close().wait();
+    let killed_router = wall_ns();
+    net.kill(router);
+    std::thread::sleep(Duration::from_millis(3 * STALE_MS));
+    let restarted_router = wall_ns();
+    router = start_router(&mut net, 1);
+    let _ = router;
+
+    // The simulator's run ends on its own.
+    let sim_deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        match net.children[sim].try_wait() {
+            Ok(Some(status)) => {
+                let log = std::fs::read_to_string(dir.join("sim.log")).unwrap_or_default();
+                assert!(status.success(), "the simulator failed ({status}):\n{log}");
+                break;
+            }
+            Ok(None) if Instant::now() < sim_deadline => {
+                std::thread::sleep(Duration::from_millis(200))
+            }
+            other => panic!("the simulator did not finish: {other:?}"),
+        }
+    }
+
+    let events = read_events(&events);
+    let ids: BTreeSet<&str> = answers.keys().map(String::as_str).collect();
+    let shard_a: Vec<&str> = ids
+        .iter()
+        .copied()
+        .filter(|id| id.starts_with("a-"))
+        .collect();
+    let shard_b: Vec<&str> = ids
+        .iter()
+        .copied()
+        .filter(|id| id.starts_with("b-"))
+        .collect();
+    assert_eq!((shard_a.len(), shard_b.len()), (VEHICLES / 2, VEHICLES / 2));
+    let first = |kind: &str, id: &str, after: u64| {
+        events
+            .iter()
+            .filter(|e| e.kind == kind && e.vehicle_id == id && e.wall_ns > after)
+            .map(|e| e.wall_ns)
+            .min()
+    };
+    // "Within the stale timeout": the timeout itself, one perception period for the
+    // vehicle's next step to notice, and scheduling slack.
+    let fail_safe_bound_ms = STALE_MS as f64 + 1e3 / RATE_HZ + 150.0;
+    let mut fail_safe_after_ms = Vec::new();
+    let mut taken_back_after_ms = Vec::new();
+    let mut resumed_after_ms = Vec::new();
+    for id in &shard_a {
+        let entered = first("fail_safe", id, killed_a)
+            .unwrap_or_else(|| panic!("{id} never entered FAIL_SAFE after shard a was killed"));
+        let after = ms_after(entered, killed_a);
+        fail_safe_after_ms.push(after);
+        assert!(
+            after <= fail_safe_bound_ms,
+            "{id} entered FAIL_SAFE {after:.0} ms after shard a was killed (bound {fail_safe_bound_ms:.0} ms)"
+        );
+        let back = first("commanded", id, restarted_a)
+            .unwrap_or_else(|| panic!("{id} was never commanded again after shard a restarted"));
+        taken_back_after_ms.push(ms_after(back, restarted_a));
+        assert!(
+            back < killed_router,
+            "{id} was taken back only after the router restart"
+        );
+    }
+    for id in &shard_b {
+        assert!(
+            events.iter().all(|e| e.vehicle_id != *id
+                || e.kind != "fail_safe"
+                || e.wall_ns < killed_a
+                || e.wall_ns > killed_router),
+            "{id}, of shard b, failed safe while only shard a was down"
+        );
+    }
+    for id in &ids {
+        assert!(
+            first("fail_safe", id, killed_router).is_some(),
+            "{id} did not fail safe while the router was down"
+        );
+        let back = first("commanded", id, killed_router)
+            .unwrap_or_else(|| panic!("{id} was never commanded again after the router restart"));
+        let after = ms_after(back, restarted_router);
+        resumed_after_ms.push(after);
+        assert!(
+            after <= 2000.0,
+            "{id}: commands resumed {after:.0} ms after the router restarted (bound 2000 ms)"
+        );
+    }
+    let span = |name: &str, values: &[f64]| {
+        let max = values.iter().copied().fold(f64::MIN, f64::max);
+        let min = values.iter().copied().fold(f64::MAX, f64::min);
+        eprintln!("{name}: {min:.0} to {max:.0} ms");
+    };
+    span(
+        "shard a killed -> its vehicles in FAIL_SAFE",
+        &fail_safe_after_ms,
+    );
+    span(
+        "shard a restarted -> its vehicles commanded again",
+        &taken_back_after_ms,
+    );
+    span(
+        "router restarted -> every vehicle commanded again",
+        &resumed_after_ms,
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap_or_else(|e| panic!("{e}")))
+            .unwrap_or_else(|e| panic!("the simulator's report: {e}"));
+    assert_eq!(
+        report["collisions"], 0,
+        "collisions in the guarded profile: {report}"
+    );
+    assert!(
+        report["vehicle_fail_safe_entries"].as_u64().unwrap_or(0) >= (VEHICLES / 2) as u64,
+        "the report counts the shard-a vehicles' own FAIL_SAFE: {report}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
