@@ -62,10 +62,12 @@ pub fn get_status(url: &str, timeout: Duration) -> Result<u16, ProbeError> {
             .ok_or(ProbeError::Timeout(timeout))
     };
     stream.set_write_timeout(Some(left()?))?;
-    write!(
-        stream,
+    // One write: `write!` on a socket sends each fragment on its own, and a server that
+    // answers after the first and closes makes the next a broken pipe.
+    let request = format!(
         "GET {path} HTTP/1.1\r\nHost: {authority}\r\nConnection: close\r\nUser-Agent: crosswalk-healthcheck\r\n\r\n"
-    )?;
+    );
+    stream.write_all(request.as_bytes())?;
     let mut head = Vec::with_capacity(64);
     let mut buffer = [0u8; 256];
     while !head.contains(&b'\n') && head.len() < 4096 {
@@ -143,8 +145,14 @@ mod tests {
                 "",
             ] {
                 let (mut stream, _) = listener.accept().unwrap();
-                let mut request = [0u8; 512];
-                let _ = stream.read(&mut request);
+                let mut request = Vec::new();
+                let mut chunk = [0u8; 512];
+                while !request.ends_with(b"\r\n\r\n") {
+                    match stream.read(&mut chunk) {
+                        Ok(0) | Err(_) => break,
+                        Ok(n) => request.extend_from_slice(&chunk[..n]),
+                    }
+                }
                 if answer.is_empty() {
                     // Silent: hold the connection past the client's deadline.
                     std::thread::sleep(Duration::from_millis(400));
