@@ -5,6 +5,11 @@
 //! described here by mirror types (`*Doc`, never built, only read by `utoipa`). The
 //! integration tests check every mirror against what the API actually returns, so a
 //! field added to the law without its mirror fails the build's tests.
+//!
+//! The mirrors state the validators' ranges as `minimum`/`maximum` (a generated client
+//! can check them before sending) and `deny_unknown_fields` as `additionalProperties:
+//! false`. `tests/http_schema.rs` sends values at, just inside and just outside every
+//! documented bound, so a bound here that drifts from its validator fails the tests.
 
 // The mirrors only describe JSON; nothing constructs them.
 #![allow(dead_code)]
@@ -13,7 +18,9 @@ use std::sync::OnceLock;
 
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
+use utoipa::openapi::schema::{AdditionalProperties, Schema};
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
+use utoipa::openapi::RefOr;
 use utoipa::{Modify, OpenApi, ToSchema};
 
 use super::error::{ApiError, ErrorBody};
@@ -61,7 +68,7 @@ use super::ops::Status;
         AuditEntryDoc,
         AuditPageDoc,
     )),
-    modifiers(&BearerScheme),
+    modifiers(&BearerScheme, &ClosedZoneKinds),
     tags(
         (name = "rules", description = "Right-of-way rules: the shipped table and operator overrides"),
         (name = "params", description = "Controller parameters"),
@@ -80,6 +87,27 @@ impl Modify for BearerScheme {
             "bearer",
             SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)),
         );
+    }
+}
+
+/// Marks every kind of `Zone` `additionalProperties: false`, as the API refuses a field a
+/// kind does not have. utoipa carries `deny_unknown_fields` to structs but not into the
+/// variants of a tagged enum.
+struct ClosedZoneKinds;
+
+impl Modify for ClosedZoneKinds {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        let Some(components) = openapi.components.as_mut() else {
+            return;
+        };
+        if let Some(RefOr::T(Schema::OneOf(kinds))) = components.schemas.get_mut("Zone") {
+            for kind in &mut kinds.items {
+                if let RefOr::T(Schema::Object(object)) = kind {
+                    object.additional_properties =
+                        Some(Box::new(AdditionalProperties::FreeForm(false)));
+                }
+            }
+        }
     }
 }
 
@@ -159,7 +187,7 @@ pub enum ObligationDoc {
 /// Which part of the crosswalk counts.
 #[derive(ToSchema)]
 #[schema(as = Zone)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ZoneDoc {
     /// The whole crosswalk, curb to curb.
     FullRoadway,
@@ -169,15 +197,20 @@ pub enum ZoneDoc {
         extra_lane: bool,
         /// Metres, in [0, 50].
         #[serde(default)]
+        #[schema(minimum = 0.0, maximum = 50.0)]
         extra_margin_m: f64,
     },
     /// The ego's lane and `adjacent` lanes on either side of it (0 to 16).
-    Lanes { adjacent: u8 },
+    Lanes {
+        #[schema(minimum = 0, maximum = 16)]
+        adjacent: u8,
+    },
 }
 
 /// A right-of-way rule (the body of `PUT /v1/rules/{state}`).
 #[derive(ToSchema)]
 #[schema(as = RightOfWayRule)]
+#[serde(deny_unknown_fields)]
 pub struct RuleDoc {
     pub obligation: ObligationDoc,
     pub zone: ZoneDoc,
@@ -229,34 +262,48 @@ pub enum PolicyKindDoc {
 /// is required, units are in the names.
 #[derive(ToSchema)]
 #[schema(as = ControllerParams)]
+#[serde(deny_unknown_fields)]
 pub struct ParamsDoc {
     /// `k_s`, 1/s, in (0, 20].
+    #[schema(exclusive_minimum = 0.0, maximum = 20.0)]
     pub speed_gain_per_s: f64,
     /// `t_delay`, s, in [0, 1].
+    #[schema(minimum = 0.0, maximum = 1.0)]
     pub brake_delay_s: f64,
     /// `v_speedlimit`, m/s, in (0, 40].
+    #[schema(exclusive_minimum = 0.0, maximum = 40.0)]
     pub speed_limit_mps: f64,
     /// `a_cmf`, m/s^2, in (0, max_accel_mps2].
+    #[schema(exclusive_minimum = 0.0, maximum = 15.0)]
     pub comfort_accel_mps2: f64,
     /// `tau_max`, s, in [0, 60].
+    #[schema(minimum = 0.0, maximum = 60.0)]
     pub max_time_advantage_s: f64,
     /// `a_max`, m/s^2, in (0, 15].
+    #[schema(exclusive_minimum = 0.0, maximum = 15.0)]
     pub max_accel_mps2: f64,
     /// `a_accel_max` (full throttle), m/s^2, in [comfort_accel_mps2, max_accel_mps2];
-    /// 3 when left out.
-    #[schema(default = 3.0)]
-    pub full_throttle_accel_mps2: Option<f64>,
+    /// 3 when left out. A number when given: `null` is refused.
+    #[serde(default)]
+    #[schema(default = 3.0, exclusive_minimum = 0.0, maximum = 15.0)]
+    pub full_throttle_accel_mps2: f64,
     /// `Delta`, m, in [0, 50].
+    #[schema(minimum = 0.0, maximum = 50.0)]
     pub stop_offset_m: f64,
     /// `v_walk_min`, m/s, in (0, 2].
+    #[schema(exclusive_minimum = 0.0, maximum = 2.0)]
     pub min_walking_speed_mps: f64,
     /// s, in [0, 10].
+    #[schema(minimum = 0.0, maximum = 10.0)]
     pub track_hold_s: f64,
     /// m, in (0, 30].
+    #[schema(exclusive_minimum = 0.0, maximum = 30.0)]
     pub vehicle_length_m: f64,
     /// m, in (0, 5].
+    #[schema(exclusive_minimum = 0.0, maximum = 5.0)]
     pub vehicle_width_m: f64,
     /// m, in [0, 10].
+    #[schema(minimum = 0.0, maximum = 10.0)]
     pub min_clearance_m: f64,
     pub decision: DecisionProfileDoc,
     /// The policy that drives the vehicles; `hybrid` when absent.

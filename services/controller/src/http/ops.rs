@@ -118,6 +118,7 @@ pub struct AuditPage {
         (status = 400, description = "Bad query string", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
         (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
+        (status = 500, description = "The audit log could not be read", body = super::ErrorBody),
     ),
     security(("bearer" = []))
 )]

@@ -52,6 +52,7 @@ pub async fn get(State(state): State<ApiState>) -> Response {
         (status = 415, description = "Not application/json", body = super::ErrorBody),
         (status = 422, description = "Invalid parameters; `field` names the field", body = super::ErrorBody,
             example = json!({"error": "invalid", "detail": "comfort_accel_mps2 = 50 is out of range: a finite number in (0, 9]", "field": "comfort_accel_mps2"})),
+        (status = 500, description = "The configuration store failed; nothing was changed", body = super::ErrorBody),
     ),
     security(("bearer" = []))
 )]

@@ -62,6 +62,7 @@ pub async fn list(State(state): State<ApiState>) -> Json<RuleList> {
     responses(
         (status = 200, description = "The rule in force", body = super::openapi::EffectiveRuleDoc,
             headers(("ETag" = String, description = "The rule's revision, quoted (\"0\": the shipped row)"))),
+        (status = 400, description = "The path's percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 404, description = "Not a state of the table", body = super::ErrorBody),
     )
 )]
@@ -94,7 +95,7 @@ pub async fn get(
     responses(
         (status = 200, description = "The new effective rule", body = super::openapi::EffectiveRuleDoc,
             headers(("ETag" = String, description = "The new revision, quoted"))),
-        (status = 400, description = "Not JSON, or a malformed If-Match", body = super::ErrorBody),
+        (status = 400, description = "Not JSON, a malformed If-Match, or a path whose percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
         (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
         (status = 404, description = "Not a state of the table", body = super::ErrorBody),
@@ -102,6 +103,7 @@ pub async fn get(
         (status = 413, description = "Body over 64 KiB", body = super::ErrorBody),
         (status = 415, description = "Not application/json", body = super::ErrorBody),
         (status = 422, description = "Invalid rule; `field` names the field", body = super::ErrorBody),
+        (status = 500, description = "The configuration store failed; nothing was changed", body = super::ErrorBody),
     ),
     security(("bearer" = []))
 )]
@@ -153,11 +155,12 @@ pub async fn put(
     responses(
         (status = 200, description = "The shipped rule, in force again", body = super::openapi::EffectiveRuleDoc,
             headers(("ETag" = String, description = "\"0\": the shipped row"))),
-        (status = 400, description = "Malformed If-Match", body = super::ErrorBody),
+        (status = 400, description = "A malformed If-Match, or a path whose percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
         (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
         (status = 404, description = "Not a state of the table", body = super::ErrorBody),
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
+        (status = 500, description = "The configuration store failed; nothing was changed", body = super::ErrorBody),
     ),
     security(("bearer" = []))
 )]

@@ -39,6 +39,7 @@ pub async fn list(State(state): State<ApiState>) -> Json<VehicleList> {
     params(("id" = String, Path, description = "The vehicle id of its Zenoh keys")),
     responses(
         (status = 200, description = "The vehicle", body = super::openapi::VehicleDoc),
+        (status = 400, description = "The path's percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 404, description = "This instance does not control such a vehicle", body = super::ErrorBody),
     )
 )]

@@ -18,7 +18,7 @@ pub enum Obligation {
 
 /// Which lateral stretch of the crosswalk counts (SPEC section 2).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+#[serde(tag = "kind", rename_all = "snake_case", from = "ZoneText")]
 pub enum Zone {
     /// The whole crosswalk, curb to curb.
     FullRoadway,
@@ -32,6 +32,42 @@ pub enum Zone {
     },
     /// The ego's lane and `adjacent` lanes on either side of it.
     Lanes { adjacent: u8 },
+}
+
+/// How a [`Zone`] is read: the same JSON, but `full_roadway` is a struct variant without
+/// fields. serde ignores `deny_unknown_fields` for a unit variant of an internally
+/// tagged enum, so `{"kind": "full_roadway", "extra_lane": true}` would be accepted with
+/// its `extra_lane` silently dropped, where the other kinds refuse a field they do not
+/// have.
+#[derive(Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+enum ZoneText {
+    FullRoadway {},
+    HalfRoadway {
+        #[serde(default)]
+        extra_lane: bool,
+        #[serde(default)]
+        extra_margin_m: f64,
+    },
+    Lanes {
+        adjacent: u8,
+    },
+}
+
+impl From<ZoneText> for Zone {
+    fn from(text: ZoneText) -> Zone {
+        match text {
+            ZoneText::FullRoadway {} => Zone::FullRoadway,
+            ZoneText::HalfRoadway {
+                extra_lane,
+                extra_margin_m,
+            } => Zone::HalfRoadway {
+                extra_lane,
+                extra_margin_m,
+            },
+            ZoneText::Lanes { adjacent } => Zone::Lanes { adjacent },
+        }
+    }
 }
 
 /// One jurisdiction's rule.
@@ -182,5 +218,31 @@ mod tests {
         };
         assert_eq!(rule.validate().unwrap_err().field, "zone.adjacent");
         assert!(RightOfWayRule::CONSERVATIVE.validate().is_ok());
+    }
+
+    #[test]
+    fn every_zone_kind_refuses_a_field_it_does_not_have() {
+        for text in [
+            r#"{"kind": "full_roadway", "extra_lane": true}"#,
+            r#"{"kind": "half_roadway", "adjacent": 1}"#,
+            r#"{"kind": "lanes", "adjacent": 1, "extra_margin_m": 2.0}"#,
+        ] {
+            assert!(serde_json::from_str::<Zone>(text).is_err(), "{text}");
+        }
+        for zone in [
+            Zone::FullRoadway,
+            Zone::HalfRoadway {
+                extra_lane: true,
+                extra_margin_m: 3.048,
+            },
+            Zone::Lanes { adjacent: 2 },
+        ] {
+            let text = serde_json::to_string(&zone).unwrap();
+            assert_eq!(serde_json::from_str::<Zone>(&text).unwrap(), zone, "{text}");
+        }
+        assert_eq!(
+            serde_json::from_str::<Zone>(r#"{"kind": "full_roadway"}"#).unwrap(),
+            Zone::FullRoadway
+        );
     }
 }
