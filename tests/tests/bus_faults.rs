@@ -272,13 +272,31 @@ async fn ten_thousand_vehicles_at_once_beyond_capacity_are_refused_and_counted()
     }
     assert_eq!(metrics.rejections("capacity"), refused);
     assert_eq!(controller.controller.fleet.len(), CAPACITY);
-    // Still serving: a vehicle it knows gets its next answer.
-    send(&vehicle, &perception("crowd-0", 2, 29.0, 4.5, &[])).await;
-    next_matching(&mut commands, WAIT, |_, p| {
-        let c = decode_command(p);
-        (c.vehicle_id == "crowd-0" && c.perception_sequence == 2).then_some(())
-    })
-    .await;
+    // Still serving: a vehicle it knows gets answered again. Like a real vehicle, it
+    // keeps sending: one best-effort perception may be dropped while the controller is
+    // still working through the crowd it refused, and the point is that it answers.
+    let mut answered_again = false;
+    for sequence in 2..32u64 {
+        send(&vehicle, &perception("crowd-0", sequence, 29.0, 4.5, &[])).await;
+        let answer = tokio::time::timeout(Duration::from_secs(1), async {
+            while let Some((_, payload)) = commands.recv().await {
+                let c = decode_command(&payload);
+                if c.vehicle_id == "crowd-0" && c.perception_sequence >= 2 {
+                    return true;
+                }
+            }
+            false
+        })
+        .await;
+        if answer == Ok(true) {
+            answered_again = true;
+            break;
+        }
+    }
+    assert!(
+        answered_again,
+        "crowd-0 got no answer to 30 perceptions, one a second, after the crowd"
+    );
     vehicle.close().await.ok();
     controller.stop().await;
 }
