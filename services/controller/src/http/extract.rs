@@ -35,14 +35,16 @@ where
                 "the body must be JSON: send it with Content-Type: application/json",
             ));
         }
+        // A body declared larger than the limit is refused from its header: `Bytes`
+        // counts the bytes as they come, so it would wait for a body that may never be
+        // sent (or for the limit's worth of it) before refusing.
+        if declared_length(req.headers()).is_some_and(|length| length > MAX_BODY_BYTES as u64) {
+            return Err(payload_too_large());
+        }
         // `Bytes` honours the router's `DefaultBodyLimit`.
         let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
             if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::new(
-                    StatusCode::PAYLOAD_TOO_LARGE,
-                    "payload_too_large",
-                    format!("the body is larger than {MAX_BODY_BYTES} bytes"),
-                )
+                payload_too_large()
             } else {
                 ApiError::bad_request(
                     "bad_request",
@@ -52,6 +54,26 @@ where
         })?;
         parse_json(&bytes).map(JsonBody)
     }
+}
+
+fn payload_too_large() -> ApiError {
+    ApiError::new(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "payload_too_large",
+        format!("the body is larger than {MAX_BODY_BYTES} bytes"),
+    )
+}
+
+/// The request's `Content-Length`, if it has one that parses (hyper has already refused
+/// a malformed one).
+fn declared_length(headers: &HeaderMap) -> Option<u64> {
+    headers
+        .get(header::CONTENT_LENGTH)?
+        .to_str()
+        .ok()?
+        .trim()
+        .parse()
+        .ok()
 }
 
 /// `application/json` or any `application/*+json`, parameters (charset) allowed.

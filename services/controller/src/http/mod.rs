@@ -34,6 +34,14 @@
 //! row or the default params). A PUT or DELETE with `If-Match` writes only if it names
 //! the current revision, else 412 with the current ETag; `If-Match: *` or no header
 //! writes unconditionally. The new ETag is on the write's response.
+//!
+//! # Connections
+//!
+//! [`serve`] closes a connection whose request line and headers have not all arrived
+//! within [`HEADER_READ_TIMEOUT`] (a slow or silent client, or an idle keep-alive one),
+//! and serves at most [`MAX_CONNECTIONS`] at once: clients that hold connections open
+//! can delay other clients by at most the timeout, and cannot take the file descriptors
+//! the control loop's Zenoh sessions and store need.
 
 mod auth;
 mod error;
@@ -46,9 +54,10 @@ mod rules;
 mod vehicles;
 
 use std::future::Future;
+use std::pin::pin;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use axum::extract::{DefaultBodyLimit, Request};
 use axum::http::{Method, StatusCode};
@@ -252,6 +261,37 @@ pub fn router(state: ApiState) -> Router {
         .with_state(state)
 }
 
+/// How long a client may take to send a request's line and headers, counted from when
+/// the server starts waiting for them (on a new connection, or on a keep-alive one after
+/// its last answer); then the connection is closed. Without it a client that sends
+/// slowly, or never (slowloris), holds its connection forever. The API's clients
+/// (operators, scrapers, probes) send a request head in one packet: 10 s is generous.
+pub const HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Most connections served at once; further ones wait in the listen backlog until one
+/// closes. Bounds the file descriptors and memory the API can take from the rest of the
+/// process, whatever clients do; with [`HEADER_READ_TIMEOUT`], a slot held by a client
+/// that sends nothing frees within the timeout.
+pub const MAX_CONNECTIONS: usize = 256;
+
+/// The connection limits of [`serve_with`]; [`serve`] uses the defaults
+/// ([`HEADER_READ_TIMEOUT`], [`MAX_CONNECTIONS`]). Tests shorten them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ServeLimits {
+    pub header_read_timeout: Duration,
+    /// At least 1.
+    pub max_connections: usize,
+}
+
+impl Default for ServeLimits {
+    fn default() -> ServeLimits {
+        ServeLimits {
+            header_read_timeout: HEADER_READ_TIMEOUT,
+            max_connections: MAX_CONNECTIONS,
+        }
+    }
+}
+
 /// Serves the API on `listener` until `shutdown` completes, then stops accepting and
 /// waits for the requests in flight (graceful shutdown).
 pub async fn serve(
@@ -259,14 +299,112 @@ pub async fn serve(
     state: ApiState,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    serve_with(listener, state, ServeLimits::default(), shutdown).await
+}
+
+/// [`serve`] with the given connection limits.
+///
+/// HTTP/1.1 only, as before (axum was built without HTTP/2). The loop takes a
+/// connection slot before it accepts, so at the limit new connections wait in the
+/// kernel's backlog rather than being accepted and dropped.
+pub async fn serve_with(
+    listener: tokio::net::TcpListener,
+    state: ApiState,
+    limits: ServeLimits,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
     if let Ok(addr) = listener.local_addr() {
-        tracing::info!(%addr, "operator HTTP API listening");
+        tracing::info!(%addr, ?limits, "operator HTTP API listening");
     }
-    axum::serve(listener, router(state))
-        .with_graceful_shutdown(shutdown)
-        .await?;
+    let app = router(state);
+    let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections.max(1)));
+    // Dropping the sender tells every connection to finish its request and close.
+    let (closing, closing_seen) = tokio::sync::watch::channel(());
+    let mut connections = tokio::task::JoinSet::new();
+    let mut shutdown = pin!(shutdown);
+    loop {
+        let slot = tokio::select! {
+            () = &mut shutdown => break,
+            slot = Arc::clone(&slots).acquire_owned() => match slot {
+                Ok(slot) => slot,
+                // Unreachable: the semaphore is never closed.
+                Err(_) => break,
+            },
+        };
+        let stream = tokio::select! {
+            () = &mut shutdown => break,
+            accepted = listener.accept() => match accepted {
+                Ok((stream, _peer)) => stream,
+                Err(err) if is_connection_error(&err) => continue,
+                Err(err) => {
+                    // Out of file descriptors, most likely: accepting again at once
+                    // would spin. Wait, as axum::serve and hyper's examples do.
+                    tracing::warn!(error = %err, "operator HTTP API cannot accept; retrying in 1 s");
+                    tokio::select! {
+                        () = &mut shutdown => break,
+                        () = tokio::time::sleep(Duration::from_secs(1)) => continue,
+                    }
+                }
+            },
+        };
+        // Forget the connections that have ended, so the set holds only live ones.
+        while connections.try_join_next().is_some() {}
+        connections.spawn(serve_connection(
+            stream,
+            app.clone(),
+            limits.header_read_timeout,
+            closing_seen.clone(),
+            slot,
+        ));
+    }
+    drop(listener);
+    drop(closing);
+    while connections.join_next().await.is_some() {}
     tracing::info!("operator HTTP API stopped");
     Ok(())
+}
+
+/// Errors of one incoming connection, not of the listener: accept the next one.
+fn is_connection_error(err: &std::io::Error) -> bool {
+    matches!(
+        err.kind(),
+        std::io::ErrorKind::ConnectionRefused
+            | std::io::ErrorKind::ConnectionAborted
+            | std::io::ErrorKind::ConnectionReset
+    )
+}
+
+/// Serves one connection until the client closes it, the header read times out, or
+/// `closing` says the server stops (then the request in flight is finished first).
+/// `_slot` is the connection's place under [`ServeLimits::max_connections`], given back
+/// when this returns.
+async fn serve_connection(
+    stream: tokio::net::TcpStream,
+    app: Router,
+    header_read_timeout: Duration,
+    mut closing: tokio::sync::watch::Receiver<()>,
+    _slot: tokio::sync::OwnedSemaphorePermit,
+) {
+    let mut builder = hyper::server::conn::http1::Builder::new();
+    builder
+        .timer(hyper_util::rt::TokioTimer::new())
+        .header_read_timeout(header_read_timeout);
+    let connection = builder.serve_connection(
+        hyper_util::rt::TokioIo::new(stream),
+        hyper_util::service::TowerToHyperService::new(app),
+    );
+    let mut connection = pin!(connection);
+    let result = tokio::select! {
+        result = connection.as_mut() => result,
+        _ = closing.changed() => {
+            connection.as_mut().graceful_shutdown();
+            connection.await
+        }
+    };
+    if let Err(err) = result {
+        // A client that went away or was too slow: nothing the operator must act on.
+        tracing::debug!(error = %err, "operator HTTP connection ended");
+    }
 }
 
 async fn not_found() -> ApiError {
