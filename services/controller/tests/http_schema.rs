@@ -358,7 +358,7 @@ impl Doc {
 
     // --- Bad values --------------------------------------------------------------------
 
-    /// Requests bodies made by breaking `seed` (a valid body for `schema`) one way at a
+    /// Request bodies made by breaking `seed` (a valid body for `schema`) one way at a
     /// time, with the status the document's description of the operation's responses
     /// leads a client to expect.
     fn broken_bodies(&self, schema: &Value, seed: &Value) -> Vec<BodyCase> {
@@ -1530,7 +1530,7 @@ impl Harness {
         // One path for the cases that break something else.
         let first_path: BTreeMap<String, String> = good_paths
             .iter()
-            .map(|(name, values)| (name.clone(), percent_encoded_path_segment(&values[0])))
+            .map(|(name, values)| (name.clone(), percent_encoded(&values[0])))
             .collect();
         let base = Case {
             label: String::new(),
@@ -1570,7 +1570,7 @@ impl Harness {
             for value in picks {
                 let mut case = with(&format!("{name} = {value}"));
                 case.path_values
-                    .insert(name.clone(), percent_encoded_path_segment(&value));
+                    .insert(name.clone(), percent_encoded(&value));
                 cases.push(case);
             }
             // The same values, spelled otherwise.
@@ -1630,7 +1630,7 @@ impl Harness {
                     let pool = &values[..values.len().min(WRITE_PATH_POOL)];
                     let pick = pool[self.draw_index(pool.len())].clone();
                     case.path_values
-                        .insert(name.clone(), percent_encoded_path_segment(&pick));
+                        .insert(name.clone(), percent_encoded(&pick));
                 }
                 cases.push(case);
             }
@@ -1666,7 +1666,7 @@ impl Harness {
                         let text = value
                             .as_str()
                             .map_or_else(|| value.to_string(), str::to_owned);
-                        pairs.push(format!("{name}={}", percent_encoded_query_value(&text)));
+                        pairs.push(format!("{name}={}", percent_encoded(&text)));
                     }
                 }
                 let mut case = with(&format!("drawn query {i}"));
@@ -1842,7 +1842,9 @@ impl Harness {
     }
 }
 
-fn percent_encoded_path_segment(text: &str) -> String {
+/// Every byte but the unreserved ones (RFC 3986) as `%XX`: fit for a path segment or a
+/// query value.
+fn percent_encoded(text: &str) -> String {
     text.bytes()
         .map(|b| {
             if b.is_ascii_alphanumeric() || b"-._~".contains(&b) {
@@ -1852,10 +1854,6 @@ fn percent_encoded_path_segment(text: &str) -> String {
             }
         })
         .collect()
-}
-
-fn percent_encoded_query_value(text: &str) -> String {
-    percent_encoded_path_segment(text)
 }
 
 /// Path values no endpoint knows, and what they should get: 404 for a well-formed value
