@@ -202,10 +202,21 @@ impl Network {
         format!("tls/{}:{TLS_PORT}", self.router_ip(link))
     }
 
-    /// Starts `program` in host `host`'s namespace, output to `log`.
+    /// Starts `program` in host `host`'s namespace, stdout and stderr both to `log`.
     fn spawn(&mut self, host: &str, program: &Path, args: &[String], log: &Path) -> usize {
         let out = std::fs::File::create(log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
         let err = out.try_clone().unwrap_or_else(|e| panic!("{e}"));
+        self.spawn_to(host, program, args, out, err)
+    }
+
+    fn spawn_to(
+        &mut self,
+        host: &str,
+        program: &Path,
+        args: &[String],
+        out: std::fs::File,
+        err: std::fs::File,
+    ) -> usize {
         let child = Command::new("ip")
             .args(["netns", "exec", &self.ns(host)])
             .arg(program)
@@ -686,7 +697,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
             &dir.join(format!("router-{generation}.log")),
         )
     };
-    let mut router = start_router(&mut net, 0);
+    let router = start_router(&mut net, 0);
     let test_endpoint = net.router_endpoint(TEST_LINK);
     check_access_control(&test_endpoint, &passwords);
     check_tls(
@@ -723,7 +734,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     };
     let a_args = controller_args("a", 1);
     let b_args = controller_args("b", 2);
-    let mut controller_a = net.spawn(
+    let controller_a = net.spawn(
         "a",
         &controller_bin,
         &a_args,
@@ -776,16 +787,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     let sim = {
         let out = std::fs::File::create(&report).unwrap_or_else(|e| panic!("{e}"));
         let err = std::fs::File::create(dir.join("sim.log")).unwrap_or_else(|e| panic!("{e}"));
-        let child = Command::new("ip")
-            .args(["netns", "exec", &net.ns("s")])
-            .arg(&sim_bin)
-            .args(&sim_args)
-            .stdout(Stdio::from(out))
-            .stderr(Stdio::from(err))
-            .spawn()
-            .unwrap_or_else(|e| panic!("{}: {e}", sim_bin.display()));
-        net.children.push(child);
-        net.children.len() - 1
+        net.spawn_to("s", &sim_bin, &sim_args, out, err)
     };
 
     // Steady state: every vehicle answered by exactly one shard.
@@ -822,7 +824,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     net.kill(controller_a);
     std::thread::sleep(Duration::from_millis(1500));
     let restarted_a = wall_ns();
-    controller_a = net.spawn(
+    net.spawn(
         "a",
         &controller_bin,
         &a_args,
@@ -830,7 +832,6 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     );
     await_controllers(&observer, &["shard-a"], Duration::from_secs(20));
     std::thread::sleep(Duration::from_secs(2));
-    let _ = controller_a;
 
     // Restart the router, after long enough down for every vehicle to fail safe, so
     // that every vehicle's return is timed.
@@ -843,8 +844,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     net.kill(router);
     std::thread::sleep(Duration::from_millis(3 * STALE_MS));
     let restarted_router = wall_ns();
-    router = start_router(&mut net, 1);
-    let _ = router;
+    start_router(&mut net, 1);
 
     // The simulator's run ends on its own.
     let sim_deadline = Instant::now() + Duration::from_secs(60);
