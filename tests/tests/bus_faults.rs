@@ -219,7 +219,10 @@ async fn a_vehicle_silent_mid_yield_brakes_to_stop_before_the_line() {
         previous = (c.stamp_ns, c.accel_mps2);
     }
     assert!(v <= 1e-9, "still rolling at {v} m/s");
-    assert!(d >= 0.0, "stopped {:.2} m past the stopping point", -d);
+    // When a_cmf alone would overrun (here by some 5 cm), the brake is sized to stop
+    // exactly at the line, so the reconstruction lands on it give or take rounding and
+    // the microseconds between the controller's monotonic and wall-clock reads.
+    assert!(d >= -1e-3, "stopped {:.4} m past the stopping point", -d);
     vehicle.close().await.ok();
     controller.stop().await;
 }
