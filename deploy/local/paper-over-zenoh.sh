@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # The main job: the controller service and the fleet simulator as two processes on a
 # loopback Zenoh bus. The simulator runs the paper's Monte Carlo study through the
-# controller in lock-step (both decision profiles, set through the operator API), then
-# replays the paper's six trials and the gap sweep, checks the safety envelope (every
-# contact physics lets the vehicle avoid, on a dense grid), and leaves the figures and
-# a summary in one folder.
+# controller in lock-step (the hybrid with both decision profiles, then the POMDP
+# baseline, each set through the operator API), then replays the paper's six trials
+# and the gap sweep, checks the safety envelope (every contact physics lets the vehicle
+# avoid, on a dense grid), and leaves the figures and a summary in one folder.
 #
 #   deploy/local/paper-over-zenoh.sh [OUT_DIR]      (default: results/paper)
 #
@@ -71,11 +71,6 @@ CROSSWALK_API_TOKEN=$token "$sim" study --via zenoh "${bus[@]}" \
     --controller-api "http://127.0.0.1:$http_port" \
     --crossings "$crossings" --seed "$seed" --out "$out/study" | tee "$out/summary.txt"
 echo >> "$out/summary.txt"
-# The POMDP baseline is not served through the bus study yet: the same crossings
-# in-process, all three methods, so Fig. 4 and 5 overlay it on the hybrid's.
-"$sim" study --crossings "$crossings" --seed "$seed" --out "$out/study-with-pomdp" \
-    | tee -a "$out/summary.txt"
-echo >> "$out/summary.txt"
 "$sim" paper-trials --out "$out/trials" | tee -a "$out/summary.txt"
 echo >> "$out/summary.txt"
 "$sim" sweep --gap-step 0.05 --out "$out/sweep" | tee -a "$out/summary.txt"
@@ -86,7 +81,6 @@ echo
 echo "wrote $out:"
 echo "  summary.txt                     the tables above"
 echo "  study/   study.csv summary.json fig4_study_same_side.{svg,png} fig5_study_opposite_side.{svg,png}"
-echo "  study-with-pomdp/  the same, in-process, with the POMDP baseline as a third method"
 echo "  trials/  trials.csv summary.json fig7_trials.{svg,png}"
 echo "  sweep/   sweep.csv summary.json"
 echo "  envelope/ envelope.csv summary.json envelope_paper.{svg,png} envelope_guarded.{svg,png}"

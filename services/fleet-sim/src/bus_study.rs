@@ -13,7 +13,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use crosswalk_controller::law::{ControllerParams, DecisionProfile, Mode, RightOfWayRule};
+use crosswalk_controller::law::{ControllerParams, Mode, RightOfWayRule};
 use crosswalk_controller::rule_table::StateCode;
 use crosswalk_proto as wire;
 
@@ -22,7 +22,7 @@ use crate::bus::{
     perception_publisher, run_nonce, vehicle_id_of, zenoh_error, BusError, BusOptions,
 };
 use crate::scenario::lane_name;
-use crate::study::{crossing_setup, study_params, StudyCrossing};
+use crate::study::{crossing_setup, method_params, Method, StudyCrossing};
 use crate::trial::Crossing;
 
 /// How hard to drive the controller.
@@ -71,7 +71,9 @@ pub fn check_controllers(
         }
         if info.params != *params {
             return Err(misconfigured(format!(
-                "its parameters differ from the study's (decision {} vs {}); set them with PUT /v1/params or pass --controller-api and --api-token",
+                "its parameters differ from the study's (policy {} vs {}, decision {} vs {}); set them with PUT /v1/params or pass --controller-api and --api-token",
+                info.params.policy.as_str(),
+                params.policy.as_str(),
                 info.params.decision.as_str(),
                 params.decision.as_str()
             )));
@@ -143,13 +145,13 @@ pub fn run_study_via_bus(
     options: &BusOptions,
     lock_step: LockStep,
     crossings: usize,
-    method: DecisionProfile,
+    method: Method,
     rule: RightOfWayRule,
     state_code: StateCode,
     seed: u64,
     progress: &mut dyn FnMut(usize),
 ) -> Result<(Vec<StudyCrossing>, LockStepStats), BusError> {
-    let params = study_params(method).map_err(|e| BusError::Misconfigured {
+    let params = method_params(method).map_err(|e| BusError::Misconfigured {
         instance: "-".to_owned(),
         message: e.to_string(),
     })?;
@@ -283,7 +285,7 @@ pub fn run_study_via_bus(
             let (lane, side, _) = crossing_setup(&params, rule, seed, done.index);
             results.push(StudyCrossing {
                 index: done.index,
-                method: method.into(),
+                method,
                 lane: lane_name(lane),
                 side,
                 outcome: done.crossing.finish(),

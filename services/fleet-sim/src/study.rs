@@ -11,7 +11,7 @@ use crosswalk_controller::law::{
     ControllerParams, DecisionProfile, Mode, Params, ParamsError, RightOfWayRule,
 };
 use crosswalk_controller::policy::pomdp::{PedestrianRates, PomdpError, QmdpPolicy};
-use crosswalk_controller::policy::HybridLaw;
+use crosswalk_controller::policy::{HybridLaw, PolicyKind};
 
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::{lane_name, Profile, Side};
@@ -130,6 +130,19 @@ pub fn study_params(method: DecisionProfile) -> Result<Params, ParamsError> {
     .validate()
 }
 
+/// The `simulation` table as `method` runs it: the hybrid with its decision profile,
+/// or the POMDP policy (what a controller on the bus must be set to).
+pub fn method_params(method: Method) -> Result<Params, ParamsError> {
+    match method.decision() {
+        Some(decision) => study_params(decision),
+        None => ControllerParams {
+            policy: PolicyKind::Pomdp,
+            ..Profile::Simulation.params()
+        }
+        .validate(),
+    }
+}
+
 /// Crossing `index` of the study: its case (lane, side) and set-up, whoever runs it.
 pub fn crossing_setup(
     params: &Params,
@@ -176,7 +189,7 @@ pub fn run_method(
     match method.decision() {
         Some(decision) => Ok(run_study(crossings, decision, rule, seed, threads)?),
         None => {
-            let params = study_params(DecisionProfile::default())?;
+            let params = method_params(method)?;
             let rates = PedestrianRates::shipped().map_err(PomdpError::from)?;
             let policy = QmdpPolicy::solve(&params, &rates)?;
             Ok(run_cases(

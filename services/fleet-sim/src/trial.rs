@@ -311,6 +311,11 @@ impl Crossing {
 
     /// The pedestrian steps off the instant the ego's gap to the crosswalk falls to its
     /// accepted gap; one who wants more than it will get waits for the ego to pass.
+    /// An ego at rest before the crosswalk offers an unbounded gap, and the pedestrian
+    /// takes it: without that, a policy that stops before its pedestrian has moved
+    /// (the POMDP does) and a pedestrian waiting for the gap to fall would wait for
+    /// each other for ever. The hybrid law never stops for nobody, so its crossings
+    /// are as before.
     fn let_the_pedestrian_decide(&mut self) {
         if self.pedestrian.phase != Phase::Waiting {
             return;
@@ -324,8 +329,10 @@ impl Crossing {
             f64::INFINITY
         };
         let cleared = self.scene.has_cleared_crosswalk(d);
+        let waits_at_rest = v <= 0.0 && d + config.params.stop_offset_m > 0.0;
         if (config.accepted_gap_s < config.available_gap_s && gap_s <= config.accepted_gap_s)
             || cleared
+            || waits_at_rest
         {
             self.pedestrian.start_walking();
         }
@@ -539,6 +546,49 @@ mod tests {
         }
         assert!(crossing.is_over());
         (crossing.finish(), trace)
+    }
+
+    /// A car that stops for nobody, well before the crosswalk, offers an unbounded
+    /// gap: the pedestrian waiting for its 3 s gap takes it rather than wait for ever.
+    #[test]
+    fn a_pedestrian_takes_the_gap_a_car_at_rest_offers() {
+        let config = config(
+            Profile::Simulation,
+            DecisionProfile::Guarded,
+            Side::Same,
+            3.0,
+        );
+        let mut crossing = Crossing::new(&config);
+        let mut rest_steps = 0;
+        let mut walked = false;
+        for _ in 0..2_000 {
+            let seen = crossing.observe();
+            if seen.speed_mps <= 0.0 {
+                rest_steps += 1;
+            }
+            if seen
+                .pedestrian
+                .is_some_and(|p| p.lateral_velocity_mps != 0.0)
+            {
+                walked = true;
+                assert!(rest_steps > 0, "it waits for its gap while the car rolls");
+                assert!(seen.distance_to_stop_m > 0.0);
+                break;
+            }
+            // Full braking from the start: at rest some 25 m before the stopping point,
+            // the gap never falls to 3 s.
+            if !crossing.apply(-config.params.max_accel_mps2, Mode::Yielding) {
+                break;
+            }
+        }
+        assert!(
+            walked,
+            "the pedestrian still waits after {rest_steps} steps at rest"
+        );
+        assert_eq!(
+            rest_steps, 1,
+            "it steps off on the first step the car is at rest"
+        );
     }
 
     #[test]

@@ -8,7 +8,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use zenoh::{Session, Wait};
 
-use crosswalk_controller::law::{DecisionProfile, Params, RightOfWayRule};
+use crosswalk_controller::law::{Params, RightOfWayRule};
+use crosswalk_controller::policy::PolicyKind;
 use crosswalk_controller::rule_table::StateCode;
 
 use super::{io, print_json, rule_for, usage, CliError};
@@ -17,7 +18,7 @@ use crate::bus::{
 };
 use crate::bus_study::{check_controllers, run_study_via_bus, LockStep};
 use crate::live::{perception_size, raw_round_trips, LatencyUs, LiveConfig, LiveReport};
-use crate::study::{study_params, StudyCrossing};
+use crate::study::{method_params, Method, StudyCrossing};
 
 fn failed(err: BusError) -> CliError {
     CliError::Io(err.to_string())
@@ -122,7 +123,7 @@ pub(crate) fn study(
     bus: BusOptions,
     args: LockStepArgs,
     crossings: usize,
-    requested: Vec<DecisionProfile>,
+    requested: Vec<Method>,
     rule: RightOfWayRule,
     code: StateCode,
     seed: u64,
@@ -132,14 +133,17 @@ pub(crate) fn study(
     let (session, _, info) = connect(&bus)?;
     let methods = match (requested.is_empty(), &api) {
         (false, _) => requested,
-        (true, Some(_)) => vec![DecisionProfile::Paper, DecisionProfile::Guarded],
-        (true, None) => vec![info.params.decision],
+        (true, Some(_)) => Method::ALL.to_vec(),
+        (true, None) => vec![match info.params.policy {
+            PolicyKind::Hybrid => Method::from(info.params.decision),
+            PolicyKind::Pomdp => Method::Pomdp,
+        }],
     };
     let mut previous = None;
     let run_all = || -> Result<Vec<StudyCrossing>, CliError> {
         let mut all = Vec::new();
         for method in methods {
-            let params = study_params(method).map_err(|e| usage(e.to_string()))?;
+            let params = method_params(method).map_err(|e| usage(e.to_string()))?;
             if let Some(api) = &api {
                 let before = api.put_params(params.get()).map_err(failed)?;
                 previous.get_or_insert(before);

@@ -146,9 +146,9 @@ enum Command {
         /// hybrid-guarded).
         #[arg(long, value_enum, conflicts_with = "method")]
         decision: Option<DecisionArg>,
-        /// Methods to run, comma-separated; all three in-process when neither this nor
-        /// --decision is given (through the bus: the hybrid ones, or without
-        /// --controller-api the method the controller is set to).
+        /// Methods to run, comma-separated; all three when neither this nor --decision
+        /// is given (through the bus without --controller-api: the method the
+        /// controller is set to).
         #[arg(long, value_enum, value_delimiter = ',')]
         method: Vec<MethodArg>,
         #[arg(long, value_enum, default_value = "in-process")]
@@ -504,28 +504,15 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
                     }
                     all
                 }
-                Via::Zenoh => {
-                    let decisions = requested
-                        .iter()
-                        .map(|m| {
-                            m.decision().ok_or_else(|| {
-                                usage(format!(
-                                    "--method {}: the study through the bus runs the hybrid methods only",
-                                    m.as_str()
-                                ))
-                            })
-                        })
-                        .collect::<Result<Vec<DecisionProfile>, CliError>>()?;
-                    bus::study(
-                        bus.validate().map_err(|e| usage(e.to_string()))?,
-                        lock_step,
-                        crossings,
-                        decisions,
-                        rule,
-                        code,
-                        seed,
-                    )?
-                }
+                Via::Zenoh => bus::study(
+                    bus.validate().map_err(|e| usage(e.to_string()))?,
+                    lock_step,
+                    crossings,
+                    requested,
+                    rule,
+                    code,
+                    seed,
+                )?,
             };
             let elapsed = started.elapsed().as_secs_f64();
             let cases = crate::study::summarise(&all);

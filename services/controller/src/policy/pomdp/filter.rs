@@ -4,9 +4,11 @@
 //! turned into probabilities for that interval, so the filter does not depend on the
 //! perception rate). The update reads one observation per perception: does some
 //! pedestrian, seen or held, pass SPEC section 2's relevance test on its position and
-//! velocity. The posture has its one value (`stopped`), so the belief is over `c`.
+//! velocity. That tells `relevant` from the other two; the chain tells `ahead` from
+//! `passed`, since only a pedestrian who has been relevant can have passed. The
+//! posture has its one value (`stopped`), so the belief is over `c`.
 
-use super::model::{PEDESTRIAN_STATES, POSTURES};
+use super::model::{AHEAD, PASSED, PEDESTRIAN_STATES, POSTURES, RELEVANT};
 use super::rates::Chain;
 
 /// How far a perception's relevance verdict is trusted. The simulator's perception is
@@ -14,9 +16,9 @@ use super::rates::Chain;
 /// wrong one cannot drive it to certainty.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObservationModel {
-    /// `P(relevant seen | c)`.
+    /// `P(relevant seen | c = relevant)`.
     pub detection_probability: f64,
-    /// `P(relevant seen | not c)`.
+    /// `P(relevant seen | c != relevant)`.
     pub false_alarm_probability: f64,
 }
 
@@ -33,19 +35,25 @@ pub struct Belief {
 }
 
 impl Belief {
-    /// Certain of `c`.
-    pub fn certain(pedestrian: bool) -> Belief {
+    /// Certain of `c` (one of [`AHEAD`], [`RELEVANT`], [`PASSED`]).
+    pub fn certain(c: usize) -> Belief {
         let mut probabilities = [0.0; PEDESTRIAN_STATES * POSTURES.len()];
-        probabilities[usize::from(pedestrian) * POSTURES.len()] = 1.0;
+        probabilities[c.min(PEDESTRIAN_STATES - 1) * POSTURES.len()] = 1.0;
         Belief { probabilities }
     }
 
-    /// `P(c = true)` as the belief's only number.
-    pub fn with_pedestrian_probability(p: f64) -> Belief {
-        let p = p.clamp(0.0, 1.0);
+    /// `P(c)` for each `c`, normalised (a negative or non-finite share counts as 0; all
+    /// zero is certainty of `ahead`).
+    pub fn from_shares(shares: [f64; PEDESTRIAN_STATES]) -> Belief {
+        let clean = shares.map(|p| if p.is_finite() { p.max(0.0) } else { 0.0 });
+        let total: f64 = clean.iter().sum();
+        if total <= 0.0 {
+            return Belief::certain(AHEAD);
+        }
         let mut probabilities = [0.0; PEDESTRIAN_STATES * POSTURES.len()];
-        probabilities[0] = 1.0 - p;
-        probabilities[POSTURES.len()] = p;
+        for (c, share) in clean.iter().enumerate() {
+            probabilities[c * POSTURES.len()] = share / total;
+        }
         Belief { probabilities }
     }
 
@@ -56,20 +64,30 @@ impl Belief {
             .sum()
     }
 
-    pub fn pedestrian_probability(&self) -> f64 {
-        self.pedestrian(1)
+    /// `P(c = relevant)`.
+    pub fn relevant_probability(&self) -> f64 {
+        self.pedestrian(RELEVANT)
+    }
+
+    /// `P(c = passed)`.
+    pub fn passed_probability(&self) -> f64 {
+        self.pedestrian(PASSED)
     }
 
     /// The chain run for `dt_s` (postures stay as they are).
     pub fn predicted(&self, chain: &Chain, dt_s: f64) -> Belief {
-        let [[_, onset], [exit, _]] = chain.over(dt_s);
+        let transition = chain.over(dt_s);
         let postures = POSTURES.len();
-        let mut next = *self;
+        let mut next = Belief {
+            probabilities: [0.0; PEDESTRIAN_STATES * POSTURES.len()],
+        };
         for p in 0..postures {
-            let clear = self.probabilities[p];
-            let pedestrian = self.probabilities[postures + p];
-            next.probabilities[p] = clear * (1.0 - onset) + pedestrian * exit;
-            next.probabilities[postures + p] = clear * onset + pedestrian * (1.0 - exit);
+            for (c, row) in transition.iter().enumerate() {
+                let from = self.probabilities[c * postures + p];
+                for (c_next, &moved) in row.iter().enumerate() {
+                    next.probabilities[c_next * postures + p] += from * moved;
+                }
+            }
         }
         next
     }
@@ -78,7 +96,7 @@ impl Belief {
     /// (it cannot, with likelihoods inside (0, 1)) would restart from the observation.
     pub fn updated(&self, relevant_seen: bool, model: &ObservationModel) -> Belief {
         let likelihood = |c: usize| {
-            let p = if c == 1 {
+            let p = if c == RELEVANT {
                 model.detection_probability
             } else {
                 model.false_alarm_probability
@@ -97,7 +115,7 @@ impl Belief {
             total += *probability;
         }
         if !(total > 0.0 && total.is_finite()) {
-            return Belief::certain(relevant_seen);
+            return Belief::certain(if relevant_seen { RELEVANT } else { AHEAD });
         }
         for probability in &mut next.probabilities {
             *probability /= total;
@@ -110,37 +128,57 @@ impl Belief {
 mod tests {
     use super::*;
 
+    const CHAIN: Chain = Chain {
+        onset_rate_per_s: 0.25,
+        exit_rate_per_s: 0.1,
+    };
+
     #[test]
-    fn observations_move_the_belief_and_the_chain_pulls_it_back() {
-        let prior = Belief::with_pedestrian_probability(0.05);
+    fn observations_move_the_belief_and_a_pedestrian_gone_stays_gone() {
+        let prior = Belief::certain(AHEAD).predicted(&CHAIN, 0.5);
+        assert!(prior.relevant_probability() > 0.0 && prior.relevant_probability() < 0.2);
         let once = prior.updated(true, &OBSERVATION_MODEL);
         let twice = once.updated(true, &OBSERVATION_MODEL);
-        assert!(once.pedestrian_probability() > 0.8);
-        assert!(twice.pedestrian_probability() > 0.99);
-        let cleared = twice
+        assert!(once.relevant_probability() > 0.8);
+        assert!(twice.relevant_probability() > 0.99);
+        // No longer seen after it was: it has passed (it cannot be ahead again).
+        let gone = twice
+            .predicted(&CHAIN, 0.5)
             .updated(false, &OBSERVATION_MODEL)
+            .predicted(&CHAIN, 0.5)
             .updated(false, &OBSERVATION_MODEL);
-        assert!(cleared.pedestrian_probability() < 0.5);
-        // Long enough without observations, the chain reaches its stationary share.
-        let chain = Chain {
-            relaxation_rate_per_s: 0.3,
-            pedestrian_share: 0.25,
-        };
-        let settled = Belief::certain(false).predicted(&chain, 1000.0);
-        assert!((settled.pedestrian_probability() - 0.25).abs() < 1e-9);
+        assert!(gone.passed_probability() > 0.9, "{gone:?}");
+        // What is left of `ahead` is the prior's, which no sighting can tell from
+        // `passed`: both see nobody.
+        assert!(gone.pedestrian(AHEAD) < 0.02, "{gone:?}");
+        // And stays so: `passed` is absorbing.
+        let later = gone.predicted(&CHAIN, 1000.0);
+        assert!((later.passed_probability() - 1.0).abs() < 1e-9);
+        // Never seen for long, the chain expects the pedestrian to have come and gone.
+        let settled = Belief::certain(AHEAD).predicted(&CHAIN, 1000.0);
+        assert!((settled.passed_probability() - 1.0).abs() < 1e-9);
         let total: f64 = settled.probabilities.iter().sum();
         assert!((total - 1.0).abs() < 1e-12);
     }
 
     #[test]
     fn prediction_over_two_halves_is_prediction_over_the_whole() {
-        let chain = Chain {
-            relaxation_rate_per_s: 0.33,
-            pedestrian_share: 0.75,
-        };
-        let b = Belief::with_pedestrian_probability(0.3);
-        let whole = b.predicted(&chain, 0.5);
-        let halves = b.predicted(&chain, 0.25).predicted(&chain, 0.25);
-        assert!((whole.pedestrian_probability() - halves.pedestrian_probability()).abs() < 1e-12);
+        let b = Belief::from_shares([0.5, 0.3, 0.2]);
+        let whole = b.predicted(&CHAIN, 0.5);
+        let halves = b.predicted(&CHAIN, 0.25).predicted(&CHAIN, 0.25);
+        for c in 0..PEDESTRIAN_STATES {
+            assert!((whole.pedestrian(c) - halves.pedestrian(c)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn shares_are_normalised_and_garbage_is_refused() {
+        let b = Belief::from_shares([2.0, 1.0, 1.0]);
+        assert_eq!(b.pedestrian(AHEAD), 0.5);
+        assert_eq!(b.relevant_probability(), 0.25);
+        assert_eq!(
+            Belief::from_shares([f64::NAN, -1.0, 0.0]),
+            Belief::certain(AHEAD)
+        );
     }
 }

@@ -24,7 +24,10 @@ pub mod solve;
 pub mod table;
 
 pub use filter::{Belief, ObservationModel, OBSERVATION_MODEL};
-pub use model::{ModelError, PomdpModel, Posture, ACTIONS_MPS2, ACTION_COUNT, HOLD_ACTION};
+pub use model::{
+    ModelError, PomdpModel, Posture, ACTIONS_MPS2, ACTION_COUNT, AHEAD, HOLD_ACTION, PASSED,
+    PEDESTRIAN_STATES, RELEVANT,
+};
 pub use rates::{Chain, PedestrianRates, RatesError};
 pub use solve::{bellman_residual, solve, QTable, SolveError};
 pub use table::TableError;
@@ -68,8 +71,8 @@ impl SolvedFor {
 pub struct QmdpPolicy {
     table: QTable,
     chain: Chain,
-    /// The belief before any perception: one model step of the chain from "nobody
-    /// there", so a first sighting can move it (a belief of exactly 0 never would).
+    /// The belief before any perception: one model step of the chain from `ahead`, so
+    /// a first sighting can move it (a belief of exactly 0 never would).
     prior: Belief,
     observation: ObservationModel,
     solved_for: SolvedFor,
@@ -102,11 +105,12 @@ impl QmdpPolicy {
     }
 
     fn with_table(table: QTable, params: &Params, rates: &PedestrianRates) -> QmdpPolicy {
-        let onset = table.model().onset_probability;
+        let chain = rates.chain();
+        let prior = Belief::certain(model::AHEAD).predicted(&chain, table.model().step_s);
         QmdpPolicy {
             table,
-            chain: rates.chain(),
-            prior: Belief::with_pedestrian_probability(onset),
+            chain,
+            prior,
             observation: OBSERVATION_MODEL,
             solved_for: SolvedFor::of(params),
         }

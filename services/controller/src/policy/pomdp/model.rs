@@ -3,7 +3,8 @@
 //!
 //! State `[v, c, d, p, a_prev]`:
 //! - `v`: speed, `0 ..= 11` m/s in steps of 0.5 m/s;
-//! - `c`: a relevant pedestrian (SPEC section 2) is present;
+//! - `c`: the pedestrian is `ahead` (not yet relevant), `relevant` (SPEC section 2) or
+//!   `passed` (was relevant and is no longer; the crossing has no other);
 //! - `d`: distance to the stopping point, `0 ..= 50` m in steps of 1 m, then the cells
 //!   past the stopping point (`-1, -2, ..` m) until the rear clears the crosswalk
 //!   (`d <= -(Delta + W_cw + L)`), which is the absorbing `cleared` state;
@@ -16,7 +17,8 @@
 
 use serde::Serialize;
 
-use super::rates::PedestrianRates;
+use super::rates::{Chain, PedestrianRates};
+pub use super::rates::{AHEAD, PASSED, PEDESTRIAN_STATES, RELEVANT};
 use crate::law::Params;
 
 /// Crosswalk width the grid assumes, m (SPEC section 1's default). Perception reports
@@ -30,8 +32,6 @@ pub const ACTION_COUNT: usize = ACTIONS_MPS2.len();
 /// The index of "hold the speed", the action a vehicle is assumed to have taken before
 /// the policy first ran.
 pub const HOLD_ACTION: usize = 3;
-/// `c`: no relevant pedestrian, a relevant pedestrian.
-pub const PEDESTRIAN_STATES: usize = 2;
 
 /// The pedestrian's posture (Thornton's `p`). The paper fixed it to `stopped`, and so
 /// does this model: the grid carries that one value.
@@ -72,9 +72,9 @@ pub struct PomdpModel {
     /// `g_smooth = -smooth_weight (a - a_prev)^2`.
     pub smooth_weight: f64,
     pub discount: f64,
-    /// `P(c' = true | c = false)` per `dt`.
+    /// `P(c' != ahead | c = ahead)` per `dt`.
     pub onset_probability: f64,
-    /// `P(c' = false | c = true)` per `dt`.
+    /// `P(c' = passed | c = relevant)` per `dt`.
     pub exit_probability: f64,
     /// Value iteration stops once the Bellman residual `max |V_k+1 - V_k|` is below
     /// this.
@@ -119,8 +119,8 @@ impl PomdpModel {
             safety_decel_mps2: 4.0,
             smooth_weight: 0.1,
             discount: 0.95,
-            onset_probability: chain[0][1],
-            exit_probability: chain[1][0],
+            onset_probability: 1.0 - chain[AHEAD][AHEAD],
+            exit_probability: chain[RELEVANT][PASSED],
             tolerance: 1e-6,
             max_iterations: 10_000,
         };
@@ -233,7 +233,7 @@ impl PomdpModel {
     pub fn state_reward(&self, v: usize, c: usize, d: usize) -> f64 {
         let speed = self.speed_of(v);
         let distance = self.distance_of(d);
-        let pedestrian = c == 1;
+        let pedestrian = c == RELEVANT;
         let legality = if pedestrian && distance < 0.0 && speed > 0.0 {
             -self.legality_weight
         } else {
@@ -254,12 +254,10 @@ impl PomdpModel {
         -self.smooth_weight * jump * jump
     }
 
-    /// `P(c' | c)` per step, as `[[from false], [from true]]`.
-    pub fn pedestrian_transition(&self) -> [[f64; 2]; 2] {
-        [
-            [1.0 - self.onset_probability, self.onset_probability],
-            [self.exit_probability, 1.0 - self.exit_probability],
-        ]
+    /// `P(c' | c)` per step, rows and columns in `ahead`, `relevant`, `passed` order.
+    pub fn pedestrian_transition(&self) -> [[f64; PEDESTRIAN_STATES]; PEDESTRIAN_STATES] {
+        Chain::from_step_probabilities(self.onset_probability, self.exit_probability, self.step_s)
+            .over(self.step_s)
     }
 
     /// The point-mass step of `(v, d)` under action `a` for `dt` (speed kept in
@@ -320,7 +318,7 @@ impl PomdpModel {
     /// change between Rust releases).
     pub fn key(&self) -> u64 {
         let mut hash = Fnv64::new();
-        hash.write(b"crosswalk-qmdp-model/1");
+        hash.write(b"crosswalk-qmdp-model/2");
         for value in [
             self.step_s,
             self.speed_step_mps,
@@ -335,6 +333,7 @@ impl PomdpModel {
         for a in self.actions_mps2 {
             hash.write(&a.to_bits().to_le_bytes());
         }
+        hash.write(&(PEDESTRIAN_STATES as u64).to_le_bytes());
         hash.write(&(POSTURES.len() as u64).to_le_bytes());
         for value in [
             self.reference_speed_mps,
@@ -397,7 +396,7 @@ mod tests {
         assert_eq!(model.distance_cells(), 63);
         assert_eq!(model.distance_of(0), -12.0);
         assert_eq!(model.distance_of(62), 50.0);
-        assert_eq!(model.state_count(), 23 * 2 * 63 * 6);
+        assert_eq!(model.state_count(), 23 * 3 * 63 * 6);
     }
 
     #[test]

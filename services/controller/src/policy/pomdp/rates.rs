@@ -1,6 +1,13 @@
-//! The pedestrian's `c` dynamics (relevant or not) as a two-state Markov chain, fitted
-//! from the simulator's own pedestrian model by `crosswalk-fleet-sim fit-pedestrian`
-//! and checked in as `data/pedestrian_rates.json`.
+//! The pedestrian's `c` dynamics, fitted from the simulator's own pedestrian model by
+//! `crosswalk-fleet-sim fit-pedestrian` and checked in as `data/pedestrian_rates.json`.
+//!
+//! The chain has three states, `ahead` (not yet relevant), `relevant` and `passed`,
+//! and moves only forward: onset takes `ahead` to `relevant`, exit takes `relevant` to
+//! `passed`, which is absorbing. A two-state chain that could turn relevant again
+//! after its pedestrian had left made the solved policy wait before the crosswalk for
+//! ever: with three pedestrians expected in every four steps, crossing looked worse
+//! than never arriving. The simulator's crossing has one pedestrian, who does not come
+//! back.
 //!
 //! The file carries its counts as well as its probabilities, so that the reader can
 //! check one against the other, and the model it was fitted from, so that a reader
@@ -54,8 +61,8 @@ pub struct FitSource {
     pub lanes: u8,
 }
 
-/// The fitted chain. `onset`: `c` from false to true (a pedestrian begins to be
-/// relevant) while the ego approaches; `exit`: from true to false.
+/// The fitted chain. `onset`: from `ahead` to `relevant` (a pedestrian begins to be
+/// relevant) while the ego approaches; `exit`: from `relevant` to `passed`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PedestrianRates {
@@ -131,42 +138,62 @@ impl PedestrianRates {
                 ));
             }
         }
-        if self.onset.probability + self.exit.probability >= 1.0 {
-            return invalid(format!(
-                "onset + exit probability = {} per step: the chain oscillates and has no \
-                 continuous-time equivalent; fit with a shorter step_s",
-                self.onset.probability + self.exit.probability
-            ));
-        }
         Ok(())
     }
 
     /// The continuous-time chain whose transitions over `step_s` are the fitted ones,
     /// so that the filter can predict over any interval and two half steps make a step.
     pub fn chain(&self) -> Chain {
-        let (p, q) = (self.onset.probability, self.exit.probability);
-        Chain {
-            relaxation_rate_per_s: -(1.0 - p - q).ln() / self.step_s,
-            pedestrian_share: p / (p + q),
-        }
+        Chain::from_step_probabilities(self.onset.probability, self.exit.probability, self.step_s)
     }
 }
 
-/// A two-state continuous-time Markov chain, by its relaxation rate (the sum of its
-/// two rates) and its stationary share of `c = true`.
+/// `ahead`: no relevant pedestrian yet, one may become relevant.
+pub const AHEAD: usize = 0;
+/// `relevant`: a pedestrian passes SPEC section 2's relevance test.
+pub const RELEVANT: usize = 1;
+/// `passed`: the pedestrian has been relevant and is no longer; none follows.
+pub const PASSED: usize = 2;
+/// Number of `c` states.
+pub const PEDESTRIAN_STATES: usize = 3;
+
+/// The forward chain `ahead -> relevant -> passed` in continuous time, by its two rates.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Chain {
-    pub relaxation_rate_per_s: f64,
-    pub pedestrian_share: f64,
+    pub onset_rate_per_s: f64,
+    pub exit_rate_per_s: f64,
 }
 
 impl Chain {
-    /// `P(c' | c)` over `dt_s`, as `[[from false], [from true]]`.
-    pub fn over(&self, dt_s: f64) -> [[f64; 2]; 2] {
-        let moved = -(-self.relaxation_rate_per_s * dt_s.max(0.0)).exp_m1();
-        let onset = self.pedestrian_share * moved;
-        let exit = (1.0 - self.pedestrian_share) * moved;
-        [[1.0 - onset, onset], [exit, 1.0 - exit]]
+    /// The chain that leaves `ahead` with probability `onset` and `relevant` with
+    /// probability `exit` in `step_s`.
+    pub fn from_step_probabilities(onset: f64, exit: f64, step_s: f64) -> Chain {
+        Chain {
+            onset_rate_per_s: -(-onset).ln_1p() / step_s,
+            exit_rate_per_s: -(-exit).ln_1p() / step_s,
+        }
+    }
+
+    /// `P(c' | c)` over `dt_s`, rows and columns in [`AHEAD`], [`RELEVANT`], [`PASSED`]
+    /// order.
+    pub fn over(&self, dt_s: f64) -> [[f64; PEDESTRIAN_STATES]; PEDESTRIAN_STATES] {
+        let dt = dt_s.max(0.0);
+        let (on, off) = (self.onset_rate_per_s, self.exit_rate_per_s);
+        let stay_ahead = (-on * dt).exp();
+        let stay_relevant = (-off * dt).exp();
+        // Entered `relevant` at some s in [0, dt] and still there at dt:
+        // integral of on e^(-on s) e^(-off (dt - s)) ds.
+        let ahead_to_relevant = if (on - off).abs() <= 1e-12 * on.max(off) {
+            on * dt * stay_ahead
+        } else {
+            on * ((-on * dt).exp() - (-off * dt).exp()) / (off - on)
+        };
+        let ahead_to_passed = (1.0 - stay_ahead - ahead_to_relevant).max(0.0);
+        [
+            [stay_ahead, ahead_to_relevant, ahead_to_passed],
+            [0.0, stay_relevant, 1.0 - stay_relevant],
+            [0.0, 0.0, 1.0],
+        ]
     }
 }
 
@@ -201,21 +228,38 @@ mod tests {
         let rates = PedestrianRates::shipped().unwrap_or_else(|e| panic!("{e}"));
         let chain = rates.chain();
         let step = chain.over(rates.step_s);
-        assert!((step[0][1] - rates.onset.probability).abs() < 1e-12);
-        assert!((step[1][0] - rates.exit.probability).abs() < 1e-12);
-        // Two half steps make one step.
-        let half = chain.over(rates.step_s / 2.0);
-        let mut twice = [[0.0; 2]; 2];
-        for i in 0..2 {
-            for j in 0..2 {
-                twice[i][j] = (0..2).map(|k| half[i][k] * half[k][j]).sum();
+        // The fit sampled relevance once a step: leaving `ahead` is onset, whether or
+        // not the pedestrian also left `relevant` within the step.
+        assert!((1.0 - step[AHEAD][AHEAD] - rates.onset.probability).abs() < 1e-12);
+        assert!((step[RELEVANT][PASSED] - rates.exit.probability).abs() < 1e-12);
+        assert_eq!(step[RELEVANT][AHEAD], 0.0, "never relevant again once gone");
+        assert_eq!(step[PASSED], [0.0, 0.0, 1.0]);
+        for row in step {
+            assert!((row.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+            assert!(row.iter().all(|&p| p >= 0.0));
+        }
+        // Two half steps make one step, and so do the equal-rate chain's.
+        for chain in [
+            chain,
+            Chain {
+                onset_rate_per_s: 0.3,
+                exit_rate_per_s: 0.3,
+            },
+        ] {
+            let step = chain.over(rates.step_s);
+            let half = chain.over(rates.step_s / 2.0);
+            for i in 0..PEDESTRIAN_STATES {
+                for j in 0..PEDESTRIAN_STATES {
+                    let twice: f64 = (0..PEDESTRIAN_STATES)
+                        .map(|k| half[i][k] * half[k][j])
+                        .sum();
+                    assert!((twice - step[i][j]).abs() < 1e-12, "{i} -> {j}");
+                }
             }
         }
-        for i in 0..2 {
-            for j in 0..2 {
-                assert!((twice[i][j] - step[i][j]).abs() < 1e-12);
-            }
-        }
-        assert_eq!(chain.over(0.0), [[1.0, 0.0], [0.0, 1.0]]);
+        assert_eq!(
+            chain.over(0.0),
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+        );
     }
 }

@@ -60,7 +60,7 @@ struct Tables {
     state_rewards: Vec<f64>,
     /// `g_smooth`, `[a_prev][a]`.
     smooth: [[f64; ACTION_COUNT]; ACTION_COUNT],
-    transition: [[f64; 2]; 2],
+    transition: [[f64; PEDESTRIAN_STATES]; PEDESTRIAN_STATES],
     discount: f64,
 }
 
@@ -105,17 +105,23 @@ impl Tables {
     /// `expected[c][v'][d'][a'] = sum_c' P(c' | c) V(v', c', d', a')`.
     fn fold_chain(&self, values: &[f64], expected: &mut [f64]) {
         let block = self.distances * ACTION_COUNT;
-        let half = self.speeds * block;
-        let (from_clear, from_pedestrian) = expected.split_at_mut(half);
-        for v in 0..self.speeds {
-            let base = v * PEDESTRIAN_STATES * block;
-            let clear = &values[base..base + block];
-            let pedestrian = &values[base + block..base + 2 * block];
-            let out = v * block;
-            let [t0, t1] = self.transition;
-            for k in 0..block {
-                from_clear[out + k] = t0[0] * clear[k] + t0[1] * pedestrian[k];
-                from_pedestrian[out + k] = t1[0] * clear[k] + t1[1] * pedestrian[k];
+        let per_c = self.speeds * block;
+        for (c, row) in self.transition.iter().enumerate() {
+            let folded = &mut expected[c * per_c..(c + 1) * per_c];
+            for v in 0..self.speeds {
+                let out = &mut folded[v * block..(v + 1) * block];
+                out.fill(0.0);
+                let base = v * PEDESTRIAN_STATES * block;
+                for (c_next, &p) in row.iter().enumerate() {
+                    // The chain only moves forward: most entries are zero.
+                    if p == 0.0 {
+                        continue;
+                    }
+                    let next = &values[base + c_next * block..base + (c_next + 1) * block];
+                    for (o, &value) in out.iter_mut().zip(next) {
+                        *o += p * value;
+                    }
+                }
             }
         }
     }

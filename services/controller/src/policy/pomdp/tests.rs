@@ -47,18 +47,28 @@ fn the_qmdp_action_is_the_argmax_of_the_belief_weighted_q() {
     let policy = policy();
     let model = policy.model();
     let table = policy.table();
-    let beliefs = [0.0, 1.0, 0.5, 0.1, 0.9, 0.03];
+    let beliefs = [
+        [1.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [0.5, 0.5, 0.0],
+        [0.9, 0.1, 0.0],
+        [0.97, 0.03, 0.0],
+        [0.2, 0.3, 0.5],
+        [0.0, 0.1, 0.9],
+    ];
     let mut actions_seen = [false; ACTION_COUNT];
-    for &p in &beliefs {
-        let belief = Belief::with_pedestrian_probability(p);
+    for &shares in &beliefs {
+        let belief = Belief::from_shares(shares);
         for v in [0, 3, 9, 14, 22] {
             for d in [0, 5, 12, 13, 20, 40, 62] {
                 for a_prev in 0..ACTION_COUNT {
                     // By hand, on grid points, where the interpolation is exact.
                     let by_hand: Vec<f64> = (0..ACTION_COUNT)
                         .map(|a| {
-                            (1.0 - p) * table.q(v, 0, d, a_prev, a)
-                                + p * table.q(v, 1, d, a_prev, a)
+                            (0..PEDESTRIAN_STATES)
+                                .map(|c| shares[c] * table.q(v, c, d, a_prev, a))
+                                .sum()
                         })
                         .collect();
                     let mut best = 0;
@@ -71,7 +81,7 @@ fn the_qmdp_action_is_the_argmax_of_the_belief_weighted_q() {
                         policy.choose(&belief, model.speed_of(v), model.distance_of(d), a_prev);
                     assert_eq!(
                         chosen, best,
-                        "b = {p}, v cell {v}, d cell {d}, a_prev {a_prev}"
+                        "b = {shares:?}, v cell {v}, d cell {d}, a_prev {a_prev}"
                     );
                     actions_seen[best] = true;
                 }
@@ -88,7 +98,7 @@ fn the_qmdp_action_is_the_argmax_of_the_belief_weighted_q() {
 fn between_grid_cells_the_values_are_interpolated() {
     let policy = policy();
     let model = policy.model();
-    let belief = Belief::with_pedestrian_probability(0.4);
+    let belief = Belief::from_shares([0.5, 0.4, 0.1]);
     let d = model.distance_of(30);
     let low = policy.action_values(&belief, model.speed_of(6), d, HOLD_ACTION);
     let high = policy.action_values(&belief, model.speed_of(7), d, HOLD_ACTION);
@@ -200,7 +210,7 @@ fn a_relevant_pedestrian_makes_the_belief_certain_within_two_perceptions() {
         &p,
         &rule,
     );
-    let belief = memory.belief().map_or(0.0, |b| b.pedestrian_probability());
+    let belief = memory.belief().map_or(0.0, |b| b.relevant_probability());
     assert!(belief > 0.99, "{belief}");
     // One standing on the curb is not relevant: the belief falls.
     let standing = [PedestrianTrack {
@@ -217,8 +227,59 @@ fn a_relevant_pedestrian_makes_the_belief_certain_within_two_perceptions() {
             &rule,
         );
     }
-    let belief = memory.belief().map_or(1.0, |b| b.pedestrian_probability());
+    let belief = memory.belief().map_or(1.0, |b| b.relevant_probability());
     assert!(belief < 0.01, "{belief}");
+}
+
+/// The stall the two-state chain had: stopped before the crosswalk after its
+/// pedestrian crossed, it waited for the next one. With `passed` it drives on.
+#[test]
+fn once_its_pedestrian_has_crossed_it_drives_on_from_rest() {
+    let policy = policy();
+    let p = params();
+    let rule = RightOfWayRule::CONSERVATIVE;
+    let mut memory = QmdpMemory::default();
+    let mut stamp_ns = 0;
+    let mut tick = |memory: &mut QmdpMemory, seen: &[PedestrianTrack]| {
+        let command = policy.step(memory, &inputs(stamp_ns, 1.0, 0.0, seen), &p, &rule);
+        stamp_ns += 20_000_000;
+        command
+    };
+    // Waiting at rest 1 m before the stopping point while the pedestrian walks from
+    // the near curb to past the far one (four lanes, 14 m), 20 ms a perception.
+    let mut crossed = 0;
+    for step in 0.. {
+        let y = -1.0 + 1.2 * 0.02 * f64::from(step);
+        if y > 16.0 {
+            break;
+        }
+        let command = tick(&mut memory, &[walker(y)]);
+        if y < 14.0 {
+            assert_eq!(
+                command.accel_mps2, 0.0,
+                "waits while the pedestrian is at {y} m"
+            );
+        }
+        crossed = step;
+    }
+    assert!(crossed > 600, "{crossed} perceptions");
+    // Gone: nobody in view now.
+    let mut moved_off = None;
+    for step in 0..25 {
+        let command = tick(&mut memory, &[]);
+        if command.accel_mps2 > 0.0 {
+            moved_off = Some(step);
+            break;
+        }
+    }
+    let belief = memory
+        .belief()
+        .unwrap_or_else(|| panic!("a belief after the walk"));
+    assert!(belief.passed_probability() > 0.99, "{belief:?}");
+    assert!(
+        moved_off.is_some(),
+        "still at rest half a second after its pedestrian left: {belief:?}"
+    );
 }
 
 #[test]

@@ -26,16 +26,21 @@ fn the_pomdp_study_covers_the_four_cases_without_a_collision() {
         assert_eq!(case.collisions, 0, "{case:?}");
         assert!(case.min_distance_m > 0.0, "{case:?}");
     }
-    // The finding the README reports: with the chain fitted to this simulator's
-    // pedestrian, the POMDP stops before the stopping point and waits there until the
-    // cut-off (waiting forever costs it less than the chance of meeting a pedestrian
-    // in the crosswalk). If this changes, so must the README.
+    // Every crossing gets through before the cut-off: with `passed` in the chain it
+    // drives on once its pedestrian has crossed, and the pedestrian takes the gap a
+    // car at rest offers (the two-state chain waited before the crosswalk for ever).
     assert!(
-        crossings
-            .iter()
-            .all(|c| !c.outcome.cleared && c.outcome.stop_distance_m.is_some_and(|d| d > 0.0)),
-        "the POMDP now gets through: update the README's findings"
+        crossings.iter().all(|c| c.outcome.cleared),
+        "{:?}",
+        crossings.iter().find(|c| !c.outcome.cleared)
     );
+    for case in &cases {
+        assert_eq!(case.uncleared, 0, "{case:?}");
+        assert_eq!(
+            case.slowed_share, 1.0,
+            "it slows in every crossing: {case:?}"
+        );
+    }
 }
 
 /// "At high accepted gaps, even though the pedestrian is waiting for the car to pass
@@ -108,7 +113,7 @@ fn where_the_pomdp_slows_for_nobody_it_brakes_below_a_cmf() {
 
 /// Not a check: how the POMDP's crossing depends on the fitted onset probability (the
 /// shipped fit, then scaled down). Run with
-/// `cargo test -p crosswalk-tests --test pomdp -- --ignored --nocapture`.
+/// `cargo test -p crosswalk-tests --test suite pomdp:: -- --ignored --nocapture`.
 #[test]
 #[ignore]
 fn onset_sensitivity() {

@@ -71,11 +71,8 @@ async fn the_study_through_the_bus_equals_the_study_in_process_crossing_for_cros
     bus.extend(bus_args(&controller));
     let (code, bus_json) = sim(bus).await;
     assert_eq!(code, 0, "{bus_json}");
-    // The bus serves the hybrid methods; in-process the study adds the POMDP unless told.
     let (code, local_json) = sim(args(&[
         "study",
-        "--method",
-        "hybrid-paper,hybrid-guarded",
         "--crossings",
         "40",
         "--seed",
@@ -90,8 +87,8 @@ async fn the_study_through_the_bus_equals_the_study_in_process_crossing_for_cros
     let bus_csv = read(&via_bus.join("study.csv"));
     assert_eq!(
         bus_csv.lines().count(),
-        1 + 2 * 40,
-        "both methods, every crossing"
+        1 + 3 * 40,
+        "the three methods, every crossing"
     );
     assert_eq!(bus_csv, read(&in_process.join("study.csv")));
     let bus_summary: Value = serde_json::from_str(&bus_json).unwrap_or_else(|e| panic!("{e}"));
@@ -118,6 +115,7 @@ async fn the_study_through_the_bus_equals_the_study_in_process_crossing_for_cros
         .await
         .unwrap_or_else(|e| panic!("text: {e}"));
     assert!(audit.contains("paper"), "{audit}");
+    assert!(audit.contains("pomdp"), "{audit}");
     controller.stop().await;
 }
 
