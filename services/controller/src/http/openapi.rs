@@ -8,7 +8,7 @@
 //!
 //! The mirrors state the validators' ranges as `minimum`/`maximum` (a generated client
 //! can check them before sending) and `deny_unknown_fields` as `additionalProperties:
-//! false`. `tests/http_schema.rs` sends values at, just inside and just outside every
+//! false`. `tests/integration/http_schema.rs` sends values at, just inside and just outside every
 //! documented bound, so a bound here that drifts from its validator fails the tests.
 
 // The mirrors only describe JSON; nothing constructs them.

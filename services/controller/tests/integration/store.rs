@@ -723,9 +723,14 @@ fn read_ack(
 #[test]
 fn acknowledged_writes_survive_sigkill() -> TestResult {
     let dir = TempDir::new("sigkill");
+    // The harness names a test by its path below the crate root: `store::...`.
+    let module = module_path!()
+        .split_once("::")
+        .map_or("", |(_crate, module)| module);
+    let writer_test = format!("{module}::durability_writer_child");
     let child = Command::new(std::env::current_exe()?)
         .args([
-            "durability_writer_child",
+            writer_test.as_str(),
             "--exact",
             "--nocapture",
             "--test-threads=1",

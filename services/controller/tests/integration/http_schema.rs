@@ -16,8 +16,6 @@
 //! Values come from proptest strategies built from the schemas and drawn by a
 //! deterministic runner: the same cases every run, a bounded number per operation.
 
-mod support;
-
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::atomic::Ordering;
 
@@ -31,8 +29,8 @@ use proptest::test_runner::TestRunner;
 use serde_json::{json, Map, Value};
 use tower::ServiceExt;
 
+use crate::support::{Fixture, TOKEN, WRONG_TOKEN};
 use crosswalk_controller::http::{router, MAX_BODY_BYTES};
-use support::{Fixture, TOKEN, WRONG_TOKEN};
 
 /// Good bodies drawn for each operation that takes one.
 const GOOD_BODIES: usize = 16;

@@ -4,8 +4,6 @@
 //! Every wait has a generous deadline ([`DEADLINE`]): the tests assert that the server
 //! answers and closes what it must, not how fast (the machine may be busy).
 
-mod support;
-
 use std::net::SocketAddr;
 use std::time::Duration;
 
@@ -13,11 +11,11 @@ use tokio::io::{AsyncRead, AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio::task::JoinHandle;
 
+use crate::support::{Fixture, TOKEN};
 use crosswalk_controller::http::{
     serve, serve_with, ServeLimits, HEADER_READ_TIMEOUT, MAX_BODY_BYTES,
 };
 use crosswalk_controller::law::ControllerParams;
-use support::{Fixture, TOKEN};
 
 /// The longest the tests wait for anything to happen.
 const DEADLINE: Duration = Duration::from_secs(10);

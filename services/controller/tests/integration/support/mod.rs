@@ -1,7 +1,7 @@
 //! What `http_schema.rs` and `http_limits.rs` share: an `ApiState` on a fresh store in its
 //! own temp directory, loaded as the service loads it, with two tokens configured.
 
-// Each test file uses a different part of this module.
+// Each module of the suite uses a different part of this one.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
