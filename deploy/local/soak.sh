@@ -1,0 +1,123 @@
+#!/usr/bin/env bash
+# The soak (not in CI): one controller and the fleet simulator's live closed loop on a
+# loopback Zenoh bus, VEHICLES vehicles driving endless crossings for DURATION_S seconds
+# in the controller's default (`guarded`) profile. The controller's resident memory is
+# sampled every SAMPLE_S seconds. At the end the script checks what a soak is for:
+#   - memory flat: the median of the last tenth of the samples is within 5 % (and at
+#     least 8 MB) of the median of the samples from 20 % to 30 % of the run, after the
+#     fleet has joined and the caches have filled;
+#   - no missing commands: every perception answered before the vehicle's next step;
+#   - no collision.
+# It exits 1 if any fails, 0 if all hold.
+#
+#   deploy/local/soak.sh [OUT_DIR]      (default: results/soak)
+#
+# Environment: VEHICLES (default 1000), RATE_HZ (50), DURATION_S (600), SEED (1),
+# SAMPLE_S (10). Needs python3 for the verdict.
+set -euo pipefail
+
+out=${1:-results/soak}
+vehicles=${VEHICLES:-1000}
+rate_hz=${RATE_HZ:-50}
+duration_s=${DURATION_S:-600}
+seed=${SEED:-1}
+sample_s=${SAMPLE_S:-10}
+root=$(cd "$(dirname "$0")/../.." && pwd)
+cd "$root"
+
+command -v python3 > /dev/null || { echo "soak.sh needs python3 for its verdict" >&2; exit 2; }
+
+cargo build --release --locked -p crosswalk-controller -p crosswalk-fleet-sim
+target=${CARGO_TARGET_DIR:-$root/target}
+controller=$target/release/crosswalk-controller
+sim=$target/release/crosswalk-fleet-sim
+
+free_port() {
+    local port
+    for _ in $(seq 1 100); do
+        port=$((20000 + RANDOM % 40000))
+        if ! (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null; then
+            echo "$port"
+            return
+        fi
+    done
+    echo "no free port on 127.0.0.1" >&2
+    exit 1
+}
+endpoint=tcp/127.0.0.1:$(free_port)
+
+rm -rf "$out"
+mkdir -p "$out"
+data=$(mktemp -d)
+controller_pid=
+sampler_pid=
+cleanup() {
+    if [ -n "$sampler_pid" ]; then
+        kill "$sampler_pid" 2>/dev/null || true
+    fi
+    if [ -n "$controller_pid" ]; then
+        kill "$controller_pid" 2>/dev/null || true
+        wait "$controller_pid" 2>/dev/null || true
+    fi
+    rm -rf "$data"
+}
+trap cleanup EXIT
+
+"$controller" serve \
+    --listen "$endpoint" --no-multicast-scouting \
+    --http off --data-dir "$data" \
+    --instance-id soak --log-format json \
+    > "$out/controller.log" 2>&1 &
+controller_pid=$!
+echo "controller pid $controller_pid on $endpoint; $vehicles vehicles at $rate_hz Hz for $duration_s s"
+
+# Resident memory, kB, every SAMPLE_S seconds, from the kernel's own count.
+echo "elapsed_s,rss_kb" > "$out/rss.csv"
+(
+    start=$(date +%s)
+    while kill -0 "$controller_pid" 2>/dev/null; do
+        rss=$(awk '/^VmRSS:/ {print $2}' "/proc/$controller_pid/status" 2>/dev/null || true)
+        [ -n "$rss" ] && echo "$(( $(date +%s) - start )),$rss" >> "$out/rss.csv"
+        sleep "$sample_s"
+    done
+) &
+sampler_pid=$!
+
+"$sim" run --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" \
+    --seed "$seed" --json --events "$out/vehicle_events.jsonl" \
+    --connect "$endpoint" --listen tcp/127.0.0.1:0 --no-multicast-scouting \
+    --controller-wait-s 30 > "$out/run.json"
+
+python3 - "$out" <<'EOF'
+import csv, json, statistics, sys
+out = sys.argv[1]
+run = json.load(open(f"{out}/run.json"))
+rss = [(int(r["elapsed_s"]), int(r["rss_kb"])) for r in csv.DictReader(open(f"{out}/rss.csv"))]
+if len(rss) < 10:
+    sys.exit(f"only {len(rss)} memory samples: run longer than 10 sample periods")
+n = len(rss)
+early = statistics.median(kb for _, kb in rss[n * 2 // 10 : max(n * 3 // 10, n * 2 // 10 + 1)])
+late = statistics.median(kb for _, kb in rss[n - max(n // 10, 1) :])
+allowed = max(0.05 * early, 8 * 1024)
+checks = [
+    ("memory flat", late - early <= allowed,
+     f"{early / 1024:.1f} MB at 20-30 % of the run, {late / 1024:.1f} MB in the last tenth "
+     f"(peak {max(kb for _, kb in rss) / 1024:.1f} MB; allowed growth {allowed / 1024:.1f} MB)"),
+    ("no missing commands", run["missing_commands"] == 0,
+     f"{run['missing_commands']} of {run['perceptions_sent']} perceptions unanswered by the next step "
+     f"({run['late_commands']} late commands, {run['vehicle_fail_safe_entries']} vehicle FAIL_SAFE entries)"),
+    ("no collision", run["collisions"] == 0,
+     f"{run['collisions']} collisions in {run['crossings']} crossings, closest {run['min_distance_m']:.2f} m"),
+]
+lines = [
+    f"{run['vehicles']} vehicles at {run['rate_hz']} Hz for {run['duration_s']:.0f} s: "
+    f"{run['crossings']} crossings, {run['messages_per_s']:.0f} messages/s, "
+    f"latency p50 {run['latency_us']['p50']} us, p99 {run['latency_us']['p99']} us, max {run['latency_us']['max']} us",
+]
+for name, ok, detail in checks:
+    lines.append(f"{'PASS' if ok else 'FAIL'}  {name}: {detail}")
+text = "\n".join(lines)
+print(text)
+open(f"{out}/summary.txt", "w").write(text + "\n")
+sys.exit(0 if all(ok for _, ok, _ in checks) else 1)
+EOF
