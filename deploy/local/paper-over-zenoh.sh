@@ -17,24 +17,11 @@ seed=${SEED:-1}
 root=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$root"
 
-cargo build --release --locked -p crosswalk-controller -p crosswalk-fleet-sim
-target=${CARGO_TARGET_DIR:-$root/target}
-controller=$target/release/crosswalk-controller
-sim=$target/release/crosswalk-fleet-sim
+# shellcheck source=common.sh
+. "$root/deploy/local/common.sh"
+build_release_services
 
 # Two free loopback ports, one for Zenoh and one for the operator API.
-free_port() {
-    local port
-    for _ in $(seq 1 100); do
-        port=$((20000 + RANDOM % 40000))
-        if ! (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null; then
-            echo "$port"
-            return
-        fi
-    done
-    echo "no free port on 127.0.0.1" >&2
-    exit 1
-}
 zenoh_port=$(free_port)
 http_port=$(free_port)
 while [ "$http_port" = "$zenoh_port" ]; do http_port=$(free_port); done

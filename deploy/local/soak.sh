@@ -27,23 +27,10 @@ cd "$root"
 
 command -v python3 > /dev/null || { echo "soak.sh needs python3 for its verdict" >&2; exit 2; }
 
-cargo build --release --locked -p crosswalk-controller -p crosswalk-fleet-sim
-target=${CARGO_TARGET_DIR:-$root/target}
-controller=$target/release/crosswalk-controller
-sim=$target/release/crosswalk-fleet-sim
+# shellcheck source=common.sh
+. "$root/deploy/local/common.sh"
+build_release_services
 
-free_port() {
-    local port
-    for _ in $(seq 1 100); do
-        port=$((20000 + RANDOM % 40000))
-        if ! (exec 3<>"/dev/tcp/127.0.0.1/$port") 2>/dev/null; then
-            echo "$port"
-            return
-        fi
-    done
-    echo "no free port on 127.0.0.1" >&2
-    exit 1
-}
 endpoint=tcp/127.0.0.1:$(free_port)
 
 rm -rf "$out"
