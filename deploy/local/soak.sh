@@ -6,7 +6,9 @@
 #   - memory flat: the median of the last tenth of the samples is within 5 % (and at
 #     least 8 MB) of the median of the samples from 20 % to 30 % of the run, after the
 #     fleet has joined and the caches have filled;
-#   - no missing commands: every perception answered before the vehicle's next step;
+#   - no missing commands once joined: after a vehicle's first command, every perception
+#     answered before its next step; and the fleet joined within one second (the steps
+#     before each vehicle's first command, summed, at most one second of the fleet's);
 #   - no collision.
 # It exits 1 if any fails, 0 if all hold.
 #
@@ -86,13 +88,18 @@ n = len(rss)
 early = statistics.median(kb for _, kb in rss[n * 2 // 10 : max(n * 3 // 10, n * 2 // 10 + 1)])
 late = statistics.median(kb for _, kb in rss[n - max(n // 10, 1) :])
 allowed = max(0.05 * early, 8 * 1024)
+joining = run["missing_before_first_command"]
+steady = run["missing_commands"] - joining
 checks = [
     ("memory flat", late - early <= allowed,
      f"{early / 1024:.1f} MB at 20-30 % of the run, {late / 1024:.1f} MB in the last tenth "
      f"(peak {max(kb for _, kb in rss) / 1024:.1f} MB; allowed growth {allowed / 1024:.1f} MB)"),
-    ("no missing commands", run["missing_commands"] == 0,
-     f"{run['missing_commands']} of {run['perceptions_sent']} perceptions unanswered by the next step "
-     f"({run['late_commands']} late commands, {run['vehicle_fail_safe_entries']} vehicle FAIL_SAFE entries)"),
+    ("no missing commands once joined", steady == 0,
+     f"{steady} of {run['perceptions_sent']} perceptions unanswered by the next step after the vehicle's "
+     f"first command ({run['late_commands']} late commands, {run['vehicle_fail_safe_entries']} vehicle FAIL_SAFE entries)"),
+    ("every vehicle joined within 1 s", joining <= run["vehicles"] * run["rate_hz"],
+     f"{joining} steps without a command before the vehicle's first one "
+     f"(at most {run['vehicles'] * run['rate_hz']:.0f}: one second of the whole fleet)"),
     ("no collision", run["collisions"] == 0,
      f"{run['collisions']} collisions in {run['crossings']} crossings, closest {run['min_distance_m']:.2f} m"),
 ]

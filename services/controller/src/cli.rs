@@ -114,10 +114,15 @@ pub fn main() -> i32 {
 
 fn read_params(path: &std::path::Path) -> Result<ControllerParams, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let raw: ControllerParams = serde_json::from_str(&text)
-        .map_err(|e| format!("{}: {e}{}", path.display(), near(&text, &e)))?;
-    raw.validate()
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+    params_from_json(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// A parameter file's text, parsed and validated as a whole; the error quotes the text
+/// near a syntax error.
+pub(crate) fn params_from_json(text: &str) -> Result<ControllerParams, String> {
+    let raw: ControllerParams =
+        serde_json::from_str(text).map_err(|e| format!("{e}{}", near(text, &e)))?;
+    raw.validate().map_err(|e| e.to_string())?;
     Ok(raw)
 }
 

@@ -7,6 +7,7 @@ pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod fleet;
+pub mod fuzz;
 pub mod http;
 pub mod law;
 pub mod metrics;

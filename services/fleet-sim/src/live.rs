@@ -105,6 +105,10 @@ pub struct LiveReport {
     pub answered_in_time: u64,
     /// Steps on which the answer to the previous perception had not arrived.
     pub missing_commands: u64,
+    /// Of those, the steps before the vehicle's first command arrived in time: the
+    /// controller taking a new vehicle on (a fleet that appears at once all joins at
+    /// once), not falling behind a vehicle it already controls.
+    pub missing_before_first_command: u64,
     /// Commands that answered an older perception than the last one sent.
     pub late_commands: u64,
     pub messages_per_s: f64,
@@ -192,6 +196,8 @@ struct Vehicle {
     next_due: Instant,
     /// When a command last answered one of its perceptions.
     last_answer: Instant,
+    /// Whether any command has answered it yet.
+    answered_once: bool,
     /// Since when it has been braking on its own, if it is.
     own_fail_safe_since: Option<Instant>,
     /// What it last reported of itself: the fail-safe brake is computed from it.
@@ -303,6 +309,7 @@ pub fn run(
             held: (0.0, Mode::Driving),
             next_due: started + period.mul_f64(i as f64 / config.vehicles.max(1) as f64),
             last_answer: started,
+            answered_once: false,
             own_fail_safe_since: None,
             last_seen: Kinematics {
                 distance_to_stop_m: f64::INFINITY,
@@ -338,6 +345,7 @@ pub fn run(
         commands_received: 0,
         answered_in_time: 0,
         missing_commands: 0,
+        missing_before_first_command: 0,
         late_commands: 0,
         messages_per_s: 0.0,
         vehicle_fail_safe_entries: 0,
@@ -364,6 +372,7 @@ pub fn run(
                     Some(answer) => {
                         vehicle.held = answer;
                         vehicle.last_answer = now;
+                        vehicle.answered_once = true;
                         report.answered_in_time += 1;
                         if let Some(since) = vehicle.own_fail_safe_since.take() {
                             log_event(
@@ -378,6 +387,9 @@ pub fn run(
                     }
                     None => {
                         report.missing_commands += 1;
+                        if !vehicle.answered_once {
+                            report.missing_before_first_command += 1;
+                        }
                         let silent = now.saturating_duration_since(vehicle.last_answer);
                         if vehicle.own_fail_safe_since.is_none() && silent >= config.command_timeout
                         {

@@ -165,6 +165,11 @@ async fn a_live_fleet_crosses_without_collision_and_every_perception_is_answered
         "{unanswered} perceptions unanswered: {report}"
     );
     assert!(number("perceptions_sent") >= 6.0 * 50.0 * 10.0, "{report}");
+    // A join miss is a miss too, counted apart.
+    assert!(
+        number("missing_before_first_command") <= number("missing_commands"),
+        "{report}"
+    );
     let latency = &report["latency_us"];
     assert!(latency["p50"].as_f64().unwrap_or(0.0) > 0.0, "{report}");
     assert!(

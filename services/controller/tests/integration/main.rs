@@ -6,6 +6,7 @@
 
 mod cli;
 mod fleet;
+mod fuzz_corpus;
 mod http;
 mod http_limits;
 mod http_schema;
