@@ -18,7 +18,8 @@ pub struct ErrorBody {
     /// Short machine-readable code: `malformed_json`, `bad_request`, `bad_if_match`,
     /// `unauthorized`, `forbidden`, `no_tokens_configured`, `unknown_state`,
     /// `unknown_vehicle`, `not_found`, `method_not_allowed`, `precondition_failed`,
-    /// `payload_too_large`, `unsupported_media_type`, `invalid`, `not_ready`, `internal`.
+    /// `request_timeout`, `payload_too_large`, `unsupported_media_type`, `invalid`,
+    /// `not_ready`, `internal`.
     pub error: String,
     /// What went wrong, as a sentence for a person.
     pub detail: String,

@@ -5,10 +5,24 @@ use axum::body::Bytes;
 use axum::extract::rejection::{PathRejection, QueryRejection};
 use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::request::Parts;
+use std::time::Duration;
+
 use axum::http::{header, HeaderMap, StatusCode};
 use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
+
+/// How long a client may take to send a JSON request body, counted from when the
+/// handler starts reading it; then the request is refused with 408 and the connection
+/// closed. The header read timeout does not cover the body: without this, a client that
+/// declares a body and sends it a byte at a time (or never) holds a connection slot for
+/// as long as it likes. A body is at most [`MAX_BODY_BYTES`]: 10 s is generous.
+pub const BODY_READ_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// The body read timeout of the requests it is attached to (as a request extension);
+/// without it [`BODY_READ_TIMEOUT`] applies. `serve_with` attaches its limit's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BodyReadTimeout(pub Duration);
 
 /// Largest request body accepted, bytes. A whole parameter set is under 1 KiB; the
 /// limit only keeps one request from holding much memory.
@@ -41,17 +55,30 @@ where
         if declared_length(req.headers()).is_some_and(|length| length > MAX_BODY_BYTES as u64) {
             return Err(payload_too_large());
         }
+        let timeout = req
+            .extensions()
+            .get::<BodyReadTimeout>()
+            .map_or(BODY_READ_TIMEOUT, |limit| limit.0);
         // `Bytes` honours the router's `DefaultBodyLimit`.
-        let bytes = Bytes::from_request(req, state).await.map_err(|rejection| {
-            if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                payload_too_large()
-            } else {
-                ApiError::bad_request(
-                    "bad_request",
-                    format!("the body could not be read: {rejection}"),
+        let read = tokio::time::timeout(timeout, Bytes::from_request(req, state)).await;
+        let bytes = read
+            .map_err(|_elapsed| {
+                ApiError::new(
+                    StatusCode::REQUEST_TIMEOUT,
+                    "request_timeout",
+                    format!("the body did not arrive within {} ms", timeout.as_millis()),
                 )
-            }
-        })?;
+            })?
+            .map_err(|rejection| {
+                if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                    payload_too_large()
+                } else {
+                    ApiError::bad_request(
+                        "bad_request",
+                        format!("the body could not be read: {rejection}"),
+                    )
+                }
+            })?;
         parse_json(&bytes).map(JsonBody)
     }
 }

@@ -69,7 +69,9 @@ use serde::{Deserialize, Serialize};
 
 pub use auth::{authorize, Actor, Tokens, TokensError, MAX_NAME_LEN, MAX_TOKEN_LEN, MIN_TOKEN_LEN};
 pub use error::{etag, ApiError, ErrorBody};
-pub use extract::{parse_json, IfMatch, JsonBody, MAX_BODY_BYTES};
+pub use extract::{
+    parse_json, BodyReadTimeout, IfMatch, JsonBody, BODY_READ_TIMEOUT, MAX_BODY_BYTES,
+};
 pub use openapi::{openapi, ApiDoc, DOCS_HTML};
 pub use ops::DEFAULT_AUDIT_PAGE;
 
@@ -275,10 +277,13 @@ pub const HEADER_READ_TIMEOUT: Duration = Duration::from_secs(10);
 pub const MAX_CONNECTIONS: usize = 256;
 
 /// The connection limits of [`serve_with`]; [`serve`] uses the defaults
-/// ([`HEADER_READ_TIMEOUT`], [`MAX_CONNECTIONS`]). Tests shorten them.
+/// ([`HEADER_READ_TIMEOUT`], [`BODY_READ_TIMEOUT`], [`MAX_CONNECTIONS`]). Tests shorten
+/// them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ServeLimits {
     pub header_read_timeout: Duration,
+    /// How long a handler waits for a JSON body ([`BODY_READ_TIMEOUT`]).
+    pub body_read_timeout: Duration,
     /// At least 1.
     pub max_connections: usize,
 }
@@ -287,6 +292,7 @@ impl Default for ServeLimits {
     fn default() -> ServeLimits {
         ServeLimits {
             header_read_timeout: HEADER_READ_TIMEOUT,
+            body_read_timeout: BODY_READ_TIMEOUT,
             max_connections: MAX_CONNECTIONS,
         }
     }
@@ -316,7 +322,7 @@ pub async fn serve_with(
     if let Ok(addr) = listener.local_addr() {
         tracing::info!(%addr, ?limits, "operator HTTP API listening");
     }
-    let app = router(state);
+    let app = router(state).layer(axum::Extension(BodyReadTimeout(limits.body_read_timeout)));
     let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections.max(1)));
     // Dropping the sender tells every connection to finish its request and close.
     let (closing, closing_seen) = tokio::sync::watch::channel(());

@@ -48,6 +48,7 @@ pub async fn get(State(state): State<ApiState>) -> Response {
         (status = 401, description = "No bearer token", body = super::ErrorBody),
         (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
+        (status = 408, description = "The body did not arrive within the body read timeout (10 s); the connection is closed", body = super::ErrorBody),
         (status = 413, description = "Body over 64 KiB", body = super::ErrorBody),
         (status = 415, description = "Not application/json", body = super::ErrorBody),
         (status = 422, description = "Invalid parameters; `field` names the field", body = super::ErrorBody,

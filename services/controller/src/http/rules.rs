@@ -100,6 +100,7 @@ pub async fn get(
         (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
         (status = 404, description = "Not a state of the table", body = super::ErrorBody),
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
+        (status = 408, description = "The body did not arrive within the body read timeout (10 s); the connection is closed", body = super::ErrorBody),
         (status = 413, description = "Body over 64 KiB", body = super::ErrorBody),
         (status = 415, description = "Not application/json", body = super::ErrorBody),
         (status = 422, description = "Invalid rule; `field` names the field", body = super::ErrorBody),

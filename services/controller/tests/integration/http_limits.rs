@@ -22,6 +22,8 @@ const DEADLINE: Duration = Duration::from_secs(10);
 
 /// A short header-read timeout, so that a test of it takes a second, not ten.
 const SHORT_HEADER_READ_TIMEOUT: Duration = Duration::from_secs(1);
+/// Likewise for the body.
+const SHORT_BODY_READ_TIMEOUT: Duration = Duration::from_secs(1);
 
 /// The API serving on 127.0.0.1:0 until stopped.
 struct Server {
@@ -354,11 +356,71 @@ async fn slow_clients_do_not_starve_others_and_are_closed() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_body_that_trickles_in_is_refused_with_408_and_nothing_is_written() {
+    let limits = ServeLimits {
+        body_read_timeout: SHORT_BODY_READ_TIMEOUT,
+        ..ServeLimits::default()
+    };
+    let server = Server::start("limits-slow-body", Some(limits)).await;
+    let mut slow_bodies = Vec::new();
+    for _ in 0..8 {
+        let (reader, mut writer) = server.connect().await.into_split();
+        // The head declares a whole, valid parameter set; a third of it comes at once,
+        // then a byte every 100 ms: the body would take minutes.
+        let request = put_params(&params_padded_to(2000), "");
+        let trickler = tokio::spawn(async move {
+            let (sent_now, rest) = request.split_at(request.len() - 1400);
+            if writer.write_all(sent_now).await.is_err() {
+                return;
+            }
+            for byte in rest {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                if writer.write_all(std::slice::from_ref(byte)).await.is_err() {
+                    return;
+                }
+            }
+        });
+        slow_bodies.push((reader, trickler));
+    }
+    // Meanwhile a normal client is served.
+    server.assert_healthy().await;
+    for (i, (mut reader, trickler)) in slow_bodies.into_iter().enumerate() {
+        let answer = tokio::time::timeout(DEADLINE, read_answer(&mut reader))
+            .await
+            .unwrap_or_else(|_| panic!("slow body {i}: no answer within the deadline"))
+            .unwrap_or_else(|| panic!("slow body {i}: closed without an answer"));
+        assert_eq!(answer.status, 408, "slow body {i}: {}", answer.head);
+        let body: serde_json::Value = serde_json::from_slice(&answer.body)
+            .unwrap_or_else(|err| panic!("slow body {i}: the 408 is not JSON ({err})"));
+        assert_eq!(body["error"], "request_timeout", "slow body {i}: {body}");
+        closed_by_server(&mut reader, &format!("slow body {i}'s connection")).await;
+        trickler.abort();
+    }
+    // None of the eight was applied, in memory or in the store.
+    assert_eq!(
+        server.fixture.state.settings.snapshot().params_revision(),
+        0
+    );
+    let stored = server
+        .fixture
+        .state
+        .store
+        .lock()
+        .expect("the store lock")
+        .load()
+        .expect("load the store");
+    assert_eq!(stored.params, None);
+    server.assert_healthy().await;
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn connections_over_the_limit_wait_for_a_free_slot() {
     const SLOTS: usize = 4;
     let limits = ServeLimits {
         // Long enough that no held connection times out during the test.
         header_read_timeout: Duration::from_secs(60),
+        body_read_timeout: Duration::from_secs(60),
         max_connections: SLOTS,
     };
     let server = Server::start("limits-slots", Some(limits)).await;

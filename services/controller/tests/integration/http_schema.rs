@@ -30,7 +30,7 @@ use serde_json::{json, Map, Value};
 use tower::ServiceExt;
 
 use crate::support::{Fixture, TOKEN, WRONG_TOKEN};
-use crosswalk_controller::http::{router, MAX_BODY_BYTES};
+use crosswalk_controller::http::{router, BodyReadTimeout, MAX_BODY_BYTES};
 
 /// Good bodies drawn for each operation that takes one.
 const GOOD_BODIES: usize = 16;
@@ -953,7 +953,32 @@ struct Case {
     authorization: Option<(Vec<u8>, Expect)>,
     content_type: Option<Vec<u8>>,
     body: Option<Vec<u8>>,
+    /// The body's first bytes arrive, then no more: the server's body read timeout must
+    /// answer (shortened for the harness to [`STALLED_BODY_TIMEOUT`]).
+    stalls: bool,
     expect: Expect,
+}
+
+/// The body read timeout of the stalled-body cases.
+const STALLED_BODY_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// A request body that gives its first chunk and then never ends.
+struct StalledBody(Option<axum::body::Bytes>);
+
+impl hyper::body::Body for StalledBody {
+    type Data = axum::body::Bytes;
+    type Error = std::convert::Infallible;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        _cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<hyper::body::Frame<Self::Data>, Self::Error>>> {
+        match self.0.take() {
+            Some(chunk) => std::task::Poll::Ready(Some(Ok(hyper::body::Frame::data(chunk)))),
+            // Never woken: only the server's timeout ends the wait.
+            None => std::task::Poll::Pending,
+        }
+    }
 }
 
 impl Case {
@@ -1243,14 +1268,20 @@ impl Harness {
         if let Some(value) = if_match {
             builder = builder.header(header::IF_MATCH, header_value(&value));
         }
-        builder
-            .body(Body::from(case.body.clone().unwrap_or_default()))
-            .unwrap_or_else(|err| {
-                panic!(
-                    "{}: the harness built a bad request for {uri}: {err}",
-                    op.id
-                )
-            })
+        let body = case.body.clone().unwrap_or_default();
+        let body = if case.stalls {
+            builder = builder.extension(BodyReadTimeout(STALLED_BODY_TIMEOUT));
+            let half = body.len() / 2;
+            Body::new(StalledBody(Some(body[..half].to_vec().into())))
+        } else {
+            Body::from(body)
+        };
+        builder.body(body).unwrap_or_else(|err| {
+            panic!(
+                "{}: the harness built a bad request for {uri}: {err}",
+                op.id
+            )
+        })
     }
 
     /// Sends `case` with each token variant and checks every answer.
@@ -1538,6 +1569,7 @@ impl Harness {
             authorization: None,
             content_type: None,
             body: None,
+            stalls: false,
             expect: Expect::Success,
         };
         let seed = match &op.body {
@@ -1744,6 +1776,10 @@ impl Harness {
             let mut case = with("a body one byte over the limit");
             case.body = Some(too_large);
             case.expect = Expect::Status(413);
+            cases.push(case);
+            let mut case = with("a body that stops coming half way");
+            case.stalls = true;
+            case.expect = Expect::Status(408);
             cases.push(case);
         }
         if op.takes_if_match() {
