@@ -9,7 +9,8 @@
 //! crate outside the workspace) only wraps them.
 //!
 //! The HTTP target writes a SQLite store in a fresh directory under the system temp
-//! directory per input; point `TMPDIR` at a tmpfs when fuzzing it for long.
+//! directory per input (copied from one template per process, which stays); point
+//! `TMPDIR` at a tmpfs when fuzzing it for long.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::AtomicBool;
@@ -385,7 +386,34 @@ impl Drop for ScratchDir {
     }
 }
 
+/// A store made once per process, closed, to be copied into each input's directory: a
+/// fresh store's schema migration would otherwise be much of each input's time.
+fn template_store() -> &'static std::path::Path {
+    static TEMPLATE: OnceLock<std::path::PathBuf> = OnceLock::new();
+    TEMPLATE.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!(
+            "crosswalk-fuzz-http-template-{}",
+            std::process::id()
+        ));
+        match Store::open(&dir) {
+            Ok(store) => store.path().to_owned(),
+            Err(err) => panic!("cannot make a template store in {}: {err}", dir.display()),
+        }
+    })
+}
+
 fn api_state(dir: &std::path::Path) -> ApiState {
+    let template = template_store();
+    let copied = std::fs::create_dir_all(dir).and_then(|()| {
+        let name = template.file_name().unwrap_or_default();
+        std::fs::copy(template, dir.join(name))
+    });
+    if let Err(err) = copied {
+        panic!(
+            "cannot copy the template store into {}: {err}",
+            dir.display()
+        );
+    }
     let store = match Store::open(dir) {
         Ok(store) => store,
         Err(err) => panic!("cannot open a store in {}: {err}", dir.display()),

@@ -101,11 +101,18 @@ pub struct RuleTable {
 }
 
 impl RuleTable {
-    /// The table compiled into the binary.
+    /// The table compiled into the binary, parsed once per process (every store open
+    /// and every fresh settings snapshot asks for it).
     pub fn shipped() -> RuleTable {
+        static SHIPPED: std::sync::OnceLock<RuleTable> = std::sync::OnceLock::new();
         // The shipped CSV is checked by this crate's tests; a failure here is a build
         // defect, never an input from outside.
-        RuleTable::from_csv(SHIPPED_CSV).unwrap_or_else(|err| panic!("shipped rule table: {err}"))
+        SHIPPED
+            .get_or_init(|| {
+                RuleTable::from_csv(SHIPPED_CSV)
+                    .unwrap_or_else(|err| panic!("shipped rule table: {err}"))
+            })
+            .clone()
     }
 
     /// Parses a table in the shipped CSV's format.
