@@ -6,9 +6,9 @@
 #   - memory flat: the median of the last tenth of the samples is within 5 % (and at
 #     least 8 MB) of the median of the samples from 20 % to 30 % of the run, after the
 #     fleet has joined and the caches have filled;
-#   - no missing commands once joined: after a vehicle's first command, every perception
-#     answered before its next step (the steps before each vehicle's first command, the
-#     join, are reported, not judged);
+#   - no missing commands once joined: once every vehicle has had its first command,
+#     every perception answered before its next step (the join before that, a fleet
+#     that appears in one instant, is reported, not judged);
 #   - no collision.
 # It exits 1 if any fails, 0 if all hold.
 #
@@ -88,15 +88,17 @@ n = len(rss)
 early = statistics.median(kb for _, kb in rss[n * 2 // 10 : max(n * 3 // 10, n * 2 // 10 + 1)])
 late = statistics.median(kb for _, kb in rss[n - max(n // 10, 1) :])
 allowed = max(0.05 * early, 8 * 1024)
-joining = run["missing_before_first_command"]
+joining = run["missing_while_fleet_joins"]
+joined_after = run["fleet_joined_after_s"]
 steady = run["missing_commands"] - joining
 checks = [
     ("memory flat", late - early <= allowed,
      f"{early / 1024:.1f} MB at 20-30 % of the run, {late / 1024:.1f} MB in the last tenth "
      f"(peak {max(kb for _, kb in rss) / 1024:.1f} MB; allowed growth {allowed / 1024:.1f} MB)"),
-    ("no missing commands once joined", steady == 0,
-     f"{steady} of {run['perceptions_sent']} perceptions unanswered by the next step after the vehicle's "
-     f"first command ({run['late_commands']} late commands, {run['vehicle_fail_safe_entries']} vehicle FAIL_SAFE entries)"),
+    ("no missing commands once joined", joined_after is not None and steady == 0,
+     f"{steady} of {run['perceptions_sent']} perceptions unanswered by the next step after the whole fleet "
+     f"had its first command ({run['late_commands']} late commands, {run['vehicle_fail_safe_entries']} vehicle FAIL_SAFE entries)"
+     + ("" if joined_after is not None else "; some vehicle never got a command")),
     ("no collision", run["collisions"] == 0,
      f"{run['collisions']} collisions in {run['crossings']} crossings, closest {run['min_distance_m']:.2f} m"),
 ]
@@ -110,8 +112,9 @@ for name, ok, detail in checks:
 # The join is reported, not judged: a fleet that appears in one instant waits for the
 # controller to declare its keys, which issue 4's load work is about.
 lines.append(
-    f"INFO  join: {joining} steps without a command before the vehicle's first one, "
-    f"{joining / max(run['vehicles'] * run['rate_hz'], 1):.2f} s of the whole fleet's steps"
+    f"INFO  join: the last vehicle's first command came "
+    + (f"{joined_after:.2f} s" if joined_after is not None else "never")
+    + f" after the start; {joining} steps without a command until then"
 )
 text = "\n".join(lines)
 print(text)

@@ -105,10 +105,13 @@ pub struct LiveReport {
     pub answered_in_time: u64,
     /// Steps on which the answer to the previous perception had not arrived.
     pub missing_commands: u64,
-    /// Of those, the steps before the vehicle's first command arrived in time: the
-    /// controller taking a new vehicle on (a fleet that appears at once all joins at
-    /// once), not falling behind a vehicle it already controls.
-    pub missing_before_first_command: u64,
+    /// Of those, the steps before every vehicle had had a command in time: the
+    /// controller taking the fleet on (declaring each new vehicle's keys), not falling
+    /// behind a fleet it already controls.
+    pub missing_while_fleet_joins: u64,
+    /// When the last vehicle got its first command, s after the start; `None` if some
+    /// vehicle never got one.
+    pub fleet_joined_after_s: Option<f64>,
     /// Commands that answered an older perception than the last one sent.
     pub late_commands: u64,
     pub messages_per_s: f64,
@@ -345,12 +348,15 @@ pub fn run(
         commands_received: 0,
         answered_in_time: 0,
         missing_commands: 0,
-        missing_before_first_command: 0,
+        missing_while_fleet_joins: 0,
+        fleet_joined_after_s: None,
         late_commands: 0,
         messages_per_s: 0.0,
         vehicle_fail_safe_entries: 0,
         vehicle_fail_safe_steps: 0,
     };
+    let fleet_size = fleet.len();
+    let mut joined = 0usize;
     let end = started + config.duration;
     let mut next_progress = started + Duration::from_secs(1);
     loop {
@@ -372,7 +378,13 @@ pub fn run(
                     Some(answer) => {
                         vehicle.held = answer;
                         vehicle.last_answer = now;
-                        vehicle.answered_once = true;
+                        if !vehicle.answered_once {
+                            vehicle.answered_once = true;
+                            joined += 1;
+                            if joined == fleet_size {
+                                report.fleet_joined_after_s = Some((now - started).as_secs_f64());
+                            }
+                        }
                         report.answered_in_time += 1;
                         if let Some(since) = vehicle.own_fail_safe_since.take() {
                             log_event(
@@ -387,8 +399,8 @@ pub fn run(
                     }
                     None => {
                         report.missing_commands += 1;
-                        if !vehicle.answered_once {
-                            report.missing_before_first_command += 1;
+                        if report.fleet_joined_after_s.is_none() {
+                            report.missing_while_fleet_joins += 1;
                         }
                         let silent = now.saturating_duration_since(vehicle.last_answer);
                         if vehicle.own_fail_safe_since.is_none() && silent >= config.command_timeout

@@ -165,11 +165,14 @@ async fn a_live_fleet_crosses_without_collision_and_every_perception_is_answered
         "{unanswered} perceptions unanswered: {report}"
     );
     assert!(number("perceptions_sent") >= 6.0 * 50.0 * 10.0, "{report}");
-    // A join miss is a miss too, counted apart.
+    // A miss while the fleet joins is a miss too, counted apart; six vehicles join at
+    // once, well inside the run.
     assert!(
-        number("missing_before_first_command") <= number("missing_commands"),
+        number("missing_while_fleet_joins") <= number("missing_commands"),
         "{report}"
     );
+    let joined_after_s = number("fleet_joined_after_s");
+    assert!((0.0..10.0).contains(&joined_after_s), "{report}");
     let latency = &report["latency_us"];
     assert!(latency["p50"].as_f64().unwrap_or(0.0) > 0.0, "{report}");
     assert!(

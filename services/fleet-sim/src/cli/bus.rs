@@ -360,11 +360,11 @@ pub(crate) fn run(
             l.p50, l.p90, l.p99, l.max
         ),
         format!(
-            "perceptions          {} sent, {} commands received, {} missing ({} before the vehicle's first command), {} late",
+            "perceptions          {} sent, {} commands received, {} missing ({} while the fleet joined), {} late",
             report.perceptions_sent,
             report.commands_received,
             report.missing_commands,
-            report.missing_before_first_command,
+            report.missing_while_fleet_joins,
             report.late_commands
         ),
         format!("messages             {:.0} /s", report.messages_per_s),
