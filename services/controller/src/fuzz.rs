@@ -139,18 +139,21 @@ fn preset_params(selector: u8) -> Params {
 /// The promise every command makes, whatever came in: a finite acceleration that the
 /// tyres can give (no harder braking than `a_max`) and the powertrain can give (no more
 /// than full throttle), and FAIL_SAFE when the input was refused.
-fn check_command(command: &wire::AccelerationCommand, params: &Params, refused: bool) {
+fn check_accel(accel_mps2: f64, params: &Params, command: &dyn std::fmt::Debug) {
     let p = params.get();
-    let accel = command.accel_mps2;
-    assert!(accel.is_finite(), "non-finite command {command:?}");
+    assert!(accel_mps2.is_finite(), "non-finite command {command:?}");
     assert!(
-        accel >= -p.max_accel_mps2,
+        accel_mps2 >= -p.max_accel_mps2,
         "brakes harder than a_max: {command:?}"
     );
     assert!(
-        accel <= p.full_throttle_accel_mps2,
+        accel_mps2 <= p.full_throttle_accel_mps2,
         "beyond full throttle: {command:?}"
     );
+}
+
+fn check_command(command: &wire::AccelerationCommand, params: &Params, refused: bool) {
+    check_accel(command.accel_mps2, params, command);
     if refused {
         assert_eq!(
             command.mode,
@@ -311,16 +314,7 @@ pub fn law_step(data: &[u8]) {
                     rejected: None,
                 };
                 let command = step_in_place(&mut state, &inputs, &params, &rule);
-                let p = params.get();
-                assert!(command.accel_mps2.is_finite(), "non-finite {command:?}");
-                assert!(
-                    command.accel_mps2 >= -p.max_accel_mps2,
-                    "past a_max {command:?}"
-                );
-                assert!(
-                    command.accel_mps2 <= p.full_throttle_accel_mps2,
-                    "past full throttle {command:?}"
-                );
+                check_accel(command.accel_mps2, &params, &command);
                 if !tick.stale && tick.speed_mps == 0.0 && inputs.check().is_ok() {
                     assert!(
                         command.accel_mps2 >= 0.0,

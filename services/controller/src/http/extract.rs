@@ -1,12 +1,12 @@
 //! Request extractors whose failures are [`ApiError`]s: the JSON body, `If-Match`, and
 //! the mapping of axum's own path and query rejections.
 
+use std::time::Duration;
+
 use axum::body::Bytes;
 use axum::extract::rejection::{PathRejection, QueryRejection};
 use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::request::Parts;
-use std::time::Duration;
-
 use axum::http::{header, HeaderMap, StatusCode};
 use serde::de::DeserializeOwned;
 
