@@ -229,7 +229,10 @@ async fn a_vehicle_silent_mid_yield_brakes_to_stop_before_the_line() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ten_thousand_vehicles_at_once_beyond_capacity_are_refused_and_counted() {
-    const CAPACITY: usize = 4_000;
+    // Admitting a vehicle declares its keys, and zenoh matches each declaration against
+    // every key already declared: the admissions cost the square of the capacity, so it
+    // is kept to what a slow, busy CI machine gets through well inside the stale timeout.
+    const CAPACITY: usize = 2_000;
     const ARRIVING: usize = 10_000;
     let capacity = CAPACITY.to_string();
     let controller = RunningController::start(&[
@@ -244,7 +247,7 @@ async fn ten_thousand_vehicles_at_once_beyond_capacity_are_refused_and_counted()
     ])
     .await;
     let vehicle = peer(&[&controller.endpoint]).await;
-    let (_sub, mut commands) = listen(&vehicle, "crosswalk/v1/vehicle/*/command").await;
+    let (sub, mut commands) = listen(&vehicle, "crosswalk/v1/vehicle/*/command").await;
     tokio::time::sleep(Duration::from_millis(200)).await;
 
     for i in 0..ARRIVING {
@@ -278,13 +281,19 @@ async fn ten_thousand_vehicles_at_once_beyond_capacity_are_refused_and_counted()
     // Still serving: a vehicle it knows gets answered again. Like a real vehicle, it
     // keeps sending: one best-effort perception may be dropped while the controller is
     // still working through the crowd it refused, and the point is that it answers.
+    // Only crowd-0's commands are listened to now: should the crowd have gone stale on a
+    // slow machine, its fail-safe commands (the capacity's worth every control period)
+    // would bury the answer in the wildcard's queue.
+    drop(sub);
+    drop(commands);
+    let (_crowd_0, mut crowd_0_commands) =
+        listen(&vehicle, "crosswalk/v1/vehicle/crowd-0/command").await;
     let mut answered_again = false;
     for sequence in 2..32u64 {
         send(&vehicle, &perception("crowd-0", sequence, 29.0, 4.5, &[])).await;
         let answer = tokio::time::timeout(Duration::from_secs(1), async {
-            while let Some((_, payload)) = commands.recv().await {
-                let c = decode_command(&payload);
-                if c.vehicle_id == "crowd-0" && c.perception_sequence >= 2 {
+            while let Some((_, payload)) = crowd_0_commands.recv().await {
+                if decode_command(&payload).perception_sequence >= 2 {
                     return true;
                 }
             }
