@@ -40,6 +40,13 @@ use crate::scenario::Profile;
 use crate::sweep::CASES;
 use crate::trial::{Crossing, TrialConfig};
 
+/// The live loop wakes at most this often: perceptions that fall due within one tick
+/// leave together. Measured on the 2-core VM against one controller: waking for every
+/// vehicle (1,000 at 50 Hz, 20 µs apart) spent a third of the simulator's main thread
+/// waking Zenoh's transmit task; a 1 ms tick made the bursts queue (100 vehicles' median
+/// 180 µs became 335 µs); at 250 µs the median stays near 200 µs.
+pub const SEND_TICK: Duration = Duration::from_micros(250);
+
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct LiveConfig {
@@ -359,19 +366,24 @@ pub fn run(
     let mut joined = 0usize;
     let end = started + config.duration;
     let mut next_progress = started + Duration::from_secs(1);
+    let mut cursor = 0usize;
     loop {
         let now = Instant::now();
         if now >= end {
             break;
         }
-        let mut soonest = end;
-        for (index, vehicle) in fleet.iter_mut().enumerate() {
+        // Each vehicle keeps its offset in the period, so they fall due in index order,
+        // round and round, and the next one due is the one at the cursor: a wake costs
+        // what falls due, not a scan of the fleet. At most one round per wake, so a loop
+        // that has fallen behind still looks at the clock.
+        for _ in 0..fleet_size {
+            let index = cursor;
+            let vehicle = &mut fleet[index];
             if vehicle.next_due > now {
-                soonest = soonest.min(vehicle.next_due);
-                continue;
+                break;
             }
+            cursor = (cursor + 1) % fleet_size;
             vehicle.next_due += period;
-            soonest = soonest.min(vehicle.next_due);
             if vehicle.sequence > 0 {
                 let answer = lock(&inbox.mailboxes[index]).answer.take();
                 match answer {
@@ -474,8 +486,16 @@ pub fn run(
             report.commands_received = inbox.received.load(Ordering::Relaxed);
             progress(now - started, &report);
         }
-        let wait = soonest.saturating_duration_since(Instant::now());
-        if !wait.is_zero() {
+        let soonest = fleet.get(cursor).map_or(end, |vehicle| vehicle.next_due);
+        // Waking for each vehicle alone would cost a thread wake-up per message (Zenoh's
+        // transmit task sleeps between messages): what falls due within a tick is sent
+        // together, up to a tick after its time, and timed from when it is sent. Behind
+        // time, it goes straight on.
+        let due = soonest.min(end);
+        let wait = due
+            .max(now + SEND_TICK)
+            .saturating_duration_since(Instant::now());
+        if due > Instant::now() && !wait.is_zero() {
             std::thread::sleep(wait);
         }
     }

@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# The load figures in the README (not in CI): `crosswalk-fleet-sim bench` against one
+# controller on a loopback Zenoh bus, both release builds on this machine, RUNS runs
+# per fleet size, each against a fresh controller on a fresh port. Every run's JSON is
+# kept in OUT_DIR; the summary gives the median of the runs, column by column.
+#
+#   deploy/local/bench.sh [OUT_DIR]      (default: results/bench)
+#
+# Environment: VEHICLES (default "100 1000 5000"), RATE_HZ (50), DURATION_S (10),
+# RUNS (3). Needs python3 for the summary.
+set -euo pipefail
+
+out=${1:-results/bench}
+fleets=${VEHICLES:-100 1000 5000}
+rate_hz=${RATE_HZ:-50}
+duration_s=${DURATION_S:-10}
+runs=${RUNS:-3}
+root=$(cd "$(dirname "$0")/../.." && pwd)
+cd "$root"
+
+command -v python3 > /dev/null || { echo "bench.sh needs python3 for its summary" >&2; exit 2; }
+
+# shellcheck source=common.sh
+. "$root/deploy/local/common.sh"
+build_release_services
+
+rm -rf "$out"
+mkdir -p "$out"
+data=$(mktemp -d)
+controller_pid=
+cleanup() {
+    if [ -n "$controller_pid" ]; then
+        kill "$controller_pid" 2>/dev/null || true
+        wait "$controller_pid" 2>/dev/null || true
+    fi
+    rm -rf "$data"
+}
+trap cleanup EXIT
+
+for vehicles in $fleets; do
+    for run in $(seq 1 "$runs"); do
+        endpoint=tcp/127.0.0.1:$(free_port)
+        rm -rf "$data"/*
+        "$controller" serve \
+            --listen "$endpoint" --no-multicast-scouting \
+            --http off --data-dir "$data" --instance-id "bench-$vehicles-$run" \
+            > "$out/controller-$vehicles-$run.log" 2>&1 &
+        controller_pid=$!
+        echo "$vehicles vehicles at $rate_hz Hz for $duration_s s, run $run of $runs ($endpoint)"
+        if ! "$sim" bench --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" \
+            --connect "$endpoint" --listen tcp/127.0.0.1:0 --no-multicast-scouting \
+            --json > "$out/bench-$vehicles-$run.json" 2> "$out/bench-$vehicles-$run.log"; then
+            echo "  bench failed: see $out/bench-$vehicles-$run.log" >&2
+            rm -f "$out/bench-$vehicles-$run.json"
+        fi
+        kill "$controller_pid" 2>/dev/null || true
+        wait "$controller_pid" 2>/dev/null || true
+        controller_pid=
+    done
+done
+
+python3 - "$out" "$rate_hz" $fleets <<'EOF'
+import glob, json, statistics, sys
+out, rate_hz, fleets = sys.argv[1], float(sys.argv[2]), [int(v) for v in sys.argv[3:]]
+lines = [
+    f"{'vehicles':>8}  {'runs':>4}  {'p50 us':>9}  {'p99 us':>9}  {'max us':>9}  {'raw p50':>8}  "
+    f"{'raw p99':>9}  {'ratio':>5}  {'missing':>15}  {'msg/s':>8}  {'RSS MB':>6}"
+]
+def median(values):
+    values = [v for v in values if v is not None]
+    return statistics.median(values) if values else None
+def cell(value, width, digits=0):
+    return f"{'-':>{width}}" if value is None else f"{value:>{width},.{digits}f}"
+for vehicles in fleets:
+    results = [json.load(open(path)) for path in sorted(glob.glob(f"{out}/bench-{vehicles}-*.json"))]
+    if not results:
+        lines.append(f"{vehicles:>8}  {0:>4}  every run failed")
+        continue
+    sent = vehicles * rate_hz * statistics.median(r["duration_s"] for r in results)
+    missing = median([r["missing_commands"] for r in results])
+    lines.append(
+        f"{vehicles:>8}  {len(results):>4}  "
+        + "  ".join([
+            cell(median([r["latency_us"]["p50"] for r in results]), 9),
+            cell(median([r["latency_us"]["p99"] for r in results]), 9),
+            cell(median([r["latency_us"]["max"] for r in results]), 9),
+            cell(median([r["raw_rtt_us"]["p50"] for r in results]), 8),
+            cell(median([r["raw_rtt_us"]["p99"] for r in results]), 9),
+            cell(median([r["overhead_ratio"] for r in results]), 5, 2),
+            f"{missing:>7,.0f} ({100 * missing / sent:4.1f} %)",
+            cell(median([r["messages_per_s"] for r in results]), 8),
+            cell(median([r["controller_rss_mb"] for r in results]), 6, 1),
+        ])
+    )
+text = "\n".join(lines)
+print(text)
+open(f"{out}/summary.txt", "w").write(text + "\n")
+EOF
