@@ -110,35 +110,3 @@ fn where_the_pomdp_slows_for_nobody_it_brakes_below_a_cmf() {
         "{outcome:?}"
     );
 }
-
-/// Not a check: how the POMDP's crossing depends on the fitted onset probability (the
-/// shipped fit, then scaled down). Run with
-/// `cargo test -p crosswalk-tests --test suite pomdp:: -- --ignored --nocapture`.
-#[test]
-#[ignore]
-fn onset_sensitivity() {
-    let params = ControllerParams::SIMULATION.validate().unwrap();
-    let shipped = PedestrianRates::shipped().unwrap();
-    for scale in [1.0, 0.5, 0.25, 0.1, 0.05, 0.02] {
-        let mut rates = shipped.clone();
-        let transitions = (rates.onset.transitions as f64 * scale).round() as u64;
-        rates.onset.transitions = transitions;
-        rates.onset.probability = transitions as f64 / rates.onset.exposure_steps as f64;
-        let policy = QmdpPolicy::solve(&params, &rates).unwrap();
-        for gap in [2.0, 4.0, 9.0] {
-            let config = TrialConfig::new(
-                params,
-                experiment_rule(),
-                Profile::Simulation.road(),
-                0,
-                crosswalk_fleet_sim::scenario::Side::Same,
-                gap,
-            );
-            let o = run_trial_with(&config, &policy);
-            println!(
-                "onset {:.4}/step gap {gap:>3} s: cleared {} avg {:.2} m/s min {:.2} m/s peak decel {:.2} min dist {:.2} m collision {}",
-                rates.onset.probability, o.cleared, o.avg_speed_mps, o.min_speed_mps, o.peak_decel_mps2, o.min_distance_m, o.collision
-            );
-        }
-    }
-}
