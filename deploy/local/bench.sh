@@ -63,8 +63,9 @@ python3 - "$out" "$rate_hz" $fleets <<'EOF'
 import glob, json, statistics, sys
 out, rate_hz, fleets = sys.argv[1], float(sys.argv[2]), [int(v) for v in sys.argv[3:]]
 lines = [
-    f"{'vehicles':>8}  {'runs':>4}  {'p50 us':>9}  {'p99 us':>9}  {'max us':>9}  {'raw p50':>8}  "
-    f"{'raw p99':>9}  {'ratio':>5}  {'missing':>15}  {'msg/s':>8}  {'RSS MB':>6}"
+    f"{'vehicles':>8}  {'runs':>4}  {'p50 us':>9}  {'p99 us':>9}  {'max us':>9}  {'to p50':>8}  "
+    f"{'to p99':>9}  {'back p50':>8}  {'back p99':>9}  {'raw p50':>8}  {'raw p99':>9}  "
+    f"{'ratio':>5}  {'missing':>19}  {'msg/s':>8}  {'RSS MB':>6}"
 ]
 def median(values):
     values = [v for v in values if v is not None]
@@ -84,10 +85,14 @@ for vehicles in fleets:
             cell(median([r["latency_us"]["p50"] for r in results]), 9),
             cell(median([r["latency_us"]["p99"] for r in results]), 9),
             cell(median([r["latency_us"]["max"] for r in results]), 9),
+            cell(median([r["legs_us"]["to_controller"]["p50"] for r in results]), 8),
+            cell(median([r["legs_us"]["to_controller"]["p99"] for r in results]), 9),
+            cell(median([r["legs_us"]["from_controller"]["p50"] for r in results]), 8),
+            cell(median([r["legs_us"]["from_controller"]["p99"] for r in results]), 9),
             cell(median([r["raw_rtt_us"]["p50"] for r in results]), 8),
             cell(median([r["raw_rtt_us"]["p99"] for r in results]), 9),
             cell(median([r["overhead_ratio"] for r in results]), 5, 2),
-            f"{missing:>7,.0f} ({100 * missing / sent:4.1f} %)",
+            f"{missing:>11,.0f} ({100 * missing / sent:4.1f} %)",
             cell(median([r["messages_per_s"] for r in results]), 8),
             cell(median([r["controller_rss_mb"] for r in results]), 6, 1),
         ])

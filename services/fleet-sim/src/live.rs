@@ -92,6 +92,15 @@ impl LatencyUs {
     }
 }
 
+/// The end-to-end latency in two legs, µs.
+#[derive(Debug, Clone, Copy, Default, Serialize, PartialEq)]
+pub struct Legs {
+    /// Perception published to the controller taking it.
+    pub to_controller: LatencyUs,
+    /// The controller taking it to its command's arrival.
+    pub from_controller: LatencyUs,
+}
+
 /// The result of a live run.
 #[derive(Debug, Clone, Serialize)]
 pub struct LiveReport {
@@ -106,6 +115,10 @@ pub struct LiveReport {
     pub min_distance_m: f64,
     /// Perception publication to the answering command's arrival.
     pub latency_us: LatencyUs,
+    /// The same, split at the command's stamp (the controller's wall clock when it took
+    /// the perception): which way the time goes. Meaningful when both processes read
+    /// the same clock, as on one machine.
+    pub legs_us: Legs,
     pub perceptions_sent: u64,
     pub commands_received: u64,
     /// Perceptions whose command arrived before the vehicle's next step.
@@ -169,6 +182,7 @@ fn log_event(
 struct Mailbox {
     awaiting: u64,
     sent_at: Option<Instant>,
+    sent_wall_ns: u64,
     answer: Option<(f64, Mode)>,
 }
 
@@ -182,9 +196,32 @@ fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
 /// The part of the run the subscriber callback writes.
 struct Inbox {
     mailboxes: Vec<Mutex<Mailbox>>,
-    latency: Mutex<Histogram<u64>>,
+    latency: Mutex<Latencies>,
     received: AtomicU64,
     late: AtomicU64,
+}
+
+struct Latencies {
+    end_to_end: Histogram<u64>,
+    to_controller: Histogram<u64>,
+    from_controller: Histogram<u64>,
+}
+
+impl Latencies {
+    fn new() -> Latencies {
+        Latencies {
+            end_to_end: histogram(),
+            to_controller: histogram(),
+            from_controller: histogram(),
+        }
+    }
+
+    fn legs(&self) -> Legs {
+        Legs {
+            to_controller: LatencyUs::of(&self.to_controller),
+            from_controller: LatencyUs::of(&self.from_controller),
+        }
+    }
 }
 
 pub(crate) fn histogram() -> Histogram<u64> {
@@ -254,7 +291,7 @@ pub fn run(
         mailboxes: (0..config.vehicles)
             .map(|_| Mutex::new(Mailbox::default()))
             .collect(),
-        latency: Mutex::new(histogram()),
+        latency: Mutex::new(Latencies::new()),
         received: AtomicU64::new(0),
         late: AtomicU64::new(0),
     });
@@ -290,8 +327,20 @@ pub fn run(
                 mailbox.answer = Some((command.accel_mps2, mode));
                 if let Some(sent_at) = mailbox.sent_at {
                     let ns = arrived.saturating_duration_since(sent_at).as_nanos();
-                    let _ =
-                        lock(&callback_inbox.latency).record(u64::try_from(ns).unwrap_or(u64::MAX));
+                    let mut latencies = lock(&callback_inbox.latency);
+                    let _ = latencies
+                        .end_to_end
+                        .record(u64::try_from(ns).unwrap_or(u64::MAX));
+                    // Clocks apart, or stepped in between: no legs rather than wrong ones.
+                    let arrived_wall_ns = wall_ns();
+                    if (mailbox.sent_wall_ns..=arrived_wall_ns).contains(&command.stamp_ns) {
+                        let _ = latencies
+                            .to_controller
+                            .record(command.stamp_ns - mailbox.sent_wall_ns);
+                        let _ = latencies
+                            .from_controller
+                            .record(arrived_wall_ns - command.stamp_ns);
+                    }
                 }
             })
             .wait()
@@ -351,6 +400,7 @@ pub fn run(
         legality_violations: 0,
         min_distance_m: f64::INFINITY,
         latency_us: LatencyUs::default(),
+        legs_us: Legs::default(),
         perceptions_sent: 0,
         commands_received: 0,
         answered_in_time: 0,
@@ -472,6 +522,7 @@ pub fn run(
                 mailbox.awaiting = vehicle.sequence;
                 mailbox.answer = None;
                 mailbox.sent_at = Some(Instant::now());
+                mailbox.sent_wall_ns = message.stamp_ns;
             }
             vehicle
                 .publisher
@@ -482,7 +533,7 @@ pub fn run(
         }
         if now >= next_progress {
             next_progress += Duration::from_secs(1);
-            report.latency_us = LatencyUs::of(&lock(&inbox.latency));
+            report.latency_us = LatencyUs::of(&lock(&inbox.latency).end_to_end);
             report.commands_received = inbox.received.load(Ordering::Relaxed);
             progress(now - started, &report);
         }
@@ -517,7 +568,10 @@ pub fn run(
         subscriber.undeclare().wait().map_err(zenoh_error)?;
     }
     report.duration_s = elapsed.as_secs_f64();
-    report.latency_us = LatencyUs::of(&lock(&inbox.latency));
+    let latencies = lock(&inbox.latency);
+    report.latency_us = LatencyUs::of(&latencies.end_to_end);
+    report.legs_us = latencies.legs();
+    drop(latencies);
     report.commands_received = inbox.received.load(Ordering::Relaxed);
     report.late_commands = inbox.late.load(Ordering::Relaxed);
     report.messages_per_s =

@@ -179,6 +179,15 @@ async fn a_live_fleet_crosses_without_collision_and_every_perception_is_answered
         latency["p99"].as_f64().unwrap_or(0.0) <= latency["max"].as_f64().unwrap_or(0.0),
         "{report}"
     );
+    // One machine, one clock: every timed command splits into its two legs, and a
+    // typical leg is shorter than the slowest whole trip.
+    let whole_max = latency["max"].as_f64().unwrap_or(0.0);
+    for leg in ["to_controller", "from_controller"] {
+        let leg = &report["legs_us"][leg];
+        assert_eq!(leg["samples"], latency["samples"], "{report}");
+        let p50 = leg["p50"].as_f64().unwrap_or(-1.0);
+        assert!((0.0..=whole_max).contains(&p50), "{report}");
+    }
 
     // The vehicles signed off at the end: the controller no longer commands them.
     let metrics = reqwest::get(format!("http://{}/metrics", controller.http))

@@ -387,6 +387,24 @@ struct BenchLatency {
     max: f64,
 }
 
+impl From<LatencyUs> for BenchLatency {
+    fn from(latency: LatencyUs) -> BenchLatency {
+        BenchLatency {
+            p50: latency.p50,
+            p90: latency.p90,
+            p99: latency.p99,
+            max: latency.max,
+        }
+    }
+}
+
+/// `latency_us` split at the command's stamp.
+#[derive(Serialize)]
+struct BenchLegs {
+    to_controller: BenchLatency,
+    from_controller: BenchLatency,
+}
+
 #[derive(Serialize)]
 struct BenchRtt {
     p50: f64,
@@ -400,6 +418,7 @@ struct BenchReport {
     rate_hz: f64,
     duration_s: f64,
     latency_us: BenchLatency,
+    legs_us: BenchLegs,
     raw_rtt_us: BenchRtt,
     overhead_ratio: f64,
     missing_commands: u64,
@@ -460,11 +479,10 @@ pub(crate) fn bench(
         vehicles: report.vehicles,
         rate_hz: report.rate_hz,
         duration_s: report.duration_s,
-        latency_us: BenchLatency {
-            p50: report.latency_us.p50,
-            p90: report.latency_us.p90,
-            p99: report.latency_us.p99,
-            max: report.latency_us.max,
+        latency_us: report.latency_us.into(),
+        legs_us: BenchLegs {
+            to_controller: report.legs_us.to_controller.into(),
+            from_controller: report.legs_us.from_controller.into(),
         },
         raw_rtt_us: BenchRtt {
             p50: rtt.p50,
@@ -501,6 +519,13 @@ pub(crate) fn bench(
         format!(
             "end to end     p50 {:.0} µs  p90 {:.0} µs  p99 {:.0} µs  max {:.0} µs",
             l.p50, l.p90, l.p99, l.max
+        ),
+        format!(
+            "  to it        p50 {:.0} µs  p99 {:.0} µs; back p50 {:.0} µs  p99 {:.0} µs",
+            bench.legs_us.to_controller.p50,
+            bench.legs_us.to_controller.p99,
+            bench.legs_us.from_controller.p50,
+            bench.legs_us.from_controller.p99
         ),
         format!(
             "raw round trip p50 {:.0} µs  p99 {:.0} µs ({} bytes, {} samples)",
