@@ -41,10 +41,10 @@ use crate::sweep::CASES;
 use crate::trial::{Crossing, TrialConfig};
 
 /// The live loop wakes at most this often: perceptions that fall due within one tick
-/// leave together. Measured on the 2-core VM against one controller: waking for every
-/// vehicle (1,000 at 50 Hz, 20 µs apart) spent a third of the simulator's main thread
-/// waking Zenoh's transmit task; a 1 ms tick made the bursts queue (100 vehicles' median
-/// 180 µs became 335 µs); at 250 µs the median stays near 200 µs.
+/// leave together. Waking for every vehicle (1,000 at 50 Hz are 20 µs apart) spent a
+/// third of the simulator's main thread waking Zenoh's transmit task, once per message;
+/// a tick of a millisecond made the bursts themselves queue, and raised the latency of a
+/// small fleet; a quarter of one does neither, on the 2-core VM.
 pub const SEND_TICK: Duration = Duration::from_micros(250);
 
 /// What to run.
