@@ -65,7 +65,7 @@ out, rate_hz, fleets = sys.argv[1], float(sys.argv[2]), [int(v) for v in sys.arg
 lines = [
     f"{'vehicles':>8}  {'runs':>4}  {'p50 us':>9}  {'p99 us':>9}  {'max us':>9}  {'to p50':>8}  "
     f"{'to p99':>9}  {'back p50':>8}  {'back p99':>9}  {'raw p50':>8}  {'raw p99':>9}  "
-    f"{'ratio':>5}  {'missing':>19}  {'msg/s':>8}  {'RSS MB':>6}"
+    f"{'ratio':>5}  {'missing':>19}  {'once joined':>19}  {'join s':>6}  {'msg/s':>8}  {'RSS MB':>6}"
 ]
 def median(values):
     values = [v for v in values if v is not None]
@@ -79,6 +79,11 @@ for vehicles in fleets:
         continue
     sent = vehicles * rate_hz * statistics.median(r["duration_s"] for r in results)
     missing = median([r["missing_commands"] for r in results])
+    # The fleet starts in one instant; what it misses until every vehicle has had its
+    # first command is the join, apart from keeping up with a fleet already joined.
+    joined = [r for r in results if r["fleet_joined_after_s"] is not None]
+    once_joined = median([r["missing_commands"] - r["missing_while_fleet_joins"] for r in joined])
+    join_s = median([r["fleet_joined_after_s"] for r in joined])
     lines.append(
         f"{vehicles:>8}  {len(results):>4}  "
         + "  ".join([
@@ -93,6 +98,9 @@ for vehicles in fleets:
             cell(median([r["raw_rtt_us"]["p99"] for r in results]), 9),
             cell(median([r["overhead_ratio"] for r in results]), 5, 2),
             f"{missing:>11,.0f} ({100 * missing / sent:4.1f} %)",
+            f"{'never joined':>19}" if once_joined is None
+            else f"{once_joined:>11,.0f} ({100 * once_joined / sent:4.1f} %)",
+            cell(join_s, 6, 2),
             cell(median([r["messages_per_s"] for r in results]), 8),
             cell(median([r["controller_rss_mb"] for r in results]), 6, 1),
         ])

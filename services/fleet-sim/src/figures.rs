@@ -1224,42 +1224,4 @@ mod tests {
         assert_eq!(crosswalk_events(&trace[..2], 7.0), (None, None));
         assert_eq!(crosswalk_events(&[], 7.0), (None, None));
     }
-
-    /// Not a check: draws the figures of a full study (3000 crossings, 1500 per method) and the
-    /// six trials into /tmp/figs for a person to look at.
-    /// `cargo test -p crosswalk-fleet-sim --release -- --ignored example_figures`
-    #[test]
-    #[ignore]
-    fn example_figures() {
-        let rule = experiment_rule();
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let mut rows = run_study(1500, DecisionProfile::Paper, rule, 2024, threads).expect("study");
-        rows.extend(run_study(1500, DecisionProfile::Guarded, rule, 2024, threads).expect("study"));
-        let dir = Path::new("/tmp/figs");
-        let started = std::time::Instant::now();
-        let written = study_figures(&rows, dir).expect("figures");
-        eprintln!(
-            "study figures, {} rows: {:?}",
-            rows.len(),
-            started.elapsed()
-        );
-        let trials: Vec<(String, Vec<TraceSample>)> = replay_all()
-            .into_iter()
-            .map(|r| {
-                let side = if r.side == Side::Same {
-                    "right"
-                } else {
-                    "left"
-                };
-                (
-                    format!("Trial {} ({:.1} s gap, {side})", r.trial, r.gap_s),
-                    r.trace,
-                )
-            })
-            .collect();
-        let started = std::time::Instant::now();
-        let more = trials_figure(&trials, dir).expect("figure");
-        eprintln!("trials figure: {:?}", started.elapsed());
-        eprintln!("{:#?}", [written, more].concat());
-    }
 }

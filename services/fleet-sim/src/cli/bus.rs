@@ -422,6 +422,10 @@ struct BenchReport {
     raw_rtt_us: BenchRtt,
     overhead_ratio: f64,
     missing_commands: u64,
+    /// Of those, the misses before every vehicle had had its first command: the fleet,
+    /// started in one instant, joining.
+    missing_while_fleet_joins: u64,
+    fleet_joined_after_s: Option<f64>,
     late_commands: u64,
     messages_per_s: f64,
     controller: String,
@@ -495,6 +499,8 @@ pub(crate) fn bench(
             f64::NAN
         },
         missing_commands: report.missing_commands,
+        missing_while_fleet_joins: report.missing_while_fleet_joins,
+        fleet_joined_after_s: report.fleet_joined_after_s,
         late_commands: report.late_commands,
         messages_per_s: report.messages_per_s,
         controller: info.instance_id,
@@ -533,8 +539,15 @@ pub(crate) fn bench(
         ),
         format!("overhead ratio {:.2}", bench.overhead_ratio),
         format!(
-            "missing        {} ({} late)",
-            bench.missing_commands, bench.late_commands
+            "missing        {} ({} late; {} while the fleet joined, {})",
+            bench.missing_commands,
+            bench.late_commands,
+            bench.missing_while_fleet_joins,
+            bench
+                .fleet_joined_after_s
+                .map_or("some vehicle never answered".to_owned(), |s| format!(
+                    "joined after {s:.2} s"
+                ))
         ),
         format!("messages       {:.0} /s", bench.messages_per_s),
         format!("controller RSS {rss}"),
