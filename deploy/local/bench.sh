@@ -29,10 +29,7 @@ mkdir -p "$out"
 data=$(mktemp -d)
 controller_pid=
 cleanup() {
-    if [ -n "$controller_pid" ]; then
-        kill "$controller_pid" 2>/dev/null || true
-        wait "$controller_pid" 2>/dev/null || true
-    fi
+    stop_controller
     rm -rf "$data"
 }
 trap cleanup EXIT
@@ -53,9 +50,7 @@ for vehicles in $fleets; do
             echo "  bench failed: see $out/bench-$vehicles-$run.log" >&2
             rm -f "$out/bench-$vehicles-$run.json"
         fi
-        kill "$controller_pid" 2>/dev/null || true
-        wait "$controller_pid" 2>/dev/null || true
-        controller_pid=
+        stop_controller
     done
 done
 

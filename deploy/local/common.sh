@@ -1,5 +1,6 @@
-# Sourced by the scripts beside it (paper-over-zenoh.sh, soak.sh): the release build of
-# both services and a free loopback port. Expects `root` set to the repository root.
+# Sourced by the scripts beside it (paper-over-zenoh.sh, soak.sh, bench.sh): the release
+# build of both services, a free loopback port, and stopping the controller they start.
+# Expects `root` set to the repository root.
 
 # Builds both services in release and sets `controller` and `sim` to their binaries.
 build_release_services() {
@@ -21,4 +22,13 @@ free_port() {
     done
     echo "no free port on 127.0.0.1" >&2
     exit 1
+}
+
+# Stops the controller whose pid is in `controller_pid`, if any, and waits for it.
+stop_controller() {
+    if [ -n "${controller_pid:-}" ]; then
+        kill "$controller_pid" 2>/dev/null || true
+        wait "$controller_pid" 2>/dev/null || true
+        controller_pid=
+    fi
 }

@@ -33,10 +33,7 @@ mkdir -p "$out"
 data=$(mktemp -d)
 controller_pid=
 cleanup() {
-    if [ -n "$controller_pid" ]; then
-        kill "$controller_pid" 2>/dev/null || true
-        wait "$controller_pid" 2>/dev/null || true
-    fi
+    stop_controller
     rm -rf "$data"
 }
 trap cleanup EXIT

@@ -44,10 +44,7 @@ cleanup() {
     if [ -n "$sampler_pid" ]; then
         kill "$sampler_pid" 2>/dev/null || true
     fi
-    if [ -n "$controller_pid" ]; then
-        kill "$controller_pid" 2>/dev/null || true
-        wait "$controller_pid" 2>/dev/null || true
-    fi
+    stop_controller
     rm -rf "$data"
 }
 trap cleanup EXIT
