@@ -304,6 +304,7 @@ pub fn run(
             .declare_subscriber(command_keyexpr(prefix, &callback_start))
             .callback(move |sample: Sample| {
                 let arrived = Instant::now();
+                let arrived_wall_ns = wall_ns();
                 let Some(index) = vehicle_id_of(&callback_prefix, sample.key_expr().as_str())
                     .and_then(|id| id.strip_prefix(&callback_start))
                     .and_then(|n| n.parse::<usize>().ok())
@@ -332,7 +333,6 @@ pub fn run(
                         .end_to_end
                         .record(u64::try_from(ns).unwrap_or(u64::MAX));
                     // Clocks apart, or stepped in between: no legs rather than wrong ones.
-                    let arrived_wall_ns = wall_ns();
                     if (mailbox.sent_wall_ns..=arrived_wall_ns).contains(&command.stamp_ns) {
                         let _ = latencies
                             .to_controller
@@ -543,11 +543,9 @@ pub fn run(
         // together, up to a tick after its time, and timed from when it is sent. Behind
         // time, it goes straight on.
         let due = soonest.min(end);
-        let wait = due
-            .max(now + SEND_TICK)
-            .saturating_duration_since(Instant::now());
-        if due > Instant::now() && !wait.is_zero() {
-            std::thread::sleep(wait);
+        let after = Instant::now();
+        if due > after {
+            std::thread::sleep(due.max(now + SEND_TICK) - after);
         }
     }
     let elapsed = started.elapsed();
@@ -568,10 +566,11 @@ pub fn run(
         subscriber.undeclare().wait().map_err(zenoh_error)?;
     }
     report.duration_s = elapsed.as_secs_f64();
-    let latencies = lock(&inbox.latency);
-    report.latency_us = LatencyUs::of(&latencies.end_to_end);
-    report.legs_us = latencies.legs();
-    drop(latencies);
+    {
+        let latencies = lock(&inbox.latency);
+        report.latency_us = LatencyUs::of(&latencies.end_to_end);
+        report.legs_us = latencies.legs();
+    }
     report.commands_received = inbox.received.load(Ordering::Relaxed);
     report.late_commands = inbox.late.load(Ordering::Relaxed);
     report.messages_per_s =
