@@ -8,6 +8,7 @@ const PROTOS: &[&str] = &[
     "crosswalk/v1/perception.proto",
     "crosswalk/v1/command.proto",
     "crosswalk/v1/mode.proto",
+    "crosswalk/v1/batch.proto",
 ];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

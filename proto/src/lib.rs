@@ -10,6 +10,8 @@
 //! | [`AccelerationCommand`] | out | `vehicle/<vehicle_id>/command` |
 //! | [`ModeChange`] | out | `vehicle/<vehicle_id>/mode` |
 //! | [`VehicleStatus`] | queryable reply | a vehicle's current mode and last command |
+//! | [`PerceptionBatch`] | in | `batch/<source_id>/perception`: many vehicles' perceptions |
+//! | [`CommandBatch`] | out | `batch/<source_id>/command`: their commands and mode changes |
 //!
 //! Every Zenoh payload is a single message in **plain binary protobuf** encoding:
 //! no framing, no envelope, no Rust-specific serialisation. Any Zenoh client in any
@@ -46,9 +48,16 @@ pub mod v1 {
 
 pub use prost::{self, DecodeError, EncodeError, Message};
 pub use v1::{
-    AccelerationCommand, Mode, ModeChange, PedestrianTrack, Perception, Reason, RoadGeometry,
-    VehicleStatus,
+    AccelerationCommand, CommandBatch, Mode, ModeChange, PedestrianTrack, Perception,
+    PerceptionBatch, Reason, RoadGeometry, VehicleStatus,
 };
+
+/// Most perceptions one [`PerceptionBatch`] may carry; a larger batch is refused whole.
+pub const MAX_BATCH_PERCEPTIONS: usize = 4096;
+
+/// Largest [`PerceptionBatch`] payload accepted, bytes (checked before decoding): room for
+/// [`MAX_BATCH_PERCEPTIONS`] perceptions with a full set of pedestrian tracks each.
+pub const MAX_BATCH_BYTES: usize = 4 << 20;
 
 #[cfg(test)]
 mod tests {

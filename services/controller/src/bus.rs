@@ -10,6 +10,13 @@
 //! batch only under back-pressure. Mode changes, rarer and meant to be reliable, go through a channel to a
 //! task that owns one cached `AdvancedPublisher` per vehicle, so a late subscriber learns
 //! the current mode.
+//!
+//! A batch source (a fleet gateway, a simulator) sends many vehicles' perceptions in one
+//! `PerceptionBatch` and gets their commands and mode changes back in one
+//! `CommandBatch`: per vehicle, Zenoh's routing and dispatch cost several times the
+//! law's step, so a batch of twenty costs the bus about what one perception does. Its
+//! vehicles get no keys of their own, so a fleet that joins through a batch declares
+//! nothing per vehicle either.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -29,7 +36,7 @@ use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig, Mis
 use crate::clock::Clock;
 use crate::config::{ServiceConfig, ZenohOptions};
 use crate::fleet::{Decision, Fleet, PerceptionOutcome};
-use crate::metrics::{Metrics, Rejection};
+use crate::metrics::{BatchFault, Metrics, Rejection};
 use crate::settings::LiveSettings;
 
 /// A failure to start or stop the bus.
@@ -216,12 +223,144 @@ impl CommandPublishers {
     }
 }
 
+/// Most batch sources one instance answers at once: each holds a declared publisher.
+pub const MAX_BATCH_SOURCES: usize = 256;
+
+/// What a batch source is answered on.
+struct BatchSource {
+    publisher: Publisher<'static>,
+    /// Held only to keep the key declared where it is received, as a vehicle's.
+    _perception: Option<KeyExpr<'static>>,
+    /// Vehicles last heard through this source.
+    members: usize,
+}
+
+/// The vehicles last heard through a batch, and the sources they were heard through.
+#[derive(Default)]
+struct Batches {
+    vehicles: HashMap<String, Arc<str>>,
+    sources: HashMap<Arc<str>, BatchSource>,
+}
+
+impl Batches {
+    /// Routes `vehicle_id`'s commands through `source` (which must be known); returns
+    /// whether it was not routed there before.
+    fn route(&mut self, vehicle_id: &str, source: &Arc<str>) -> bool {
+        if self.vehicles.get(vehicle_id) == Some(source) {
+            return false;
+        }
+        if let Some(previous) = self
+            .vehicles
+            .insert(vehicle_id.to_owned(), Arc::clone(source))
+        {
+            self.left(&previous);
+        }
+        if let Some(entry) = self.sources.get_mut(source) {
+            entry.members += 1;
+        }
+        true
+    }
+
+    fn unroute(&mut self, vehicle_id: &str) {
+        if let Some(source) = self.vehicles.remove(vehicle_id) {
+            self.left(&source);
+        }
+    }
+
+    fn left(&mut self, source: &Arc<str>) {
+        if let Some(entry) = self.sources.get_mut(source) {
+            entry.members = entry.members.saturating_sub(1);
+            if entry.members == 0 {
+                // Dropping the publisher and the key undeclares them.
+                self.sources.remove(source);
+            }
+        }
+    }
+
+    /// Every vehicle routed through `source`, which is dropped.
+    fn sign_off(&mut self, source: &str) -> Vec<String> {
+        let leaving: Vec<String> = self
+            .vehicles
+            .iter()
+            .filter(|(_, via)| &***via == source)
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in &leaving {
+            self.vehicles.remove(id);
+        }
+        self.sources.remove(source);
+        leaving
+    }
+}
+
 struct Shared {
     controller: Controller,
     session: Session,
     config: ServiceConfig,
     modes: mpsc::UnboundedSender<ModeEvent>,
     commands: CommandPublishers,
+    batches: std::sync::Mutex<Batches>,
+    /// How many vehicles are routed through batches: while none are, a perception on
+    /// a vehicle's own key need not look at [`Shared::batches`].
+    batched_vehicles: std::sync::atomic::AtomicUsize,
+    /// `<prefix>/vehicle/<filter>/perception`: which vehicle ids this instance serves,
+    /// for the ids inside a batch.
+    served: KeyExpr<'static>,
+    /// Rate limit of the warnings about refused batches, mono ns of the last one.
+    last_batch_warning_ns: std::sync::atomic::AtomicU64,
+}
+
+/// What became of one perception, ready to publish (or nothing to publish).
+fn counted_decision(
+    controller: &Controller,
+    vehicle_id: &str,
+    outcome: PerceptionOutcome,
+) -> Option<Decision> {
+    let metrics = &controller.metrics;
+    match outcome {
+        PerceptionOutcome::Applied(decision) => {
+            metrics
+                .perceptions_applied
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            Some(decision)
+        }
+        PerceptionOutcome::Rejected {
+            decision,
+            field,
+            log,
+        } => {
+            metrics.count_rejection(Rejection::Invalid(field));
+            if log {
+                tracing::warn!(vehicle = %vehicle_id, field = field.as_str(), "perception rejected: vehicle in FAIL_SAFE");
+            }
+            Some(decision)
+        }
+        PerceptionOutcome::OutOfOrder {
+            last_applied,
+            received,
+        } => {
+            metrics
+                .perceptions_out_of_order
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            tracing::debug!(vehicle = %vehicle_id, last_applied, received, "out-of-order perception dropped");
+            None
+        }
+        PerceptionOutcome::OverCapacity => {
+            metrics.count_rejection(Rejection::Capacity);
+            tracing::debug!(vehicle = %vehicle_id, "fleet full: perception dropped");
+            None
+        }
+    }
+}
+
+fn log_mode_change(vehicle_id: &str, change: &crosswalk_proto::ModeChange) {
+    tracing::info!(
+        vehicle = %vehicle_id,
+        from = change.from_mode().as_str_name(),
+        to = change.to_mode().as_str_name(),
+        cause = change.reason.as_ref().map_or("", |r| r.cause.as_str()),
+        "mode change"
+    );
 }
 
 impl Shared {
@@ -261,13 +400,7 @@ impl Shared {
             }
         }
         if let Some(change) = &decision.mode_change {
-            tracing::info!(
-                vehicle = %decision.vehicle_id,
-                from = change.from_mode().as_str_name(),
-                to = change.to_mode().as_str_name(),
-                cause = change.reason.as_ref().map_or("", |r| r.cause.as_str()),
-                "mode change"
-            );
+            log_mode_change(&decision.vehicle_id, change);
             let _ = self.modes.send(ModeEvent::Changed {
                 vehicle_id: decision.vehicle_id.clone(),
                 payload: change.encode_to_vec(),
@@ -284,6 +417,14 @@ impl Shared {
         let Some(vehicle_id) = self.config.vehicle_id_of(sample.key_expr().as_str()) else {
             return;
         };
+        if self
+            .batched_vehicles
+            .load(std::sync::atomic::Ordering::Relaxed)
+            > 0
+        {
+            // Heard on its own key again: answered there from now on.
+            self.unroute(vehicle_id);
+        }
         if sample.kind() == SampleKind::Delete {
             // The vehicle signs off (parked, or a simulated crossing over): no fail-safe
             // commands for it until the forget timeout.
@@ -303,44 +444,266 @@ impl Shared {
         let payload = sample.payload().to_bytes();
         let settings = controller.settings.snapshot();
         let now = controller.clock.now();
-        match controller
+        let outcome = controller
             .fleet
-            .on_perception(vehicle_id, &payload, &settings, now)
-        {
-            PerceptionOutcome::Applied(decision) => {
-                controller
-                    .metrics
-                    .perceptions_applied
-                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                self.publish(&decision);
-            }
-            PerceptionOutcome::Rejected {
-                decision,
-                field,
-                log,
-            } => {
-                controller
-                    .metrics
-                    .count_rejection(Rejection::Invalid(field));
-                if log {
-                    tracing::warn!(vehicle = %vehicle_id, field = field.as_str(), "perception rejected: vehicle in FAIL_SAFE");
+            .on_perception(vehicle_id, &payload, &settings, now);
+        if let Some(decision) = counted_decision(controller, vehicle_id, outcome) {
+            self.publish(&decision);
+        }
+    }
+
+    fn batches(&self) -> std::sync::MutexGuard<'_, Batches> {
+        match self.batches.lock() {
+            Ok(guard) => guard,
+            Err(poisoned) => poisoned.into_inner(),
+        }
+    }
+
+    fn unroute(&self, vehicle_id: &str) {
+        let mut batches = self.batches();
+        batches.unroute(vehicle_id);
+        self.batched_vehicles
+            .store(batches.vehicles.len(), std::sync::atomic::Ordering::Relaxed);
+    }
+
+    fn refuse_batch(&self, source: &str, fault: BatchFault, detail: &str) {
+        self.controller
+            .metrics
+            .count_rejection(Rejection::Batch(fault));
+        let now = self.controller.clock.now().mono_ns;
+        let last = self
+            .last_batch_warning_ns
+            .load(std::sync::atomic::Ordering::Relaxed);
+        if last == 0 || now.saturating_sub(last) >= 1_000_000_000 {
+            self.last_batch_warning_ns
+                .store(now.max(1), std::sync::atomic::Ordering::Relaxed);
+            tracing::warn!(source = %source, reason = %detail, "perception batch refused");
+        }
+    }
+
+    /// Whether this instance serves `vehicle_id`: one key chunk its filter admits.
+    fn serves(&self, vehicle_id: &str) -> bool {
+        !vehicle_id.is_empty()
+            && !vehicle_id.contains(['/', '*', '$', '?', '#'])
+            && KeyExpr::try_from(self.config.perception_key(vehicle_id))
+                .is_ok_and(|key| self.served.includes(&key))
+    }
+
+    /// A [`crosswalk_proto::PerceptionBatch`]: each perception stepped as if it had come
+    /// alone, the answers published together on the source's command key.
+    fn on_batch(&self, sample: &Sample) {
+        let controller = &self.controller;
+        let metrics = &controller.metrics;
+        let Some(source) = self.config.batch_source_of(sample.key_expr().as_str()) else {
+            return;
+        };
+        if sample.kind() == SampleKind::Delete {
+            let leaving = {
+                let mut batches = self.batches();
+                let leaving = batches.sign_off(source);
+                self.batched_vehicles
+                    .store(batches.vehicles.len(), std::sync::atomic::Ordering::Relaxed);
+                leaving
+            };
+            for vehicle_id in leaving {
+                if controller.fleet.forget(&vehicle_id) {
+                    metrics
+                        .vehicles_signed_off
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 }
-                self.publish(&decision);
             }
-            PerceptionOutcome::OutOfOrder {
-                last_applied,
-                received,
-            } => {
-                controller
-                    .metrics
-                    .perceptions_out_of_order
+            tracing::debug!(source = %source, "batch source signed off");
+            return;
+        }
+        metrics
+            .batches_received
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let payload = sample.payload();
+        if payload.len() > crosswalk_proto::MAX_BATCH_BYTES {
+            self.refuse_batch(source, BatchFault::Payload, "larger than MAX_BATCH_BYTES");
+            return;
+        }
+        let batch = match crosswalk_proto::PerceptionBatch::decode(&*payload.to_bytes()) {
+            Ok(batch) => batch,
+            Err(err) => {
+                self.refuse_batch(source, BatchFault::Payload, &err.to_string());
+                return;
+            }
+        };
+        if batch.perceptions.len() > crosswalk_proto::MAX_BATCH_PERCEPTIONS {
+            self.refuse_batch(
+                source,
+                BatchFault::Size,
+                "more than MAX_BATCH_PERCEPTIONS perceptions",
+            );
+            return;
+        }
+        metrics.perceptions_received.fetch_add(
+            batch.perceptions.len() as u64,
+            std::sync::atomic::Ordering::Relaxed,
+        );
+        let settings = controller.settings.snapshot();
+        let now = controller.clock.now();
+        let mut heard = Vec::with_capacity(batch.perceptions.len());
+        let mut decisions = Vec::with_capacity(batch.perceptions.len());
+        for perception in &batch.perceptions {
+            let vehicle_id = perception.vehicle_id.as_str();
+            if !self.serves(vehicle_id) {
+                metrics.count_rejection(Rejection::Invalid(crate::law::InputField::VehicleId));
+                continue;
+            }
+            let outcome = controller
+                .fleet
+                .on_batched_perception(perception, &settings, now);
+            if outcome != PerceptionOutcome::OverCapacity {
+                heard.push(vehicle_id);
+            }
+            decisions.extend(counted_decision(controller, vehicle_id, outcome));
+        }
+        if heard.is_empty() {
+            return;
+        }
+        let mut batches = self.batches();
+        if !batches.sources.contains_key(source) {
+            if batches.sources.len() >= MAX_BATCH_SOURCES {
+                drop(batches);
+                self.refuse_batch(source, BatchFault::Sources, "too many batch sources");
+                return;
+            }
+            match self.declare_batch_source(source) {
+                Ok(declared) => {
+                    batches.sources.insert(Arc::from(source), declared);
+                }
+                Err(err) => {
+                    metrics
+                        .publish_errors
+                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    tracing::warn!(source = %source, error = %err, "batch source not declared");
+                    return;
+                }
+            }
+        }
+        let Some(source_key) = batches
+            .sources
+            .get_key_value(source)
+            .map(|(k, _)| Arc::clone(k))
+        else {
+            return;
+        };
+        for vehicle_id in heard {
+            if batches.route(vehicle_id, &source_key) {
+                // Its own keys, if it had them, are no longer where it is answered.
+                self.commands.forget(vehicle_id);
+                let _ = self.modes.send(ModeEvent::Forgotten {
+                    vehicle_id: vehicle_id.to_owned(),
+                });
+            }
+        }
+        self.batched_vehicles
+            .store(batches.vehicles.len(), std::sync::atomic::Ordering::Relaxed);
+        if let Some(entry) = batches.sources.get(source) {
+            self.publish_batch(source, &entry.publisher, &decisions);
+        }
+    }
+
+    fn declare_batch_source(&self, source: &str) -> Result<BatchSource, zenoh::Error> {
+        let key = self
+            .session
+            .declare_keyexpr(self.config.batch_command_key(source))
+            .wait()?;
+        let publisher = self
+            .session
+            .declare_publisher(key)
+            .priority(Priority::RealTime)
+            .congestion_control(CongestionControl::Drop)
+            .wait()?;
+        let perception = self
+            .session
+            .declare_keyexpr(self.config.batch_perception_key(source))
+            .wait()
+            .ok();
+        Ok(BatchSource {
+            publisher,
+            _perception: perception,
+            members: 0,
+        })
+    }
+
+    /// One [`crosswalk_proto::CommandBatch`] with `decisions`' commands and mode changes.
+    fn publish_batch(&self, source: &str, publisher: &Publisher<'static>, decisions: &[Decision]) {
+        if decisions.is_empty() {
+            return;
+        }
+        let metrics = &self.controller.metrics;
+        let mut batch = crosswalk_proto::CommandBatch {
+            commands: Vec::with_capacity(decisions.len()),
+            mode_changes: Vec::new(),
+        };
+        for decision in decisions {
+            batch.commands.push(decision.command.clone());
+            if let Some(change) = &decision.mode_change {
+                log_mode_change(&decision.vehicle_id, change);
+                batch.mode_changes.push(change.clone());
+            }
+        }
+        let fail_safe = batch
+            .commands
+            .iter()
+            .filter(|c| c.mode() == crosswalk_proto::Mode::FailSafe)
+            .count() as u64;
+        match publisher.put(batch.encode_to_vec()).wait() {
+            Ok(()) => {
+                let relaxed = std::sync::atomic::Ordering::Relaxed;
+                metrics
+                    .commands_published
+                    .fetch_add(batch.commands.len() as u64, relaxed);
+                metrics.fail_safe_commands.fetch_add(fail_safe, relaxed);
+                metrics
+                    .mode_changes_published
+                    .fetch_add(batch.mode_changes.len() as u64, relaxed);
+            }
+            Err(err) => {
+                metrics
+                    .publish_errors
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                tracing::debug!(vehicle = %vehicle_id, last_applied, received, "out-of-order perception dropped");
+                tracing::warn!(source = %source, error = %err, "command batch not published");
             }
-            PerceptionOutcome::OverCapacity => {
-                controller.metrics.count_rejection(Rejection::Capacity);
-                tracing::debug!(vehicle = %vehicle_id, "fleet full: perception dropped");
+        }
+    }
+
+    /// The watchdog's decisions: each through the batch its vehicle was last heard
+    /// through, or on its own key.
+    fn publish_all(&self, decisions: &[Decision]) {
+        if self
+            .batched_vehicles
+            .load(std::sync::atomic::Ordering::Relaxed)
+            == 0
+        {
+            for decision in decisions {
+                self.publish(decision);
             }
+            return;
+        }
+        let batches = self.batches();
+        let mut by_source: HashMap<&str, Vec<Decision>> = HashMap::new();
+        let mut alone = Vec::new();
+        for decision in decisions {
+            match batches.vehicles.get(&decision.vehicle_id) {
+                Some(source) => by_source
+                    .entry(&**source)
+                    .or_default()
+                    .push(decision.clone()),
+                None => alone.push(decision),
+            }
+        }
+        for (source, decisions) in &by_source {
+            if let Some(entry) = batches.sources.get(*source) {
+                self.publish_batch(source, &entry.publisher, decisions);
+            }
+        }
+        drop(batches);
+        for decision in alone {
+            self.publish(decision);
         }
     }
 
@@ -426,6 +789,7 @@ pub struct BusHandle {
     shared: Arc<Shared>,
     token: LivelinessToken,
     subscriber: Subscriber<()>,
+    batch_subscriber: Subscriber<()>,
     queryable: Queryable<()>,
     ping: Subscriber<()>,
     info: Queryable<()>,
@@ -448,12 +812,18 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         .await
         .map_err(zenoh_error)?;
     let (modes_tx, modes_rx) = mpsc::unbounded_channel();
+    let served = KeyExpr::try_from(config.perception_keyexpr())
+        .map_err(|err| BusError::Config(err.to_string()))?;
     let shared = Arc::new(Shared {
         controller,
         session: session.clone(),
         config: config.clone(),
         modes: modes_tx,
         commands: CommandPublishers::new(),
+        batches: std::sync::Mutex::new(Batches::default()),
+        batched_vehicles: std::sync::atomic::AtomicUsize::new(0),
+        served,
+        last_batch_warning_ns: std::sync::atomic::AtomicU64::new(0),
     });
 
     let mode_task = tokio::spawn(publish_modes(
@@ -466,6 +836,12 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
     let subscriber = session
         .declare_subscriber(config.perception_keyexpr())
         .callback(move |sample: Sample| on_sample.on_sample(&sample))
+        .await
+        .map_err(zenoh_error)?;
+    let on_batch = Arc::clone(&shared);
+    let batch_subscriber = session
+        .declare_subscriber(config.batch_keyexpr())
+        .callback(move |sample: Sample| on_batch.on_batch(&sample))
         .await
         .map_err(zenoh_error)?;
     let on_query = Arc::clone(&shared);
@@ -504,6 +880,7 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         shared,
         token,
         subscriber,
+        batch_subscriber,
         queryable,
         ping,
         info,
@@ -525,9 +902,7 @@ async fn run_watchdog(shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
         let controller = &shared.controller;
         let settings = controller.settings.snapshot();
         let (decisions, forgotten) = controller.fleet.on_tick(&settings, controller.clock.now());
-        for decision in &decisions {
-            shared.publish(decision);
-        }
+        shared.publish_all(&decisions);
         for vehicle_id in forgotten {
             controller
                 .metrics
@@ -535,6 +910,13 @@ async fn run_watchdog(shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             tracing::info!(vehicle = %vehicle_id, "vehicle silent too long: forgotten");
             shared.commands.forget(&vehicle_id);
+            if shared
+                .batched_vehicles
+                .load(std::sync::atomic::Ordering::Relaxed)
+                > 0
+            {
+                shared.unroute(&vehicle_id);
+            }
             let _ = shared.modes.send(ModeEvent::Forgotten { vehicle_id });
         }
     }
@@ -626,6 +1008,7 @@ impl BusHandle {
             shared,
             token,
             subscriber,
+            batch_subscriber,
             queryable,
             ping,
             info,
@@ -636,6 +1019,7 @@ impl BusHandle {
         let _ = stop.send(true);
         let _ = watchdog.await;
         subscriber.undeclare().await.map_err(zenoh_error)?;
+        batch_subscriber.undeclare().await.map_err(zenoh_error)?;
         queryable.undeclare().await.map_err(zenoh_error)?;
         ping.undeclare().await.map_err(zenoh_error)?;
         info.undeclare().await.map_err(zenoh_error)?;

@@ -369,6 +369,28 @@ impl ServiceConfig {
         format!("{}/vehicle/{vehicle_id}/mode", self.prefix)
     }
 
+    /// What a batch source publishes on: a [`crosswalk_proto::PerceptionBatch`] per
+    /// message. The source id is filtered like a vehicle id, so a sharded fleet's
+    /// gateway names its batches after the shard.
+    pub fn batch_keyexpr(&self) -> String {
+        format!("{}/batch/{}/perception", self.prefix, self.vehicles)
+    }
+
+    pub fn batch_perception_key(&self, source_id: &str) -> String {
+        format!("{}/batch/{source_id}/perception", self.prefix)
+    }
+
+    pub fn batch_command_key(&self, source_id: &str) -> String {
+        format!("{}/batch/{source_id}/command", self.prefix)
+    }
+
+    /// The source id in a batch key of this prefix.
+    pub fn batch_source_of<'k>(&self, key: &'k str) -> Option<&'k str> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/batch/")?;
+        let (id, _) = rest.split_once('/')?;
+        (!id.is_empty()).then_some(id)
+    }
+
     pub fn liveliness_key(&self) -> String {
         format!("{}/controller/{}", self.prefix, self.instance_id)
     }

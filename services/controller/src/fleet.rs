@@ -276,6 +276,30 @@ impl Fleet {
         settings: &Settings,
         now: Now,
     ) -> PerceptionOutcome {
+        let decoded = wire::Perception::decode(payload).ok();
+        self.on_message(vehicle_id, decoded.as_ref(), settings, now)
+    }
+
+    /// Handles one perception that came decoded in a batch: checked and stepped as if
+    /// it had come alone on its own vehicle's key. The caller has checked that its
+    /// `vehicle_id` is one this instance may serve.
+    pub fn on_batched_perception(
+        &self,
+        perception: &wire::Perception,
+        settings: &Settings,
+        now: Now,
+    ) -> PerceptionOutcome {
+        self.on_message(&perception.vehicle_id, Some(perception), settings, now)
+    }
+
+    /// `perception` is `None` when the payload did not decode.
+    fn on_message(
+        &self,
+        vehicle_id: &str,
+        perception: Option<&wire::Perception>,
+        settings: &Settings,
+        now: Now,
+    ) -> PerceptionOutcome {
         let mut shard = lock(self.shard(vehicle_id));
         if !shard.contains_key(vehicle_id) {
             if self.len() >= self.limits.max_vehicles {
@@ -290,9 +314,9 @@ impl Fleet {
         };
         vehicle.last_heard_mono_ns = now.mono_ns;
 
-        let perception = match wire::Perception::decode(payload) {
-            Ok(perception) => perception,
-            Err(_) => {
+        let perception = match perception {
+            Some(perception) => perception,
+            None => {
                 return self.reject(
                     vehicle_id,
                     vehicle,

@@ -12,6 +12,19 @@ pub enum Rejection {
     Invalid(InputField),
     /// The instance tracks as many vehicles as it may.
     Capacity,
+    /// A whole [`crosswalk_proto::PerceptionBatch`] refused before any of its
+    /// perceptions was looked at.
+    Batch(BatchFault),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BatchFault {
+    /// Not a `PerceptionBatch`, or larger than [`crosswalk_proto::MAX_BATCH_BYTES`].
+    Payload,
+    /// More than [`crosswalk_proto::MAX_BATCH_PERCEPTIONS`] perceptions.
+    Size,
+    /// A new batch source while the instance already answers as many as it may.
+    Sources,
 }
 
 impl Rejection {
@@ -19,11 +32,14 @@ impl Rejection {
         match self {
             Rejection::Invalid(field) => field.as_str(),
             Rejection::Capacity => "capacity",
+            Rejection::Batch(BatchFault::Payload) => "batch_payload",
+            Rejection::Batch(BatchFault::Size) => "batch_size",
+            Rejection::Batch(BatchFault::Sources) => "batch_sources",
         }
     }
 }
 
-const REJECTION_LABELS: [&str; 15] = [
+const REJECTION_LABELS: [&str; 18] = [
     "payload",
     "vehicle_id",
     "state_code",
@@ -38,12 +54,16 @@ const REJECTION_LABELS: [&str; 15] = [
     "pedestrians.lateral_velocity_mps",
     "rule",
     "capacity",
+    "batch_payload",
+    "batch_size",
+    "batch_sources",
     "other",
 ];
 
 #[derive(Debug, Default)]
 pub struct Metrics {
     pub perceptions_received: AtomicU64,
+    pub batches_received: AtomicU64,
     pub perceptions_applied: AtomicU64,
     pub perceptions_out_of_order: AtomicU64,
     rejections: [AtomicU64; REJECTION_LABELS.len()],
@@ -93,6 +113,12 @@ impl Metrics {
             "perceptions_received_total",
             "Perception messages received.",
             load(&self.perceptions_received),
+        );
+        counter(
+            &mut out,
+            "perception_batches_received_total",
+            "PerceptionBatch messages received (their perceptions count in perceptions_received_total).",
+            load(&self.batches_received),
         );
         counter(
             &mut out,
@@ -197,5 +223,23 @@ mod tests {
         let text = m.render(4);
         assert!(text.contains("crosswalk_perceptions_rejected_total{field=\"speed_mps\"} 2"));
         assert!(text.contains("crosswalk_vehicles 4"));
+    }
+
+    #[test]
+    fn batch_faults_have_their_own_labels() {
+        let m = Metrics::default();
+        for fault in [BatchFault::Payload, BatchFault::Size, BatchFault::Sources] {
+            m.count_rejection(Rejection::Batch(fault));
+        }
+        assert_eq!(m.rejections("other"), 0);
+        let text = m.render(0);
+        for label in ["batch_payload", "batch_size", "batch_sources"] {
+            assert!(
+                text.contains(&format!(
+                    "crosswalk_perceptions_rejected_total{{field=\"{label}\"}} 1"
+                )),
+                "{label}"
+            );
+        }
     }
 }

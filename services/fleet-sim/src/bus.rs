@@ -211,6 +211,16 @@ pub fn declare_command_key(
         .map_err(zenoh_error)
 }
 
+/// Where a batch source puts its `PerceptionBatch`es.
+pub fn batch_perception_key(prefix: &str, source_id: &str) -> String {
+    format!("{prefix}/batch/{source_id}/perception")
+}
+
+/// Where the controller answers a batch source with `CommandBatch`es.
+pub fn batch_command_key(prefix: &str, source_id: &str) -> String {
+    format!("{prefix}/batch/{source_id}/command")
+}
+
 /// Every command key of the vehicles whose ids start with `id_prefix`.
 pub fn command_keyexpr(prefix: &str, id_prefix: &str) -> String {
     format!("{prefix}/vehicle/{id_prefix}$*/command")

@@ -32,8 +32,8 @@ use crosswalk_controller::rule_table::StateCode;
 use crosswalk_proto as wire;
 
 use crate::bus::{
-    command_keyexpr, declare_command_key, law_mode, perception, perception_publisher, run_nonce,
-    vehicle_id_of, zenoh_error, BusError,
+    batch_command_key, batch_perception_key, command_keyexpr, declare_command_key, law_mode,
+    perception, perception_publisher, run_nonce, vehicle_id_of, zenoh_error, BusError,
 };
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::Profile;
@@ -64,6 +64,28 @@ pub struct LiveConfig {
     pub id_prefixes: Vec<String>,
     /// A vehicle without a command for this long enters its own FAIL_SAFE.
     pub command_timeout: Duration,
+    pub keys: KeyLayout,
+}
+
+/// How the fleet's perceptions and commands travel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum KeyLayout {
+    /// Each vehicle on its own keys, as a vehicle on the road publishes.
+    #[default]
+    PerVehicle,
+    /// A fleet gateway's way: what falls due in one send tick goes in one
+    /// `PerceptionBatch` per id prefix, answered by one `CommandBatch`.
+    Batch,
+}
+
+impl KeyLayout {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            KeyLayout::PerVehicle => "per-vehicle",
+            KeyLayout::Batch => "batch",
+        }
+    }
 }
 
 /// Latency percentiles, µs.
@@ -201,6 +223,40 @@ struct Inbox {
     late: AtomicU64,
 }
 
+impl Inbox {
+    /// A command for vehicle `index`, arrived at `(instant, wall clock ns)`.
+    fn deliver(&self, index: usize, command: &wire::AccelerationCommand, arrived: (Instant, u64)) {
+        let (arrived, arrived_wall_ns) = arrived;
+        let Some(mailbox) = self.mailboxes.get(index) else {
+            return;
+        };
+        self.received.fetch_add(1, Ordering::Relaxed);
+        let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
+        let mut mailbox = lock(mailbox);
+        if command.perception_sequence != mailbox.awaiting || mailbox.answer.is_some() {
+            self.late.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
+        mailbox.answer = Some((command.accel_mps2, mode));
+        if let Some(sent_at) = mailbox.sent_at {
+            let ns = arrived.saturating_duration_since(sent_at).as_nanos();
+            let mut latencies = lock(&self.latency);
+            let _ = latencies
+                .end_to_end
+                .record(u64::try_from(ns).unwrap_or(u64::MAX));
+            // Clocks apart, or stepped in between: no legs rather than wrong ones.
+            if (mailbox.sent_wall_ns..=arrived_wall_ns).contains(&command.stamp_ns) {
+                let _ = latencies
+                    .to_controller
+                    .record(command.stamp_ns - mailbox.sent_wall_ns);
+                let _ = latencies
+                    .from_controller
+                    .record(arrived_wall_ns - command.stamp_ns);
+            }
+        }
+    }
+}
+
 struct Latencies {
     end_to_end: Histogram<u64>,
     to_controller: Histogram<u64>,
@@ -229,13 +285,45 @@ pub(crate) fn histogram() -> Histogram<u64> {
     Histogram::new(3).expect("3 significant figures is within hdrhistogram's 0..=5")
 }
 
-struct Vehicle {
-    id: String,
+/// A vehicle's own keys, in [`KeyLayout::PerVehicle`].
+struct OwnKeys {
     /// Declared once: a put on a bare key resolves its route every time.
     publisher: zenoh::pubsub::Publisher<'static>,
     /// Its command key, declared where the commands arrive so they are routed fast;
     /// held only to keep it declared.
     _command_key: zenoh::key_expr::KeyExpr<'static>,
+}
+
+/// One id prefix's batch keys, in [`KeyLayout::Batch`].
+struct BatchKeys {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    /// Held only to keep it declared, as a vehicle's command key.
+    _command_key: zenoh::key_expr::KeyExpr<'static>,
+    /// What fell due in this wake, not yet sent.
+    pending: Vec<wire::Perception>,
+}
+
+impl BatchKeys {
+    fn flush(&mut self) -> Result<(), BusError> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let batch = wire::PerceptionBatch {
+            perceptions: std::mem::take(&mut self.pending),
+        };
+        let sent = self.publisher.put(batch.encode_to_vec()).wait();
+        self.pending = batch.perceptions;
+        self.pending.clear();
+        sent.map_err(zenoh_error)
+    }
+}
+
+struct Vehicle {
+    id: String,
+    /// `None` in [`KeyLayout::Batch`].
+    keys: Option<OwnKeys>,
+    /// Which id prefix (and so which batch) it belongs to.
+    group: usize,
     rng: ChaCha8Rng,
     crossing: Crossing,
     sequence: u64,
@@ -296,55 +384,74 @@ pub fn run(
         late: AtomicU64::new(0),
     });
     let mut subscribers = Vec::with_capacity(prefixes.len());
+    let mut batches = Vec::new();
     for id_prefix in prefixes {
         let callback_inbox = Arc::clone(&inbox);
         let callback_prefix = prefix.to_owned();
         let callback_start = format!("{id_prefix}{nonce}");
-        let subscriber = session
-            .declare_subscriber(command_keyexpr(prefix, &callback_start))
-            .callback(move |sample: Sample| {
-                let arrived = Instant::now();
-                let arrived_wall_ns = wall_ns();
-                let Some(index) = vehicle_id_of(&callback_prefix, sample.key_expr().as_str())
-                    .and_then(|id| id.strip_prefix(&callback_start))
-                    .and_then(|n| n.parse::<usize>().ok())
-                else {
-                    return;
-                };
-                let Ok(command) = wire::AccelerationCommand::decode(&*sample.payload().to_bytes())
-                else {
-                    return;
-                };
-                let Some(mailbox) = callback_inbox.mailboxes.get(index) else {
-                    return;
-                };
-                callback_inbox.received.fetch_add(1, Ordering::Relaxed);
-                let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
-                let mut mailbox = lock(mailbox);
-                if command.perception_sequence != mailbox.awaiting || mailbox.answer.is_some() {
-                    callback_inbox.late.fetch_add(1, Ordering::Relaxed);
-                    return;
-                }
-                mailbox.answer = Some((command.accel_mps2, mode));
-                if let Some(sent_at) = mailbox.sent_at {
-                    let ns = arrived.saturating_duration_since(sent_at).as_nanos();
-                    let mut latencies = lock(&callback_inbox.latency);
-                    let _ = latencies
-                        .end_to_end
-                        .record(u64::try_from(ns).unwrap_or(u64::MAX));
-                    // Clocks apart, or stepped in between: no legs rather than wrong ones.
-                    if (mailbox.sent_wall_ns..=arrived_wall_ns).contains(&command.stamp_ns) {
-                        let _ = latencies
-                            .to_controller
-                            .record(command.stamp_ns - mailbox.sent_wall_ns);
-                        let _ = latencies
-                            .from_controller
-                            .record(arrived_wall_ns - command.stamp_ns);
+        let index_of = move |vehicle_id: &str| {
+            vehicle_id
+                .strip_prefix(callback_start.as_str())
+                .and_then(|n| n.parse::<usize>().ok())
+        };
+        let subscriber = match config.keys {
+            KeyLayout::PerVehicle => session
+                .declare_subscriber(command_keyexpr(prefix, &format!("{id_prefix}{nonce}")))
+                .callback(move |sample: Sample| {
+                    let arrived = (Instant::now(), wall_ns());
+                    let Some(index) = vehicle_id_of(&callback_prefix, sample.key_expr().as_str())
+                        .and_then(&index_of)
+                    else {
+                        return;
+                    };
+                    if let Ok(command) =
+                        wire::AccelerationCommand::decode(&*sample.payload().to_bytes())
+                    {
+                        callback_inbox.deliver(index, &command, arrived);
                     }
-                }
-            })
-            .wait()
-            .map_err(zenoh_error)?;
+                })
+                .wait()
+                .map_err(zenoh_error)?,
+            KeyLayout::Batch => {
+                let source = format!("{id_prefix}{nonce}");
+                let command_key = session
+                    .declare_keyexpr(batch_command_key(prefix, &source))
+                    .wait()
+                    .map_err(zenoh_error)?;
+                let perception_key = session
+                    .declare_keyexpr(batch_perception_key(prefix, &source))
+                    .wait()
+                    .map_err(zenoh_error)?;
+                let publisher = session
+                    .declare_publisher(perception_key)
+                    .priority(Priority::RealTime)
+                    .congestion_control(CongestionControl::Drop)
+                    .wait()
+                    .map_err(zenoh_error)?;
+                let subscriber = session
+                    .declare_subscriber(command_key.clone())
+                    .callback(move |sample: Sample| {
+                        let arrived = (Instant::now(), wall_ns());
+                        let Ok(batch) = wire::CommandBatch::decode(&*sample.payload().to_bytes())
+                        else {
+                            return;
+                        };
+                        for command in &batch.commands {
+                            if let Some(index) = index_of(&command.vehicle_id) {
+                                callback_inbox.deliver(index, command, arrived);
+                            }
+                        }
+                    })
+                    .wait()
+                    .map_err(zenoh_error)?;
+                batches.push(BatchKeys {
+                    publisher,
+                    _command_key: command_key,
+                    pending: Vec::new(),
+                });
+                subscriber
+            }
+        };
         subscribers.push(subscriber);
     }
 
@@ -356,12 +463,17 @@ pub fn run(
         rng.set_stream(i as u64);
         let crossing = next_crossing(config, &mut rng);
         let id = id.clone();
-        let publisher = perception_publisher(session, prefix, &id, CongestionControl::Drop)?;
-        let command_key = declare_command_key(session, prefix, &id)?;
+        let keys = match config.keys {
+            KeyLayout::PerVehicle => Some(OwnKeys {
+                publisher: perception_publisher(session, prefix, &id, CongestionControl::Drop)?,
+                _command_key: declare_command_key(session, prefix, &id)?,
+            }),
+            KeyLayout::Batch => None,
+        };
         fleet.push(Vehicle {
             id,
-            publisher,
-            _command_key: command_key,
+            keys,
+            group: i % prefixes.len(),
             rng,
             crossing,
             sequence: 0,
@@ -524,12 +636,24 @@ pub fn run(
                 mailbox.sent_at = Some(Instant::now());
                 mailbox.sent_wall_ns = message.stamp_ns;
             }
-            vehicle
-                .publisher
-                .put(message.encode_to_vec())
-                .wait()
-                .map_err(zenoh_error)?;
+            match (&vehicle.keys, batches.get_mut(vehicle.group)) {
+                (Some(keys), _) => keys
+                    .publisher
+                    .put(message.encode_to_vec())
+                    .wait()
+                    .map_err(zenoh_error)?,
+                (None, Some(batch)) => {
+                    batch.pending.push(message);
+                    if batch.pending.len() >= wire::MAX_BATCH_PERCEPTIONS {
+                        batch.flush()?;
+                    }
+                }
+                (None, None) => {}
+            }
             report.perceptions_sent += 1;
+        }
+        for batch in &mut batches {
+            batch.flush()?;
         }
         if now >= next_progress {
             next_progress += Duration::from_secs(1);
@@ -558,8 +682,14 @@ pub fn run(
     }
     // Sign every vehicle off so the controller stops commanding them.
     for vehicle in fleet {
-        let _ = vehicle.publisher.delete().wait();
-        let _ = vehicle.publisher.undeclare().wait();
+        if let Some(keys) = vehicle.keys {
+            let _ = keys.publisher.delete().wait();
+            let _ = keys.publisher.undeclare().wait();
+        }
+    }
+    for batch in batches {
+        let _ = batch.publisher.delete().wait();
+        let _ = batch.publisher.undeclare().wait();
     }
     std::thread::sleep(Duration::from_millis(50));
     for subscriber in subscribers {

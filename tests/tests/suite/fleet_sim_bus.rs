@@ -133,8 +133,24 @@ async fn a_bus_study_refuses_a_controller_that_would_not_reproduce_it() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_live_fleet_crosses_without_collision_and_every_perception_is_answered() {
-    let controller =
-        RunningController::start(&["--instance-id", "live", "--stale-after-ms", "30000"]).await;
+    live_fleet_on("per-vehicle").await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_fleet_through_one_batch_key_is_served_as_well() {
+    live_fleet_on("batch").await;
+}
+
+/// Six vehicles for 12 s, on their own keys or through one batch source: the same
+/// promises either way.
+async fn live_fleet_on(keys: &str) {
+    let controller = RunningController::start(&[
+        "--instance-id",
+        &format!("live-{keys}"),
+        "--stale-after-ms",
+        "30000",
+    ])
+    .await;
     let mut run = args(&[
         "run",
         "--vehicles",
@@ -143,6 +159,8 @@ async fn a_live_fleet_crosses_without_collision_and_every_perception_is_answered
         "50",
         "--duration",
         "12",
+        "--keys",
+        keys,
         "--json",
     ]);
     run.extend(bus_args(&controller));

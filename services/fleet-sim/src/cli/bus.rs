@@ -207,6 +207,10 @@ pub(crate) struct LiveArgs {
     /// Log each vehicle's own FAIL_SAFE entry and recovery here, as JSON lines.
     #[arg(long)]
     events: Option<std::path::PathBuf>,
+    /// `per-vehicle`: each vehicle on its own keys; `batch`: what falls due together
+    /// goes in one PerceptionBatch per id prefix, as a fleet gateway sends.
+    #[arg(long, value_enum, default_value = "per-vehicle")]
+    keys: crate::live::KeyLayout,
 }
 
 impl LiveArgs {
@@ -263,6 +267,7 @@ impl LiveArgs {
                 .map_err(|e| CliError::Io(format!("the controller's parameters: {e}")))?,
             id_prefixes: self.id_prefixes.clone(),
             command_timeout: Duration::from_millis(self.command_timeout_ms),
+            keys: self.keys,
         })
     }
 
@@ -431,6 +436,8 @@ struct BenchReport {
     controller: String,
     controller_rss_mb: Option<f64>,
     payload_bytes: usize,
+    /// How the perceptions and commands travelled: `per-vehicle` or `batch`.
+    keys: &'static str,
 }
 
 pub(crate) fn bench(
@@ -508,6 +515,7 @@ pub(crate) fn bench(
             .and_then(|a| a.rss_bytes)
             .map(|b| b as f64 / (1024.0 * 1024.0)),
         payload_bytes,
+        keys: config.keys.as_str(),
     };
     if json {
         print_json(out, &bench)?;
@@ -519,8 +527,8 @@ pub(crate) fn bench(
         .map_or("unknown".to_owned(), |mb| format!("{mb:.1} MiB"));
     let lines = [
         format!(
-            "{} vehicles at {} Hz for {:.1} s against {}",
-            bench.vehicles, bench.rate_hz, bench.duration_s, bench.controller
+            "{} vehicles at {} Hz for {:.1} s against {}, {} keys",
+            bench.vehicles, bench.rate_hz, bench.duration_s, bench.controller, bench.keys
         ),
         format!(
             "end to end     p50 {:.0} µs  p90 {:.0} µs  p99 {:.0} µs  max {:.0} µs",
