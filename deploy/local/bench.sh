@@ -6,18 +6,26 @@
 #
 #   deploy/local/bench.sh [OUT_DIR]      (default: results/bench)
 #
-# Environment: VEHICLES (default "100 1000 5000"), RATE_HZ (50), DURATION_S (10),
-# RUNS (3). Needs python3 for the summary.
+# Environment: VEHICLES (default "100 1000 5000"), KEYS ("per-vehicle batch": each
+# vehicle on its own keys, or the fleet through batch keys as a gateway sends),
+# RATE_HZ (50), DURATION_S (10), RUNS (3). Needs python3 for the summary.
 set -euo pipefail
 
 out=${1:-results/bench}
 fleets=${VEHICLES:-100 1000 5000}
+layouts=${KEYS:-per-vehicle batch}
 rate_hz=${RATE_HZ:-50}
 duration_s=${DURATION_S:-10}
 runs=${RUNS:-3}
 root=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$root"
 
+for keys in $layouts; do
+    case $keys in
+        per-vehicle | batch) ;;
+        *) echo "KEYS: $keys is neither per-vehicle nor batch" >&2; exit 2 ;;
+    esac
+done
 command -v python3 > /dev/null || { echo "bench.sh needs python3 for its summary" >&2; exit 2; }
 
 # shellcheck source=common.sh
@@ -34,31 +42,36 @@ cleanup() {
 }
 trap cleanup EXIT
 
+for keys in $layouts; do
 for vehicles in $fleets; do
     for run in $(seq 1 "$runs"); do
         endpoint=tcp/127.0.0.1:$(free_port)
+        name=$keys-$vehicles-$run
         rm -rf "$data"/*
         "$controller" serve \
             --listen "$endpoint" --no-multicast-scouting \
-            --http off --data-dir "$data" --instance-id "bench-$vehicles-$run" \
-            > "$out/controller-$vehicles-$run.log" 2>&1 &
+            --http off --data-dir "$data" --instance-id "bench-$name" \
+            > "$out/controller-$name.log" 2>&1 &
         controller_pid=$!
-        echo "$vehicles vehicles at $rate_hz Hz for $duration_s s, run $run of $runs ($endpoint)"
+        echo "$vehicles vehicles on $keys keys at $rate_hz Hz for $duration_s s, run $run of $runs ($endpoint)"
         if ! "$sim" bench --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" \
+            --keys "$keys" \
             --connect "$endpoint" --listen tcp/127.0.0.1:0 --no-multicast-scouting \
-            --json > "$out/bench-$vehicles-$run.json" 2> "$out/bench-$vehicles-$run.log"; then
-            echo "  bench failed: see $out/bench-$vehicles-$run.log" >&2
-            rm -f "$out/bench-$vehicles-$run.json"
+            --json > "$out/bench-$name.json" 2> "$out/bench-$name.log"; then
+            echo "  bench failed: see $out/bench-$name.log" >&2
+            rm -f "$out/bench-$name.json"
         fi
         stop_controller
     done
 done
+done
 
-python3 - "$out" "$rate_hz" $fleets <<'EOF'
+python3 - "$out" "$rate_hz" "$layouts" $fleets <<'EOF'
 import glob, json, statistics, sys
-out, rate_hz, fleets = sys.argv[1], float(sys.argv[2]), [int(v) for v in sys.argv[3:]]
+out, rate_hz, layouts = sys.argv[1], float(sys.argv[2]), sys.argv[3].split()
+fleets = [int(v) for v in sys.argv[4:]]
 lines = [
-    f"{'vehicles':>8}  {'runs':>4}  {'p50 us':>9}  {'p99 us':>9}  {'max us':>9}  {'to p50':>8}  "
+    f"{'keys':>11}  {'vehicles':>8}  {'runs':>4}  {'p50 us':>9}  {'p99 us':>9}  {'max us':>9}  {'to p50':>8}  "
     f"{'to p99':>9}  {'back p50':>8}  {'back p99':>9}  {'raw p50':>8}  {'raw p99':>9}  "
     f"{'ratio':>5}  {'missing':>19}  {'once joined':>19}  {'join s':>6}  {'msg/s':>8}  {'RSS MB':>6}"
 ]
@@ -67,10 +80,10 @@ def median(values):
     return statistics.median(values) if values else None
 def cell(value, width, digits=0):
     return f"{'-':>{width}}" if value is None else f"{value:>{width},.{digits}f}"
-for vehicles in fleets:
-    results = [json.load(open(path)) for path in sorted(glob.glob(f"{out}/bench-{vehicles}-*.json"))]
+for keys, vehicles in [(k, v) for k in layouts for v in fleets]:
+    results = [json.load(open(path)) for path in sorted(glob.glob(f"{out}/bench-{keys}-{vehicles}-*.json"))]
     if not results:
-        lines.append(f"{vehicles:>8}  {0:>4}  every run failed")
+        lines.append(f"{keys:>11}  {vehicles:>8}  {0:>4}  every run failed")
         continue
     sent = vehicles * rate_hz * statistics.median(r["duration_s"] for r in results)
     missing = median([r["missing_commands"] for r in results])
@@ -80,7 +93,7 @@ for vehicles in fleets:
     once_joined = median([r["missing_commands"] - r["missing_while_fleet_joins"] for r in joined])
     join_s = median([r["fleet_joined_after_s"] for r in joined])
     lines.append(
-        f"{vehicles:>8}  {len(results):>4}  "
+        f"{keys:>11}  {vehicles:>8}  {len(results):>4}  "
         + "  ".join([
             cell(median([r["latency_us"]["p50"] for r in results]), 9),
             cell(median([r["latency_us"]["p99"] for r in results]), 9),

@@ -52,6 +52,10 @@ pub use v1::{
     PerceptionBatch, Reason, RoadGeometry, VehicleStatus,
 };
 
+/// Longest vehicle id the controller serves, bytes (UTF-8); a perception for a longer
+/// one is refused and counted, and creates no state.
+pub const MAX_VEHICLE_ID_BYTES: usize = 128;
+
 /// Most perceptions one [`PerceptionBatch`] may carry; a larger batch is refused whole.
 pub const MAX_BATCH_PERCEPTIONS: usize = 4096;
 

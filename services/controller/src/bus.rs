@@ -231,18 +231,26 @@ struct BatchSource {
     publisher: Publisher<'static>,
     /// Held only to keep the key declared where it is received, as a vehicle's.
     _perception: Option<KeyExpr<'static>>,
-    /// Vehicles last heard through this source.
-    members: usize,
 }
 
-/// The vehicles last heard through a batch, and the sources they were heard through.
-#[derive(Default)]
-struct Batches {
+/// The vehicles last heard through a batch, and the sources (`S`: what each is answered
+/// on) they were heard through. A source is dropped with its last vehicle.
+struct Batches<S> {
     vehicles: HashMap<String, Arc<str>>,
-    sources: HashMap<Arc<str>, BatchSource>,
+    /// Each source, with how many vehicles are routed through it.
+    sources: HashMap<Arc<str>, (S, usize)>,
 }
 
-impl Batches {
+impl<S> Default for Batches<S> {
+    fn default() -> Self {
+        Batches {
+            vehicles: HashMap::new(),
+            sources: HashMap::new(),
+        }
+    }
+}
+
+impl<S> Batches<S> {
     /// Routes `vehicle_id`'s commands through `source` (which must be known); returns
     /// whether it was not routed there before.
     fn route(&mut self, vehicle_id: &str, source: &Arc<str>) -> bool {
@@ -255,8 +263,8 @@ impl Batches {
         {
             self.left(&previous);
         }
-        if let Some(entry) = self.sources.get_mut(source) {
-            entry.members += 1;
+        if let Some((_, members)) = self.sources.get_mut(source) {
+            *members += 1;
         }
         true
     }
@@ -268,10 +276,10 @@ impl Batches {
     }
 
     fn left(&mut self, source: &Arc<str>) {
-        if let Some(entry) = self.sources.get_mut(source) {
-            entry.members = entry.members.saturating_sub(1);
-            if entry.members == 0 {
-                // Dropping the publisher and the key undeclares them.
+        if let Some((_, members)) = self.sources.get_mut(source) {
+            *members = members.saturating_sub(1);
+            if *members == 0 {
+                // Dropping a publisher and its key undeclares them.
                 self.sources.remove(source);
             }
         }
@@ -299,7 +307,7 @@ struct Shared {
     config: ServiceConfig,
     modes: mpsc::UnboundedSender<ModeEvent>,
     commands: CommandPublishers,
-    batches: std::sync::Mutex<Batches>,
+    batches: std::sync::Mutex<Batches<BatchSource>>,
     /// How many vehicles are routed through batches: while none are, a perception on
     /// a vehicle's own key need not look at [`Shared::batches`].
     batched_vehicles: std::sync::atomic::AtomicUsize,
@@ -417,6 +425,13 @@ impl Shared {
         let Some(vehicle_id) = self.config.vehicle_id_of(sample.key_expr().as_str()) else {
             return;
         };
+        if vehicle_id.len() > crosswalk_proto::MAX_VEHICLE_ID_BYTES {
+            // No state for it: a flood of long ids must not grow the fleet's memory.
+            controller
+                .metrics
+                .count_rejection(Rejection::Invalid(crate::law::InputField::VehicleId));
+            return;
+        }
         if self
             .batched_vehicles
             .load(std::sync::atomic::Ordering::Relaxed)
@@ -452,7 +467,7 @@ impl Shared {
         }
     }
 
-    fn batches(&self) -> std::sync::MutexGuard<'_, Batches> {
+    fn batches(&self) -> std::sync::MutexGuard<'_, Batches<BatchSource>> {
         match self.batches.lock() {
             Ok(guard) => guard,
             Err(poisoned) => poisoned.into_inner(),
@@ -483,9 +498,15 @@ impl Shared {
 
     /// Whether this instance serves `vehicle_id`: one key chunk its filter admits.
     fn serves(&self, vehicle_id: &str) -> bool {
-        !vehicle_id.is_empty()
-            && !vehicle_id.contains(['/', '*', '$', '?', '#'])
-            && KeyExpr::try_from(self.config.perception_key(vehicle_id))
+        if vehicle_id.is_empty()
+            || vehicle_id.len() > crosswalk_proto::MAX_VEHICLE_ID_BYTES
+            || vehicle_id.contains(['/', '*', '$', '?', '#'])
+        {
+            return false;
+        }
+        // The usual filter admits every chunk: no key to build per perception.
+        self.config.vehicles == "*"
+            || KeyExpr::try_from(self.config.perception_key(vehicle_id))
                 .is_ok_and(|key| self.served.includes(&key))
     }
 
@@ -572,7 +593,7 @@ impl Shared {
             }
             match self.declare_batch_source(source) {
                 Ok(declared) => {
-                    batches.sources.insert(Arc::from(source), declared);
+                    batches.sources.insert(Arc::from(source), (declared, 0));
                 }
                 Err(err) => {
                     metrics
@@ -601,7 +622,7 @@ impl Shared {
         }
         self.batched_vehicles
             .store(batches.vehicles.len(), std::sync::atomic::Ordering::Relaxed);
-        if let Some(entry) = batches.sources.get(source) {
+        if let Some((entry, _)) = batches.sources.get(source) {
             self.publish_batch(source, &entry.publisher, &decisions);
         }
     }
@@ -625,7 +646,6 @@ impl Shared {
         Ok(BatchSource {
             publisher,
             _perception: perception,
-            members: 0,
         })
     }
 
@@ -697,7 +717,7 @@ impl Shared {
             }
         }
         for (source, decisions) in &by_source {
-            if let Some(entry) = batches.sources.get(*source) {
+            if let Some((entry, _)) = batches.sources.get(*source) {
                 self.publish_batch(source, &entry.publisher, decisions);
             }
         }
@@ -1028,5 +1048,56 @@ impl BusHandle {
         let _ = mode_task.await;
         shared.session.close().await.map_err(zenoh_error)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_sources(names: &[&str]) -> (Batches<()>, Vec<Arc<str>>) {
+        let mut batches = Batches::default();
+        let keys: Vec<Arc<str>> = names.iter().map(|n| Arc::from(*n)).collect();
+        for key in &keys {
+            batches.sources.insert(Arc::clone(key), ((), 0));
+        }
+        (batches, keys)
+    }
+
+    #[test]
+    fn a_source_lives_as_long_as_a_vehicle_is_routed_through_it() {
+        let (mut batches, keys) = with_sources(&["gw-a", "gw-b"]);
+        assert!(batches.route("v1", &keys[0]));
+        assert!(!batches.route("v1", &keys[0]), "already routed there");
+        assert!(batches.route("v2", &keys[0]));
+        assert_eq!(batches.sources["gw-a"].1, 2);
+        // v1 moves to the other gateway; v2 still holds gw-a.
+        assert!(batches.route("v1", &keys[1]));
+        assert_eq!(batches.sources["gw-a"].1, 1);
+        assert_eq!(batches.sources["gw-b"].1, 1);
+        batches.unroute("v2");
+        assert!(
+            !batches.sources.contains_key("gw-a"),
+            "its last vehicle left"
+        );
+        assert_eq!(batches.vehicles.len(), 1);
+        batches.unroute("never-routed");
+        assert_eq!(batches.vehicles.len(), 1);
+    }
+
+    #[test]
+    fn a_sign_off_takes_exactly_its_sources_vehicles() {
+        let (mut batches, keys) = with_sources(&["gw-a", "gw-b"]);
+        for id in ["a1", "a2", "a3"] {
+            batches.route(id, &keys[0]);
+        }
+        batches.route("b1", &keys[1]);
+        let mut leaving = batches.sign_off("gw-a");
+        leaving.sort();
+        assert_eq!(leaving, ["a1", "a2", "a3"]);
+        assert!(!batches.sources.contains_key("gw-a"));
+        assert_eq!(batches.vehicles.keys().collect::<Vec<_>>(), ["b1"]);
+        assert!(batches.sign_off("gw-unknown").is_empty());
+        assert_eq!(batches.sources["gw-b"].1, 1);
     }
 }

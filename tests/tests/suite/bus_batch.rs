@@ -168,8 +168,8 @@ async fn bad_batches_are_refused_and_counted_and_bad_entries_get_nothing_or_fail
     .await;
     assert_eq!(controller.controller.fleet.len(), 0);
 
-    // Ids outside this instance's filter, or that are no key chunk, are refused one by
-    // one; an entry with a bad number puts its vehicle in FAIL_SAFE; the rest is served.
+    // Ids outside this instance's filter, that are no key chunk, or too long, are
+    // refused one by one; an entry with a bad number puts its vehicle in FAIL_SAFE; the rest is served.
     let mut nan_speed = perception("fleet-nan", 1, 30.0, 4.5, &[]);
     nan_speed.speed_mps = f64::NAN;
     let entries = vec![
@@ -177,6 +177,13 @@ async fn bad_batches_are_refused_and_counted_and_bad_entries_get_nothing_or_fail
         perception("fleet-ok", 1, 30.0, 4.5, &[]),
         perception("fleet/../x", 1, 30.0, 4.5, &[]),
         perception("", 1, 30.0, 4.5, &[]),
+        perception(
+            &format!("fleet-{}", "x".repeat(wire::MAX_VEHICLE_ID_BYTES)),
+            1,
+            30.0,
+            4.5,
+            &[],
+        ),
         nan_speed,
     ];
     send_batch(&gateway, "fleet-gw", entries).await;
@@ -200,7 +207,7 @@ async fn bad_batches_are_refused_and_counted_and_bad_entries_get_nothing_or_fail
         .and_then(|c| c.reason.clone())
         .unwrap_or_else(|| panic!("fleet-nan's mode change in {answer:?}"));
     assert_eq!(reason.invalid_field, "speed_mps");
-    assert_eq!(metrics.rejections("vehicle_id"), 3);
+    assert_eq!(metrics.rejections("vehicle_id"), 4);
     assert_eq!(metrics.rejections("speed_mps"), 1);
     assert_eq!(controller.controller.fleet.len(), 2);
 

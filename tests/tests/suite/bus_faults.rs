@@ -1,6 +1,7 @@
 //! Faults on the wire, against a running controller on loopback: perception duplicated,
 //! delayed past a newer one, in a burst, with a clock that jumps; a vehicle that goes
-//! silent in the middle of a yield; ten thousand vehicles appearing at once.
+//! silent in the middle of a yield; ten thousand vehicles appearing at once; a vehicle id
+//! past the length limit.
 
 use std::collections::BTreeSet;
 use std::sync::atomic::Ordering;
@@ -309,6 +310,32 @@ async fn ten_thousand_vehicles_at_once_beyond_capacity_are_refused_and_counted()
         answered_again,
         "crowd-0 got no answer to 30 perceptions, one a second, after the crowd"
     );
+    vehicle.close().await.ok();
+    controller.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_vehicle_id_past_the_length_limit_gets_no_state_and_no_command() {
+    let controller =
+        RunningController::start(&["--instance-id", "long-ids", "--stale-after-ms", "30000"]).await;
+    let vehicle = peer(&[&controller.endpoint]).await;
+    let (_sub, mut commands) = listen(&vehicle, "crosswalk/v1/vehicle/*/command").await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let longest = "v".repeat(wire::MAX_VEHICLE_ID_BYTES);
+    let too_long = "v".repeat(wire::MAX_VEHICLE_ID_BYTES + 1);
+    send(&vehicle, &perception(&too_long, 1, 30.0, 4.5, &[])).await;
+    send(&vehicle, &perception(&longest, 1, 30.0, 4.5, &[])).await;
+    let answered = next_matching(&mut commands, WAIT, |key, payload| {
+        (key == format!("crosswalk/v1/vehicle/{longest}/command")).then(|| decode_command(payload))
+    })
+    .await;
+    assert_eq!(answered.mode(), wire::Mode::Driving);
+    let metrics = &controller.controller.metrics;
+    assert_eq!(metrics.rejections("vehicle_id"), 1);
+    assert_eq!(controller.controller.fleet.len(), 1);
+    while let Ok((key, _)) = commands.try_recv() {
+        assert!(!key.contains(&too_long), "{key}");
+    }
     vehicle.close().await.ok();
     controller.stop().await;
 }
