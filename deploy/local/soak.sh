@@ -15,7 +15,8 @@
 #   deploy/local/soak.sh [OUT_DIR]      (default: results/soak)
 #
 # Environment: VEHICLES (default 1000), RATE_HZ (50), DURATION_S (600), SEED (1),
-# SAMPLE_S (10). Needs python3 for the verdict.
+# SAMPLE_S (10), KEYS (per-vehicle, or batch: the fleet through batch keys, as a
+# gateway sends). Needs python3 for the verdict.
 set -euo pipefail
 
 out=${1:-results/soak}
@@ -24,6 +25,7 @@ rate_hz=${RATE_HZ:-50}
 duration_s=${DURATION_S:-600}
 seed=${SEED:-1}
 sample_s=${SAMPLE_S:-10}
+keys=${KEYS:-per-vehicle}
 root=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$root"
 
@@ -55,7 +57,7 @@ trap cleanup EXIT
     --instance-id soak --log-format json \
     > "$out/controller.log" 2>&1 &
 controller_pid=$!
-echo "controller pid $controller_pid on $endpoint; $vehicles vehicles at $rate_hz Hz for $duration_s s"
+echo "controller pid $controller_pid on $endpoint; $vehicles vehicles on $keys keys at $rate_hz Hz for $duration_s s"
 
 # Resident memory, kB, every SAMPLE_S seconds, from the kernel's own count.
 echo "elapsed_s,rss_kb" > "$out/rss.csv"
@@ -70,7 +72,7 @@ echo "elapsed_s,rss_kb" > "$out/rss.csv"
 sampler_pid=$!
 
 "$sim" run --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" \
-    --seed "$seed" --json --events "$out/vehicle_events.jsonl" \
+    --seed "$seed" --keys "$keys" --json --events "$out/vehicle_events.jsonl" \
     --connect "$endpoint" --listen tcp/127.0.0.1:0 --no-multicast-scouting \
     --controller-wait-s 30 > "$out/run.json"
 
