@@ -226,6 +226,16 @@ impl CommandPublishers {
 /// Most batch sources one instance answers at once: each holds a declared publisher.
 pub const MAX_BATCH_SOURCES: usize = 256;
 
+/// Largest `CommandBatch` the controller sends, bytes; more answers go in further
+/// batches. Half of Zenoh's default 64 KiB batch on a link, so an answer is never
+/// fragmented: a fragmented message is lost whole when one fragment is dropped, and the
+/// simulator's run with unfragmented batches lost no command where one with whole-fleet
+/// batches of about 95 KB went silent for 200 ms at a time.
+pub const COMMAND_BATCH_BYTES: usize = 32 * 1024;
+
+/// A repeated message field's tag and length prefix, at most, for messages this size.
+const REPEATED_FIELD_OVERHEAD: usize = 4;
+
 /// What a batch source is answered on.
 struct BatchSource {
     publisher: Publisher<'static>,
@@ -656,23 +666,38 @@ impl Shared {
         })
     }
 
-    /// One [`crosswalk_proto::CommandBatch`] with `decisions`' commands and mode changes.
+    /// `decisions`' commands and mode changes as [`crosswalk_proto::CommandBatch`]es, in
+    /// order, each at most [`COMMAND_BATCH_BYTES`].
     fn publish_batch(&self, source: &str, publisher: &Publisher<'static>, decisions: &[Decision]) {
-        if decisions.is_empty() {
-            return;
-        }
-        let metrics = &self.controller.metrics;
-        let mut batch = crosswalk_proto::CommandBatch {
-            commands: Vec::with_capacity(decisions.len()),
-            mode_changes: Vec::new(),
-        };
+        let mut batch = crosswalk_proto::CommandBatch::default();
+        let mut bytes = 0;
         for decision in decisions {
+            let size = decision.command.encoded_len()
+                + decision.mode_change.as_ref().map_or(0, |c| c.encoded_len())
+                + 2 * REPEATED_FIELD_OVERHEAD;
+            if bytes + size > COMMAND_BATCH_BYTES && !batch.commands.is_empty() {
+                self.put_command_batch(source, publisher, std::mem::take(&mut batch));
+                bytes = 0;
+            }
+            bytes += size;
             batch.commands.push(decision.command.clone());
             if let Some(change) = &decision.mode_change {
                 log_mode_change(&decision.vehicle_id, change);
                 batch.mode_changes.push(change.clone());
             }
         }
+        if !batch.commands.is_empty() {
+            self.put_command_batch(source, publisher, batch);
+        }
+    }
+
+    fn put_command_batch(
+        &self,
+        source: &str,
+        publisher: &Publisher<'static>,
+        batch: crosswalk_proto::CommandBatch,
+    ) {
+        let metrics = &self.controller.metrics;
         let fail_safe = batch
             .commands
             .iter()

@@ -47,6 +47,12 @@ use crate::trial::{Crossing, TrialConfig};
 /// small fleet; a quarter of one does neither, on the 2-core VM.
 pub const SEND_TICK: Duration = Duration::from_micros(250);
 
+/// Most perceptions the simulator puts in one batch: what falls due in a wake is sent in
+/// batches of at most this many. Small enough that a batch (and its answer) fits one
+/// Zenoh batch on the link, about 64 KiB, and is never fragmented: a loop that fell a
+/// round behind would otherwise send the whole fleet as one fragmented message.
+pub const BATCH_PERCEPTIONS: usize = 256;
+
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct LiveConfig {
@@ -74,8 +80,9 @@ pub enum KeyLayout {
     /// Each vehicle on its own keys, as a vehicle on the road publishes.
     #[default]
     PerVehicle,
-    /// A fleet gateway's way: what falls due in one send tick goes in one
-    /// `PerceptionBatch` per id prefix, answered by one `CommandBatch`.
+    /// A fleet gateway's way: what falls due in one send tick goes in a
+    /// `PerceptionBatch` per id prefix (of at most [`BATCH_PERCEPTIONS`]), answered in
+    /// `CommandBatch`es.
     Batch,
 }
 
@@ -644,7 +651,7 @@ pub fn run(
                     .map_err(zenoh_error)?,
                 (None, Some(batch)) => {
                     batch.pending.push(message);
-                    if batch.pending.len() >= wire::MAX_BATCH_PERCEPTIONS {
+                    if batch.pending.len() >= BATCH_PERCEPTIONS {
                         batch.flush()?;
                     }
                 }

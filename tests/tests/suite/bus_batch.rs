@@ -303,3 +303,49 @@ async fn a_silent_batch_source_gets_fail_safe_batches_until_it_signs_off() {
     gateway.close().await.ok();
     controller.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_large_batch_is_answered_in_order_in_unfragmented_command_batches() {
+    let controller =
+        RunningController::start(&["--instance-id", "batch-large", "--stale-after-ms", "30000"])
+            .await;
+    let gateway = peer(&[&controller.endpoint]).await;
+    let (_sub, mut replies) = listen(&gateway, "crosswalk/v1/batch/big/command").await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+
+    // Every one of them yields, so each answer carries a mode change with its reason:
+    // far more than one 32 KiB message holds.
+    const VEHICLES: usize = 2_000;
+    let batch = (0..VEHICLES)
+        .map(|i| perception(&format!("big-{i:04}"), 1, 20.0, 4.5, &[(-1.0, 1.2)]))
+        .collect();
+    send_batch(&gateway, "big", batch).await;
+    let mut commands = Vec::new();
+    let mut changes = 0;
+    let mut messages = 0;
+    while commands.len() < VEHICLES {
+        let (_, payload) = tokio::time::timeout(WAIT, replies.recv())
+            .await
+            .ok()
+            .flatten()
+            .unwrap_or_else(|| panic!("{} of {VEHICLES} answers came", commands.len()));
+        assert!(
+            payload.len() <= crosswalk_controller::bus::COMMAND_BATCH_BYTES,
+            "a {} byte CommandBatch",
+            payload.len()
+        );
+        let answer =
+            wire::CommandBatch::decode(payload.as_slice()).unwrap_or_else(|e| panic!("batch: {e}"));
+        changes += answer.mode_changes.len();
+        messages += 1;
+        commands.extend(answer.commands);
+    }
+    assert!(messages > 1, "{messages} message(s)");
+    assert_eq!(changes, VEHICLES);
+    let ids: Vec<String> = commands.iter().map(|c| c.vehicle_id.clone()).collect();
+    let expected: Vec<String> = (0..VEHICLES).map(|i| format!("big-{i:04}")).collect();
+    assert_eq!(ids, expected, "answers in the batch's order");
+    assert!(commands.iter().all(|c| c.mode() == wire::Mode::Yielding));
+    gateway.close().await.ok();
+    controller.stop().await;
+}
