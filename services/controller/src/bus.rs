@@ -508,10 +508,7 @@ impl Shared {
 
     /// Whether this instance serves `vehicle_id`: one key chunk its filter admits.
     fn serves(&self, vehicle_id: &str) -> bool {
-        if vehicle_id.is_empty()
-            || vehicle_id.len() > crosswalk_proto::MAX_VEHICLE_ID_BYTES
-            || vehicle_id.contains(['/', '*', '$', '?', '#'])
-        {
+        if !crate::batch::is_vehicle_id(vehicle_id) {
             return false;
         }
         // The usual filter admits every chunk: no key to build per perception.
@@ -549,26 +546,13 @@ impl Shared {
         metrics
             .batches_received
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let payload = sample.payload();
-        if payload.len() > crosswalk_proto::MAX_BATCH_BYTES {
-            self.refuse_batch(source, BatchFault::Payload, "larger than MAX_BATCH_BYTES");
-            return;
-        }
-        let batch = match crosswalk_proto::PerceptionBatch::decode(&*payload.to_bytes()) {
+        let batch = match crate::batch::decode(&sample.payload().to_bytes()) {
             Ok(batch) => batch,
-            Err(err) => {
-                self.refuse_batch(source, BatchFault::Payload, &err.to_string());
+            Err(refused) => {
+                self.refuse_batch(source, refused.fault, &refused.detail);
                 return;
             }
         };
-        if batch.perceptions.len() > crosswalk_proto::MAX_BATCH_PERCEPTIONS {
-            self.refuse_batch(
-                source,
-                BatchFault::Size,
-                "more than MAX_BATCH_PERCEPTIONS perceptions",
-            );
-            return;
-        }
         metrics.perceptions_received.fetch_add(
             batch.perceptions.len() as u64,
             std::sync::atomic::Ordering::Relaxed,

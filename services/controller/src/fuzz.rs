@@ -173,13 +173,45 @@ fn check_decision(decision: &Decision, params: &Params, refused: bool) {
     }
 }
 
+/// The vehicles the `perception` target's frames name.
+const FUZZ_VEHICLES: [&str; 6] = ["v0", "v1", "v2", "v3", "v4", "v5"];
+
+fn check_outcome(fleet: &Fleet, vehicle_id: &str, outcome: PerceptionOutcome, params: &Params) {
+    match outcome {
+        PerceptionOutcome::Applied(decision) => {
+            assert_eq!(decision.vehicle_id, vehicle_id);
+            check_decision(&decision, params, false);
+        }
+        PerceptionOutcome::Rejected { decision, .. } => {
+            assert_eq!(decision.vehicle_id, vehicle_id);
+            check_decision(&decision, params, true);
+        }
+        PerceptionOutcome::OutOfOrder {
+            last_applied,
+            received,
+        } => assert!(
+            received <= last_applied,
+            "dropped as out of order: {received} after {last_applied}"
+        ),
+        PerceptionOutcome::OverCapacity => {
+            assert!(
+                fleet.len() >= 4,
+                "refused with room: {} vehicles",
+                fleet.len()
+            );
+        }
+    }
+}
+
 /// Perception messages as they come off the bus: protobuf decode, validation, and the
 /// law's step, for a few vehicles of a small fleet, with the watchdog's tick between
 /// them.
 ///
 /// Input: a byte of settings (parameter table, profile, law clock), then frames of
 /// `[vehicle, dt_ms (2), length (2), payload]`; a vehicle byte with its top bit set is a
-/// watchdog tick instead.
+/// watchdog tick instead, and one with its next bit set (0x40) makes the payload a
+/// `PerceptionBatch`, whose perceptions for `v0` to `v5` are stepped as the bus steps
+/// them.
 pub fn perception(data: &[u8]) {
     let mut input = Input::new(data);
     let setup = input.u8();
@@ -215,30 +247,24 @@ pub fn perception(data: &[u8]) {
         }
         let length = usize::from(input.u16());
         let payload = input.bytes(length);
-        let vehicle_id = format!("v{}", vehicle % 6);
-        match fleet.on_perception(&vehicle_id, payload, &settings, now) {
-            PerceptionOutcome::Applied(decision) => {
-                assert_eq!(decision.vehicle_id, vehicle_id);
-                check_decision(&decision, &params, false);
+        if vehicle & 0x40 != 0 {
+            let Ok(batch) = crate::batch::decode(payload) else {
+                continue;
+            };
+            assert!(batch.perceptions.len() <= wire::MAX_BATCH_PERCEPTIONS);
+            for perception in &batch.perceptions {
+                let id = perception.vehicle_id.as_str();
+                // This fleet's filter: the bus checks the instance's `--vehicles`.
+                if !crate::batch::is_vehicle_id(id) || !FUZZ_VEHICLES.contains(&id) {
+                    continue;
+                }
+                let outcome = fleet.on_batched_perception(perception, &settings, now);
+                check_outcome(&fleet, id, outcome, &params);
             }
-            PerceptionOutcome::Rejected { decision, .. } => {
-                assert_eq!(decision.vehicle_id, vehicle_id);
-                check_decision(&decision, &params, true);
-            }
-            PerceptionOutcome::OutOfOrder {
-                last_applied,
-                received,
-            } => assert!(
-                received <= last_applied,
-                "dropped as out of order: {received} after {last_applied}"
-            ),
-            PerceptionOutcome::OverCapacity => {
-                assert!(
-                    fleet.len() >= 4,
-                    "refused with room: {} vehicles",
-                    fleet.len()
-                );
-            }
+        } else {
+            let vehicle_id = FUZZ_VEHICLES[usize::from(vehicle) % FUZZ_VEHICLES.len()];
+            let outcome = fleet.on_perception(vehicle_id, payload, &settings, now);
+            check_outcome(&fleet, vehicle_id, outcome, &params);
         }
         assert!(fleet.len() <= 4, "the fleet outgrew its limit");
     }
@@ -763,6 +789,39 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
     }
     approach.extend([0x80, 0xF4, 0x01]);
     seeds.push(("perception", "approach-with-walker".to_owned(), approach));
+    let batch_frame = |sequence: u64| {
+        let payload = wire::PerceptionBatch {
+            perceptions: (0..3u8)
+                .map(|vehicle| wire::Perception {
+                    vehicle_id: format!("v{vehicle}"),
+                    sequence,
+                    stamp_ns: 1_800_000_000_000_000_000 + sequence * 20_000_000,
+                    distance_to_stop_m: 25.0 - sequence as f64 - f64::from(vehicle),
+                    speed_mps: 4.5,
+                    lane: 0,
+                    road: Some(wire::RoadGeometry {
+                        lanes: 4,
+                        lane_width_m: 3.5,
+                        crosswalk_width_m: 3.0,
+                    }),
+                    state_code: "CA".into(),
+                    pedestrians: vec![walker],
+                })
+                .collect(),
+        }
+        .encode_to_vec();
+        let mut frame = vec![0x40];
+        frame.extend_from_slice(&20u16.to_le_bytes());
+        frame.extend_from_slice(&(payload.len() as u16).to_le_bytes());
+        frame.extend_from_slice(&payload);
+        frame
+    };
+    let mut batched = vec![0u8];
+    for sequence in 1..=10 {
+        batched.extend(batch_frame(sequence));
+    }
+    batched.extend([0x80, 0xF4, 0x01]);
+    seeds.push(("perception", "batch-of-three".to_owned(), batched));
     let mut fleet = vec![4u8];
     for vehicle in 0..6 {
         fleet.extend(perception_frame(vehicle, 1, 20.0, vec![]));

@@ -2,6 +2,7 @@
 //! Borrelli and Gerdes, as a pure control law ([`law`]) with the per-state
 //! right-of-way rules ([`rule_table`]).
 
+pub mod batch;
 pub mod bus;
 pub mod cli;
 pub mod clock;
