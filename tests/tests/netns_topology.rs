@@ -583,6 +583,8 @@ fn check_access_control(endpoint: &str, passwords: &BTreeMap<&str, String>) {
     let commands = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/command");
     let modes = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/mode");
     let perceptions = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/perception");
+    let batch_commands = Counter::new(&observer, "crosswalk/v1/batch/acl-probe/command");
+    let batch_perceptions = Counter::new(&observer, "crosswalk/v1/batch/acl-probe/perception");
     std::thread::sleep(Duration::from_millis(500));
 
     put_times(&rogue, "crosswalk/v1/vehicle/acl-probe/command", 20);
@@ -592,6 +594,11 @@ fn check_access_control(endpoint: &str, passwords: &BTreeMap<&str, String>) {
     put_times(&controller, "crosswalk/v1/vehicle/acl-probe/command", 20);
     // A controller may not pose as a vehicle.
     put_times(&controller, "crosswalk/v1/vehicle/acl-probe/perception", 20);
+    // The same for batches: a gateway's perceptions, a controller's answers.
+    put_times(&rogue, "crosswalk/v1/batch/acl-probe/command", 20);
+    put_times(&rogue, "crosswalk/v1/batch/acl-probe/perception", 20);
+    put_times(&controller, "crosswalk/v1/batch/acl-probe/command", 20);
+    put_times(&controller, "crosswalk/v1/batch/acl-probe/perception", 20);
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(modes.get(), 0, "the ACL let a simulator put on .../mode");
     assert_eq!(
@@ -603,6 +610,16 @@ fn check_access_control(endpoint: &str, passwords: &BTreeMap<&str, String>) {
         perceptions.get(),
         20,
         "perceptions at the observer: the simulator's 20 and none of the controller's"
+    );
+    assert_eq!(
+        batch_commands.get(),
+        20,
+        "command batches at the observer: the controller's 20 and none of the rogue's"
+    );
+    assert_eq!(
+        batch_perceptions.get(),
+        20,
+        "perception batches at the observer: the simulator's 20 and none of the controller's"
     );
     for s in [observer, rogue, controller] {
         let _ = s.close().wait();

@@ -631,13 +631,13 @@ impl Shared {
             .declare_publisher(key)
             .priority(Priority::RealTime)
             .congestion_control(CongestionControl::Drop)
-            // Express, unlike a vehicle's own command: a batch source gets one message
-            // per send tick, not a burst per period, so the real-time queue has room,
-            // and the answer skips Zenoh's wait for more to batch with (on the 2-core
-            // VM the way back's p99 fell from 1.3 ms to 0.4 ms at 1,000 vehicles). Still
-            // dropped rather than blocking: the receive path and the watchdog must never
-            // wait on one congested subscriber.
-            .express(true)
+            // Not express, as a vehicle's own command. Express took the way back's p99
+            // at 1,000 vehicles from 1.3 ms to 0.4 ms in 10 s runs, but over 30 s runs it
+            // lost most of the answers silently: each express message takes a batch of
+            // the real-time queue to itself, and when none is free within Zenoh's drop
+            // wait the message is dropped without an error to count. Dropped rather than
+            // blocking all the same: the receive path and the watchdog must never wait
+            // on one congested subscriber.
             .wait()?;
         let perception = self
             .session
