@@ -750,8 +750,8 @@ pub fn config_loaders(data: &[u8]) {
 /// (`fuzz/seeds/<target>/`), which the tests check is in step with this function.
 pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
     let mut seeds = Vec::new();
-    let perception_frame = |vehicle: u8, sequence: u64, distance: f64, pedestrians| {
-        let payload = wire::Perception {
+    let seed_perception =
+        |vehicle: u8, sequence: u64, distance: f64, pedestrians| wire::Perception {
             vehicle_id: format!("v{vehicle}"),
             sequence,
             stamp_ns: 1_800_000_000_000_000_000 + sequence * 20_000_000,
@@ -765,8 +765,9 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
             }),
             state_code: "CA".into(),
             pedestrians,
-        }
-        .encode_to_vec();
+        };
+    let perception_frame = |vehicle: u8, sequence: u64, distance: f64, pedestrians| {
+        let payload = seed_perception(vehicle, sequence, distance, pedestrians).encode_to_vec();
         let mut frame = vec![vehicle];
         frame.extend_from_slice(&20u16.to_le_bytes());
         frame.extend_from_slice(&(payload.len() as u16).to_le_bytes());
@@ -792,20 +793,9 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
     let batch_frame = |sequence: u64| {
         let payload = wire::PerceptionBatch {
             perceptions: (0..3u8)
-                .map(|vehicle| wire::Perception {
-                    vehicle_id: format!("v{vehicle}"),
-                    sequence,
-                    stamp_ns: 1_800_000_000_000_000_000 + sequence * 20_000_000,
-                    distance_to_stop_m: 25.0 - sequence as f64 - f64::from(vehicle),
-                    speed_mps: 4.5,
-                    lane: 0,
-                    road: Some(wire::RoadGeometry {
-                        lanes: 4,
-                        lane_width_m: 3.5,
-                        crosswalk_width_m: 3.0,
-                    }),
-                    state_code: "CA".into(),
-                    pedestrians: vec![walker],
+                .map(|vehicle| {
+                    let distance = 25.0 - sequence as f64 - f64::from(vehicle);
+                    seed_perception(vehicle, sequence, distance, vec![walker])
                 })
                 .collect(),
         }
