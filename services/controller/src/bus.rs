@@ -557,6 +557,16 @@ impl Shared {
             batch.perceptions.len() as u64,
             std::sync::atomic::Ordering::Relaxed,
         );
+        // Before any perception is stepped: a vehicle stepped but never answered would
+        // have its fail-safe commands sent on keys of its own.
+        let full = {
+            let batches = self.batches();
+            !batches.sources.contains_key(source) && batches.sources.len() >= MAX_BATCH_SOURCES
+        };
+        if full {
+            self.refuse_batch(source, BatchFault::Sources, "too many batch sources");
+            return;
+        }
         let settings = controller.settings.snapshot();
         let now = controller.clock.now();
         let mut heard = Vec::with_capacity(batch.perceptions.len());
@@ -580,11 +590,6 @@ impl Shared {
         }
         let mut batches = self.batches();
         if !batches.sources.contains_key(source) {
-            if batches.sources.len() >= MAX_BATCH_SOURCES {
-                drop(batches);
-                self.refuse_batch(source, BatchFault::Sources, "too many batch sources");
-                return;
-            }
             match self.declare_batch_source(source) {
                 Ok(declared) => {
                     batches.sources.insert(Arc::from(source), (declared, 0));

@@ -349,3 +349,46 @@ async fn a_large_batch_is_answered_in_order_in_unfragmented_command_batches() {
     gateway.close().await.ok();
     controller.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_source_past_the_limit_is_refused_before_its_vehicles_are_taken_on() {
+    let controller = RunningController::start(&[
+        "--instance-id",
+        "batch-sources",
+        "--stale-after-ms",
+        "30000",
+    ])
+    .await;
+    let gateway = peer(&[&controller.endpoint]).await;
+    let (_sub, mut replies) = listen(&gateway, "crosswalk/v1/batch/*/command").await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let limit = crosswalk_controller::bus::MAX_BATCH_SOURCES;
+    for i in 0..limit {
+        let source = format!("gw-{i}");
+        send_batch(
+            &gateway,
+            &source,
+            vec![perception(&format!("{source}-car"), 1, 30.0, 4.5, &[])],
+        )
+        .await;
+        next_batch(&mut replies, &source).await;
+    }
+    send_batch(
+        &gateway,
+        "gw-one-too-many",
+        vec![perception("gw-one-too-many-car", 1, 30.0, 4.5, &[])],
+    )
+    .await;
+    let metrics = &controller.controller.metrics;
+    wait_until("the extra source refused", || {
+        metrics.rejections("batch_sources") == 1
+    })
+    .await;
+    assert_eq!(controller.controller.fleet.len(), limit);
+    assert_eq!(
+        metrics.perceptions_applied.load(Ordering::Relaxed),
+        limit as u64
+    );
+    gateway.close().await.ok();
+    controller.stop().await;
+}
