@@ -435,7 +435,7 @@ impl Shared {
         let Some(vehicle_id) = self.config.vehicle_id_of(sample.key_expr().as_str()) else {
             return;
         };
-        if vehicle_id.len() > crosswalk_proto::MAX_VEHICLE_ID_BYTES {
+        if !crate::batch::is_vehicle_id(vehicle_id) {
             // No state for it: a flood of long ids must not grow the fleet's memory.
             controller
                 .metrics

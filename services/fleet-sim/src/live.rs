@@ -318,10 +318,10 @@ impl BatchKeys {
         let batch = wire::PerceptionBatch {
             perceptions: std::mem::take(&mut self.pending),
         };
-        let sent = self.publisher.put(batch.encode_to_vec()).wait();
-        self.pending = batch.perceptions;
-        self.pending.clear();
-        sent.map_err(zenoh_error)
+        self.publisher
+            .put(batch.encode_to_vec())
+            .wait()
+            .map_err(zenoh_error)
     }
 }
 

@@ -314,8 +314,10 @@ async fn a_large_batch_is_answered_in_order_in_unfragmented_command_batches() {
     tokio::time::sleep(Duration::from_millis(200)).await;
 
     // Every one of them yields, so each answer carries a mode change with its reason:
-    // far more than one 32 KiB message holds.
-    const VEHICLES: usize = 2_000;
+    // some 80 KB, more than two 32 KiB messages hold. Not many more: the answers go out
+    // back to back, dropped on congestion, and on a loaded machine a burst of sixteen
+    // (2,000 vehicles) lost some.
+    const VEHICLES: usize = 300;
     let batch = (0..VEHICLES)
         .map(|i| perception(&format!("big-{i:04}"), 1, 20.0, 4.5, &[(-1.0, 1.2)]))
         .collect();
