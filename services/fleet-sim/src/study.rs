@@ -16,7 +16,7 @@ use crosswalk_controller::policy::{HybridLaw, PolicyKind};
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::{lane_name, Profile, Side};
 use crate::sweep::CASES;
-use crate::trial::{run_trial_with, TrialConfig, TrialOutcome};
+use crate::trial::{SharedApproach, TrialConfig, TrialOutcome};
 
 /// A method the study compares: the hybrid controller with either decision profile,
 /// or the POMDP baseline (SPEC section 6).
@@ -210,7 +210,15 @@ fn run_cases<P>(
 ) -> Vec<StudyCrossing>
 where
     P: crosswalk_controller::policy::Policy + Sync,
+    P::Memory: Sync,
 {
+    // Crossing `index` is of case `index % CASES.len()`: the first crossings set up one
+    // approach per case, shared by every thread.
+    let approaches: Vec<SharedApproach<P::Memory>> =
+        crate::parallel::map_indexed(crossings.min(CASES.len()), threads, |index| {
+            let (_, _, config) = crossing_setup(params, rule, seed, index);
+            SharedApproach::new(&config, policy)
+        });
     let run_one = |index: usize| {
         let (lane, side, config) = crossing_setup(params, rule, seed, index);
         StudyCrossing {
@@ -218,7 +226,7 @@ where
             method,
             lane: lane_name(lane),
             side,
-            outcome: run_trial_with(&config, policy),
+            outcome: approaches[index % CASES.len()].run(config.accepted_gap_s, policy),
         }
     };
     crate::parallel::map_indexed(crossings, threads, run_one)

@@ -6,9 +6,10 @@ use serde::Serialize;
 use crosswalk_controller::law::{
     ControllerParams, DecisionProfile, Mode, ParamsError, RightOfWayRule,
 };
+use crosswalk_controller::policy::HybridLaw;
 
 use crate::scenario::{lane_name, Profile, Side};
-use crate::trial::{run_trial, TrialConfig, TrialOutcome};
+use crate::trial::{SharedApproach, TrialConfig, TrialOutcome};
 
 /// The four cases of the paper's Fig. 4 and 5.
 pub const CASES: [(u8, Side); 4] = [
@@ -67,13 +68,15 @@ pub fn sweep(
     .validate()?;
     let mut rows = Vec::with_capacity(gaps.len() * CASES.len());
     for (lane, side) in CASES {
+        // The accepted gap is the approach's to ignore: each gap below sets its own.
+        let case = TrialConfig::new(params, rule, profile.road(), lane, side, 0.0);
+        let approach = SharedApproach::new(&case, &HybridLaw);
         for &gap in gaps {
-            let config = TrialConfig::new(params, rule, profile.road(), lane, side, gap);
             rows.push(SweepRow {
                 decision,
                 lane: lane_name(lane),
                 side,
-                outcome: run_trial(&config),
+                outcome: approach.run(gap, &HybridLaw),
             });
         }
     }

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crosswalk_controller::law::{
-    Footprint, Inputs, Mode, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Scene,
+    Command, Footprint, Inputs, Mode, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Scene,
 };
 use crosswalk_controller::policy::{HybridLaw, Policy};
 
@@ -320,21 +320,22 @@ impl Crossing {
         if self.pedestrian.phase != Phase::Waiting {
             return;
         }
-        let config = &self.config;
         let d = self.plant.distance_to_stop_m;
         let v = self.plant.speed_mps;
-        let gap_s = if v > 0.0 {
-            (d + config.params.stop_offset_m) / v
+        let cleared = self.scene.has_cleared_crosswalk(d);
+        let waits_at_rest = v <= 0.0 && d + self.config.params.stop_offset_m > 0.0;
+        if takes_gap(&self.config, self.offered_gap_s()) || cleared || waits_at_rest {
+            self.pedestrian.start_walking();
+        }
+    }
+
+    /// The ego's gap to the crosswalk as a waiting pedestrian judges it now, s.
+    fn offered_gap_s(&self) -> f64 {
+        let v = self.plant.speed_mps;
+        if v > 0.0 {
+            (self.plant.distance_to_stop_m + self.config.params.stop_offset_m) / v
         } else {
             f64::INFINITY
-        };
-        let cleared = self.scene.has_cleared_crosswalk(d);
-        let waits_at_rest = v <= 0.0 && d + config.params.stop_offset_m > 0.0;
-        if (config.accepted_gap_s < config.available_gap_s && gap_s <= config.accepted_gap_s)
-            || cleared
-            || waits_at_rest
-        {
-            self.pedestrian.start_walking();
         }
     }
 
@@ -473,22 +474,114 @@ pub fn run_trial_traced_with(
     (outcome, trace)
 }
 
+/// Whether a waiting pedestrian steps off into `offered_gap_s` (one who wants more than
+/// the ego's starting gap waits for it to pass instead).
+fn takes_gap(config: &TrialConfig, offered_gap_s: f64) -> bool {
+    config.accepted_gap_s < config.available_gap_s && offered_gap_s <= config.accepted_gap_s
+}
+
 /// The crossing with the policy answering in-process.
 fn run<P: Policy>(
     config: &TrialConfig,
     policy: &P,
+    trace: Option<&mut Vec<TraceSample>>,
+) -> TrialOutcome {
+    drive(Crossing::new(config), P::Memory::default(), policy, trace)
+}
+
+/// Steps between the states a [`SharedApproach`] keeps: a crossing started from one
+/// replays fewer than this many steps of the approach itself.
+const KEPT_EVERY_STEPS: u64 = 16;
+
+/// The part of a case's crossings that does not depend on the accepted gap, run once.
+///
+/// Until its pedestrian steps off, nothing in a crossing reads the gap the pedestrian
+/// accepts: the ego approaches a pedestrian waiting at the curb, and the policy sees
+/// the same inputs whatever the gap. For the paper's draw (mean 4 s of an 8 s start)
+/// that is about a quarter of a crossing's steps. This runs the approach once, with a
+/// pedestrian that takes no gap, keeps its state every [`KEPT_EVERY_STEPS`] steps,
+/// and starts each crossing from the last state before its own pedestrian would have
+/// stepped off. The outcome is [`run_trial_with`]'s, bit for bit.
+#[derive(Debug, Clone)]
+pub struct SharedApproach<M> {
+    /// The crossing and the policy's memory before observing step
+    /// `i * KEPT_EVERY_STEPS`, up to the first step its pedestrian no longer waits (from
+    /// there every crossing of the case is the same one).
+    kept: Vec<(Crossing, M)>,
+    /// The smallest gap offered before each kept state's step, s (infinite before the
+    /// first step). Never rises from one kept state to the next.
+    lowest_gap_before_s: Vec<f64>,
+}
+
+impl<M: Clone + Default> SharedApproach<M> {
+    /// Runs the approach of `config`'s case (its accepted gap is ignored).
+    pub fn new<P: Policy<Memory = M>>(config: &TrialConfig, policy: &P) -> SharedApproach<M> {
+        let takes_none = TrialConfig {
+            accepted_gap_s: config.available_gap_s,
+            ..*config
+        };
+        let mut crossing = Crossing::new(&takes_none);
+        let mut memory = M::default();
+        let mut kept = Vec::new();
+        let mut lowest_gap_before_s = Vec::new();
+        let mut lowest_gap_s = f64::INFINITY;
+        loop {
+            if crossing.step % KEPT_EVERY_STEPS == 0 {
+                kept.push((crossing.clone(), memory.clone()));
+                lowest_gap_before_s.push(lowest_gap_s);
+            }
+            // Once its pedestrian walks (at the ego's pass, or when the ego waits at
+            // rest), every crossing of the case that got this far walks too.
+            if crossing.is_over() || crossing.pedestrian.phase != Phase::Waiting {
+                break;
+            }
+            lowest_gap_s = lowest_gap_s.min(crossing.offered_gap_s());
+            let command = answer(&mut crossing, &mut memory, policy);
+            crossing.apply(command.accel_mps2, command.mode);
+        }
+        SharedApproach {
+            kept,
+            lowest_gap_before_s,
+        }
+    }
+
+    /// The crossing of this case whose pedestrian accepts `accepted_gap_s`, with
+    /// `policy` (the one the approach ran with).
+    pub fn run<P: Policy<Memory = M>>(&self, accepted_gap_s: f64, policy: &P) -> TrialOutcome {
+        // A kept state is this crossing's own while no earlier step offered a gap its
+        // pedestrian takes. The first always is (nothing came before it).
+        let (first, _) = &self.kept[0];
+        let probe = TrialConfig {
+            accepted_gap_s,
+            ..first.config
+        };
+        let still_waiting = self
+            .lowest_gap_before_s
+            .partition_point(|&lowest| !takes_gap(&probe, lowest));
+        let (crossing, memory) = &self.kept[still_waiting.saturating_sub(1)];
+        let mut crossing = crossing.clone();
+        crossing.config.accepted_gap_s = accepted_gap_s;
+        crossing.outcome.accepted_gap_s = accepted_gap_s;
+        drive(crossing, memory.clone(), policy, None)
+    }
+}
+
+/// `policy`'s command for this step's observation of `crossing`.
+fn answer<P: Policy>(crossing: &mut Crossing, memory: &mut P::Memory, policy: &P) -> Command {
+    let observation = crossing.observe();
+    let config = &crossing.config;
+    policy.step(memory, &observation.inputs(), &config.params, &config.rule)
+}
+
+/// Runs `crossing` to its end with `policy` answering from `state`.
+fn drive<P: Policy>(
+    mut crossing: Crossing,
+    mut state: P::Memory,
+    policy: &P,
     mut trace: Option<&mut Vec<TraceSample>>,
 ) -> TrialOutcome {
-    let mut crossing = Crossing::new(config);
-    let mut state = P::Memory::default();
     while !crossing.is_over() {
-        let observation = crossing.observe();
-        let command = policy.step(
-            &mut state,
-            &observation.inputs(),
-            &config.params,
-            &config.rule,
-        );
+        let command = answer(&mut crossing, &mut state, policy);
         match trace.as_deref_mut() {
             Some(trace) => crossing.apply_traced(command.accel_mps2, command.mode, trace),
             None => crossing.apply(command.accel_mps2, command.mode),
@@ -504,6 +597,7 @@ mod tests {
     use crosswalk_controller::law::{
         step_in_place, ControllerParams, ControllerState, DecisionProfile,
     };
+    use crosswalk_controller::policy::HybridLaw;
 
     fn config(profile: Profile, decision: DecisionProfile, side: Side, gap_s: f64) -> TrialConfig {
         let params = ControllerParams {
@@ -669,6 +763,61 @@ mod tests {
             assert_eq!(by_hand, traced);
             assert_eq!(hand_trace, trace);
             assert!(by_hand.cleared);
+        }
+    }
+
+    /// A crossing started from its case's shared approach ends exactly as the same
+    /// crossing run from the start: for gaps the approach offers to the bit (taken on
+    /// the step they are offered, either side of a kept state), gaps between, gaps
+    /// below any it offers and gaps no pedestrian takes.
+    #[test]
+    fn a_crossing_from_the_shared_approach_is_the_crossing_run_alone() {
+        for (profile, decision, side, lane) in [
+            (Profile::Simulation, DecisionProfile::Guarded, Side::Same, 0),
+            (
+                Profile::Simulation,
+                DecisionProfile::Paper,
+                Side::Opposite,
+                1,
+            ),
+            (
+                Profile::Experimental,
+                DecisionProfile::Guarded,
+                Side::Opposite,
+                0,
+            ),
+            (Profile::Experimental, DecisionProfile::Paper, Side::Same, 0),
+        ] {
+            let base = TrialConfig {
+                ego_lane: lane,
+                ..config(profile, decision, side, 0.1)
+            };
+            let approach = SharedApproach::new(&base, &HybridLaw);
+            let stop_offset_m = base.params.stop_offset_m;
+            let (_, approach_trace) = run_trial_traced(&TrialConfig {
+                accepted_gap_s: base.available_gap_s,
+                ..base
+            });
+            let offered: Vec<f64> = approach_trace
+                .iter()
+                .map(|s| (s.distance_to_stop_m + stop_offset_m) / s.speed_mps)
+                .collect();
+            let kept_edges = [15, 16, 17, 31, 32, 33, 160, 161, 400, 401];
+            let gaps = kept_edges
+                .iter()
+                .filter_map(|&k| offered.get(k).copied())
+                .chain([0.1, 0.55, 1.5, 2.25, 4.0, 6.1, 7.99, 8.0, 9.5, 40.0]);
+            for gap_s in gaps {
+                let alone = run_trial(&TrialConfig {
+                    accepted_gap_s: gap_s,
+                    ..base
+                });
+                assert_eq!(
+                    approach.run(gap_s, &HybridLaw),
+                    alone,
+                    "{profile:?} {decision:?} {side:?} lane {lane}, gap {gap_s}"
+                );
+            }
         }
     }
 

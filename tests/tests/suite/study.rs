@@ -2,8 +2,13 @@
 //! and the guarded profile meets no pedestrian.
 
 use crosswalk_controller::law::DecisionProfile;
+use crosswalk_controller::policy::pomdp::{PedestrianRates, QmdpPolicy};
+use crosswalk_controller::policy::HybridLaw;
 use crosswalk_fleet_sim::paper_trials::experiment_rule;
-use crosswalk_fleet_sim::study::{run_study, summarise};
+use crosswalk_fleet_sim::study::{
+    crossing_setup, method_params, run_method, run_study, summarise, Method,
+};
+use crosswalk_fleet_sim::trial::run_trial_with;
 
 fn outcomes(seed: u64, threads: usize) -> String {
     let crossings = run_study(
@@ -42,4 +47,30 @@ fn the_study_covers_the_four_cases_and_guarded_meets_no_pedestrian() {
         .iter()
         .filter(|c| c.side == crosswalk_fleet_sim::scenario::Side::Opposite)
         .all(|c| c.hard_braking_share == 0.0));
+}
+
+/// The study shares each case's approach between its crossings; every crossing it
+/// reports is still the one its set-up gives when run alone from the start.
+#[test]
+fn each_study_crossing_is_its_set_up_run_alone() {
+    let rule = experiment_rule();
+    for method in Method::ALL {
+        let params = method_params(method).unwrap();
+        let study = run_method(60, method, rule, 11, 2).unwrap();
+        assert_eq!(study.len(), 60);
+        let pomdp = (method == Method::Pomdp)
+            .then(|| QmdpPolicy::solve(&params, &PedestrianRates::shipped().unwrap()).unwrap());
+        for crossing in &study {
+            let (_, _, config) = crossing_setup(&params, rule, 11, crossing.index);
+            let alone = match &pomdp {
+                Some(policy) => run_trial_with(&config, policy),
+                None => run_trial_with(&config, &HybridLaw),
+            };
+            assert_eq!(
+                crossing.outcome, alone,
+                "{method:?} crossing {}",
+                crossing.index
+            );
+        }
+    }
 }
