@@ -20,8 +20,10 @@ use crosswalk_controller::law::{
     ControllerParams, DecisionProfile, Footprint, Mode, ParamsError, RightOfWayRule, RoadGeometry,
 };
 
+use crosswalk_controller::policy::HybridLaw;
+
 use crate::scenario::{lane_name, Profile, Side};
-use crate::trial::{run_trial, Crossing, TrialConfig};
+use crate::trial::{run_trial, Crossing, SharedApproach, TrialConfig, TrialOutcome};
 
 /// The grid's axes. Every combination of gap, speed, delay and (lane count, ego lane,
 /// side) is one cell; a two-lane road has only lane A in the ego's direction.
@@ -392,20 +394,30 @@ pub fn evaluate_cell(
     decisions: &[DecisionProfile],
     rule: RightOfWayRule,
 ) -> Result<CellResult, ParamsError> {
+    let outcomes = decisions
+        .iter()
+        .map(|&decision| Ok((decision, run_trial(&cell.trial_config(decision, rule)?))))
+        .collect::<Result<Vec<_>, ParamsError>>()?;
+    evaluate(cell, rule, outcomes)
+}
+
+/// `cell`'s avoidability, and each profile's run from its outcome.
+fn evaluate(
+    cell: &Cell,
+    rule: RightOfWayRule,
+    outcomes: Vec<(DecisionProfile, TrialOutcome)>,
+) -> Result<CellResult, ParamsError> {
     let physics_config = cell.trial_config(DecisionProfile::Guarded, rule)?;
     let escapes = escape_margins(&physics_config);
-    let runs = decisions
-        .iter()
-        .map(|&decision| {
-            let outcome = run_trial(&cell.trial_config(decision, rule)?);
-            Ok(ProfileRun {
-                decision,
-                min_distance_m: outcome.min_distance_m,
-                contact: outcome.collision,
-                peak_accel_mps2: outcome.peak_accel_mps2,
-            })
+    let runs = outcomes
+        .into_iter()
+        .map(|(decision, outcome)| ProfileRun {
+            decision,
+            min_distance_m: outcome.min_distance_m,
+            contact: outcome.collision,
+            peak_accel_mps2: outcome.peak_accel_mps2,
         })
-        .collect::<Result<Vec<_>, ParamsError>>()?;
+        .collect();
     Ok(CellResult {
         cell: *cell,
         avoidable: escapes.avoidable(),
@@ -414,18 +426,58 @@ pub fn evaluate_cell(
     })
 }
 
-/// Every cell of `cells`, on `threads` threads, in the order given.
+/// Every cell of `cells`, on `threads` threads, in the order given: the results of
+/// [`evaluate_cell`] on each. Neighbouring cells that differ only in the gap (the
+/// grid's innermost axis) share each profile's approach ([`SharedApproach`]): a third
+/// of the dense grid's gaps are past the ego's 8 s start, and their crossings are one.
 pub fn run_envelope(
     cells: &[Cell],
     decisions: &[DecisionProfile],
     rule: RightOfWayRule,
     threads: usize,
 ) -> Result<Vec<CellResult>, ParamsError> {
-    crate::parallel::map_indexed(cells.len(), threads, |i| {
-        evaluate_cell(&cells[i], decisions, rule)
-    })
-    .into_iter()
-    .collect()
+    let but_gap = |cell: &Cell| Cell {
+        gap_s: 0.0,
+        ..*cell
+    };
+    let groups: Vec<&[Cell]> = cells.chunk_by(|a, b| but_gap(a) == but_gap(b)).collect();
+    let per_group = crate::parallel::map_indexed(groups.len(), threads, |g| {
+        evaluate_gaps(groups[g], decisions, rule)
+    });
+    let mut results = Vec::with_capacity(cells.len());
+    for group in per_group {
+        results.extend(group?);
+    }
+    Ok(results)
+}
+
+/// [`evaluate_cell`] on cells that differ only in the gap, from one approach per
+/// profile.
+fn evaluate_gaps(
+    cells: &[Cell],
+    decisions: &[DecisionProfile],
+    rule: RightOfWayRule,
+) -> Result<Vec<CellResult>, ParamsError> {
+    let Some(first) = cells.first() else {
+        return Ok(Vec::new());
+    };
+    let approaches = decisions
+        .iter()
+        .map(|&decision| {
+            let config = first.trial_config(decision, rule)?;
+            Ok((decision, SharedApproach::new(&config, &HybridLaw)))
+        })
+        .collect::<Result<Vec<_>, ParamsError>>()?;
+    cells
+        .iter()
+        .map(|cell| {
+            let outcomes = approaches
+                .iter()
+                .map(|(decision, approach)| (*decision, approach.run(cell.gap_s, &HybridLaw)))
+                .collect();
+            evaluate(cell, rule, outcomes)
+        })
+        .collect()
 }
 
 /// A cell where a profile made contact although an escape existed.

@@ -4,7 +4,7 @@
 //! `paper` profile where it does.
 
 use crosswalk_controller::law::{DecisionProfile, RightOfWayRule};
-use crosswalk_fleet_sim::envelope::{run_envelope, summarise, EnvelopeGrid};
+use crosswalk_fleet_sim::envelope::{evaluate_cell, run_envelope, summarise, EnvelopeGrid};
 
 /// Gaps every 0.05 s up to 3 s (where every contact of the dense grid lies) and every
 /// 0.5 s beyond; the slow speeds and long delays where full throttle is the only
@@ -107,4 +107,28 @@ fn every_contact_of_a_profile_is_in_a_cell_it_ran() {
     assert!(results
         .iter()
         .all(|r| r.run(DecisionProfile::Guarded).is_none()));
+}
+
+#[test]
+fn the_envelope_sharing_approaches_gives_each_cell_run_alone() {
+    // Gaps from 0 to past the ego's 8 s start (where every crossing of a run is one),
+    // on both roads, with and without delay, under both profiles and threads.
+    let grid = EnvelopeGrid {
+        gaps_s: vec![0.0, 0.05, 1.2, 1.65, 2.5, 4.0, 7.95, 8.0, 8.05, 11.0],
+        speed_limits_mps: vec![4.5, 11.0],
+        delays_s: vec![0.0, 0.5],
+        lane_counts: vec![2, 4],
+    };
+    let cells = grid.cells();
+    let decisions = [DecisionProfile::Paper, DecisionProfile::Guarded];
+    let rule = yield_half_roadway();
+    let shared = run_envelope(&cells, &decisions, rule, 2).unwrap();
+    assert_eq!(shared.len(), cells.len());
+    for (cell, result) in cells.iter().zip(&shared) {
+        assert_eq!(
+            result,
+            &evaluate_cell(cell, &decisions, rule).unwrap(),
+            "{cell:?}"
+        );
+    }
 }
