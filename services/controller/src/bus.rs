@@ -4,10 +4,10 @@
 //! A perception's path: the subscriber callback hands the payload to
 //! [`Fleet::on_perception`] and publishes the command it returns straight from the
 //! callback (real-time priority, dropped on congestion: a late command is worse than
-//! none). Not `express`: an express message needs a batch of its own, and with the
-//! real-time queue's two batches a burst of perceptions (a fleet's vehicles in step)
-//! dropped commands; batched, they go out at once when the link is free and share a
-//! batch only under back-pressure. Mode changes, rarer and meant to be reliable, go through a channel to a
+//! none). Not `express`: an express message needs a batch of its own, and with Zenoh's
+//! default real-time queue of two batches a burst of perceptions (a fleet's vehicles in
+//! step) dropped commands; batched, they go out at once when the link is free and share
+//! a batch only under back-pressure. Mode changes, rarer and meant to be reliable, go through a channel to a
 //! task that owns one cached `AdvancedPublisher` per vehicle, so a late subscriber learns
 //! the current mode.
 //!
@@ -57,6 +57,20 @@ fn json_array(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
+/// The priority of a batch source's answers (`CommandBatch`), dropped on congestion like
+/// a vehicle's own command but not in its queue. A batch's answers go out as
+/// back-to-back 32 KiB messages, and with Zenoh's default queue of two 64 KiB batches
+/// a 4,000-vehicle batch's thirty-odd answers lost some whenever the transmit task fell
+/// a millisecond behind on a loaded machine. A deep queue holds such a burst while the
+/// link drains it; but the real-time queue stays shallow, for the vehicles on their own
+/// keys: there, sixteen batches raised the p99 at 100 vehicles from 1.5-1.9 ms to
+/// 2.0-3.2 ms in four paired runs, holding late what two would have dropped.
+pub const BATCH_ANSWER_PRIORITY: Priority = Priority::InteractiveHigh;
+/// Batches of 64 KiB the queue of [`BATCH_ANSWER_PRIORITY`] holds (Zenoh's most, 1 MiB a
+/// link), where the integrator's file leaves Zenoh's default (2).
+pub const BATCH_ANSWER_QUEUE_BATCHES: usize = 16;
+const BATCH_ANSWER_QUEUE_KEY: &str = "transport/link/tx/queue/size/interactive_high";
+
 /// The Zenoh configuration: the integrator's JSON5 file (or defaults), then the
 /// command-line overrides.
 pub fn zenoh_config(config: &ZenohOptions) -> Result<Config, BusError> {
@@ -84,6 +98,17 @@ pub fn zenoh_config(config: &ZenohOptions) -> Result<Config, BusError> {
     if !config.multicast_scouting {
         zenoh
             .insert_json5("scouting/multicast/enabled", "false")
+            .map_err(bad)?;
+    }
+    // A file that sets its own size keeps it; only Zenoh's default is raised.
+    if zenoh.get_json(BATCH_ANSWER_QUEUE_KEY).ok()
+        == Config::default().get_json(BATCH_ANSWER_QUEUE_KEY).ok()
+    {
+        zenoh
+            .insert_json5(
+                BATCH_ANSWER_QUEUE_KEY,
+                &BATCH_ANSWER_QUEUE_BATCHES.to_string(),
+            )
             .map_err(bad)?;
     }
     if let Some(credentials) = &config.credentials {
@@ -634,7 +659,7 @@ impl Shared {
         let publisher = self
             .session
             .declare_publisher(key)
-            .priority(Priority::RealTime)
+            .priority(BATCH_ANSWER_PRIORITY)
             .congestion_control(CongestionControl::Drop)
             // Not express, as a vehicle's own command. Express took the way back's p99
             // at 1,000 vehicles from 1.3 ms to 0.4 ms in 10 s runs, but over 30 s runs it
@@ -1075,6 +1100,45 @@ impl BusHandle {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const REAL_TIME_QUEUE_KEY: &str = "transport/link/tx/queue/size/real_time";
+
+    fn options(file: Option<std::path::PathBuf>) -> ZenohOptions {
+        ZenohOptions {
+            zenoh_config: file,
+            connect: Vec::new(),
+            listen: Vec::new(),
+            mode: None,
+            multicast_scouting: false,
+            credentials: None,
+        }
+    }
+
+    #[test]
+    fn the_batch_answers_queue_is_deepened_unless_the_integrators_file_sizes_it() {
+        let raised = zenoh_config(&options(None)).unwrap();
+        assert_eq!(
+            raised.get_json(BATCH_ANSWER_QUEUE_KEY).unwrap(),
+            BATCH_ANSWER_QUEUE_BATCHES.to_string()
+        );
+        assert_eq!(
+            raised.get_json(REAL_TIME_QUEUE_KEY).unwrap(),
+            Config::default().get_json(REAL_TIME_QUEUE_KEY).unwrap(),
+            "a vehicle's own commands keep Zenoh's shallow queue"
+        );
+        let file = std::env::temp_dir().join(format!(
+            "crosswalk-batch-answer-queue-{}.json5",
+            std::process::id()
+        ));
+        std::fs::write(
+            &file,
+            "{ transport: { link: { tx: { queue: { size: { interactive_high: 4 } } } } } }",
+        )
+        .unwrap();
+        let kept = zenoh_config(&options(Some(file.clone())));
+        std::fs::remove_file(&file).ok();
+        assert_eq!(kept.unwrap().get_json(BATCH_ANSWER_QUEUE_KEY).unwrap(), "4");
+    }
 
     fn with_sources(names: &[&str]) -> (Batches<()>, Vec<Arc<str>>) {
         let mut batches = Batches::default();

@@ -41,6 +41,27 @@ async fn next_batch(
     .await
 }
 
+/// The next answer on `fleet-gw` that serves `fleet-ok`. Until it has valid input,
+/// `fleet-nan` gets the watchdog's fail-safe command every control period, through the
+/// same source, and one of those may come first: skipped, once checked for what it is.
+async fn answer_to_fleet_ok(
+    replies: &mut UnboundedReceiver<(String, Vec<u8>)>,
+) -> wire::CommandBatch {
+    loop {
+        let answer = next_batch(replies, "fleet-gw").await;
+        if answer.commands.iter().any(|c| c.vehicle_id == "fleet-ok") {
+            return answer;
+        }
+        assert!(
+            answer
+                .commands
+                .iter()
+                .all(|c| c.vehicle_id == "fleet-nan" && c.mode() == wire::Mode::FailSafe),
+            "{answer:?}"
+        );
+    }
+}
+
 async fn wait_until(what: &str, mut done: impl FnMut() -> bool) {
     let deadline = tokio::time::Instant::now() + WAIT;
     while !done() {
@@ -187,7 +208,7 @@ async fn bad_batches_are_refused_and_counted_and_bad_entries_get_nothing_or_fail
         nan_speed,
     ];
     send_batch(&gateway, "fleet-gw", entries).await;
-    let answer = next_batch(&mut replies, "fleet-gw").await;
+    let answer = answer_to_fleet_ok(&mut replies).await;
     let modes: Vec<(&str, wire::Mode)> = answer
         .commands
         .iter()
@@ -225,7 +246,7 @@ async fn bad_batches_are_refused_and_counted_and_bad_entries_get_nothing_or_fail
         vec![perception("fleet-ok", 2, 29.9, 4.5, &[])],
     )
     .await;
-    let answer = next_batch(&mut replies, "fleet-gw").await;
+    let answer = answer_to_fleet_ok(&mut replies).await;
     assert_eq!(answer.commands.len(), 1);
     assert_eq!(answer.commands[0].perception_sequence, 2);
     assert_eq!(controller.controller.fleet.len(), 2);
@@ -314,10 +335,11 @@ async fn a_large_batch_is_answered_in_order_in_unfragmented_command_batches() {
     tokio::time::sleep(Duration::from_millis(200)).await;
 
     // Every one of them yields, so each answer carries a mode change with its reason:
-    // some 80 KB, more than two 32 KiB messages hold. Not many more: the answers go out
-    // back to back, dropped on congestion, and on a loaded machine a burst of sixteen
-    // (2,000 vehicles) lost some.
-    const VEHICLES: usize = 300;
+    // about 1 MB, in some thirty 32 KiB messages sent back to back and dropped on
+    // congestion. In Zenoh's default queue of two batches, a loaded machine lost some
+    // (5 runs of 12 with four busy loops beside); in the controller's deeper one
+    // (`BATCH_ANSWER_QUEUE_BATCHES`), none in 36.
+    const VEHICLES: usize = 4000;
     let batch = (0..VEHICLES)
         .map(|i| perception(&format!("big-{i:04}"), 1, 20.0, 4.5, &[(-1.0, 1.2)]))
         .collect();
