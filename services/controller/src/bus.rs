@@ -353,6 +353,35 @@ struct Shared {
     last_batch_warning_ns: std::sync::atomic::AtomicU64,
 }
 
+/// [`Shared::batches`] locked, with the count beside it that a perception on its own key
+/// reads without the lock.
+struct BatchesGuard<'a> {
+    batches: std::sync::MutexGuard<'a, Batches<BatchSource>>,
+    batched_vehicles: &'a std::sync::atomic::AtomicUsize,
+}
+
+impl std::ops::Deref for BatchesGuard<'_> {
+    type Target = Batches<BatchSource>;
+    fn deref(&self) -> &Self::Target {
+        &self.batches
+    }
+}
+
+impl std::ops::DerefMut for BatchesGuard<'_> {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        &mut self.batches
+    }
+}
+
+impl Drop for BatchesGuard<'_> {
+    fn drop(&mut self) {
+        self.batched_vehicles.store(
+            self.batches.vehicles.len(),
+            std::sync::atomic::Ordering::Relaxed,
+        );
+    }
+}
+
 /// What became of one perception, ready to publish (or nothing to publish).
 fn counted_decision(
     controller: &Controller,
@@ -426,14 +455,7 @@ impl Shared {
                         vehicle_id: decision.vehicle_id.clone(),
                     });
                 }
-                metrics
-                    .commands_published
-                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                if decision.command.mode() == crosswalk_proto::Mode::FailSafe {
-                    metrics
-                        .fail_safe_commands
-                        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                }
+                metrics.count_published([&decision.command]);
             }
             Err(err) => {
                 metrics
@@ -467,11 +489,7 @@ impl Shared {
                 .count_rejection(Rejection::Invalid(crate::law::InputField::VehicleId));
             return;
         }
-        if self
-            .batched_vehicles
-            .load(std::sync::atomic::Ordering::Relaxed)
-            > 0
-        {
+        if self.any_batched() {
             // Heard on its own key again: answered there from now on.
             self.unroute(vehicle_id);
         }
@@ -502,18 +520,28 @@ impl Shared {
         }
     }
 
-    fn batches(&self) -> std::sync::MutexGuard<'_, Batches<BatchSource>> {
-        match self.batches.lock() {
+    /// The routing table, locked. [`Shared::batched_vehicles`] is brought up to date
+    /// when the lock is released, whatever the holder changed.
+    fn batches(&self) -> BatchesGuard<'_> {
+        let batches = match self.batches.lock() {
             Ok(guard) => guard,
             Err(poisoned) => poisoned.into_inner(),
+        };
+        BatchesGuard {
+            batches,
+            batched_vehicles: &self.batched_vehicles,
         }
     }
 
-    fn unroute(&self, vehicle_id: &str) {
-        let mut batches = self.batches();
-        batches.unroute(vehicle_id);
+    /// Whether any vehicle is routed through a batch, without taking the lock.
+    fn any_batched(&self) -> bool {
         self.batched_vehicles
-            .store(batches.vehicles.len(), std::sync::atomic::Ordering::Relaxed);
+            .load(std::sync::atomic::Ordering::Relaxed)
+            > 0
+    }
+
+    fn unroute(&self, vehicle_id: &str) {
+        self.batches().unroute(vehicle_id);
     }
 
     fn refuse_batch(&self, source: &str, fault: BatchFault, detail: &str) {
@@ -551,13 +579,7 @@ impl Shared {
             return;
         };
         if sample.kind() == SampleKind::Delete {
-            let leaving = {
-                let mut batches = self.batches();
-                let leaving = batches.sign_off(source);
-                self.batched_vehicles
-                    .store(batches.vehicles.len(), std::sync::atomic::Ordering::Relaxed);
-                leaving
-            };
+            let leaving = self.batches().sign_off(source);
             for vehicle_id in leaving {
                 if controller.fleet.forget(&vehicle_id) {
                     metrics
@@ -644,8 +666,6 @@ impl Shared {
                 });
             }
         }
-        self.batched_vehicles
-            .store(batches.vehicles.len(), std::sync::atomic::Ordering::Relaxed);
         if let Some((entry, _)) = batches.sources.get(source) {
             self.publish_batch(source, &entry.publisher, &decisions);
         }
@@ -712,21 +732,13 @@ impl Shared {
         batch: crosswalk_proto::CommandBatch,
     ) {
         let metrics = &self.controller.metrics;
-        let fail_safe = batch
-            .commands
-            .iter()
-            .filter(|c| c.mode() == crosswalk_proto::Mode::FailSafe)
-            .count() as u64;
         match publisher.put(batch.encode_to_vec()).wait() {
             Ok(()) => {
-                let relaxed = std::sync::atomic::Ordering::Relaxed;
-                metrics
-                    .commands_published
-                    .fetch_add(batch.commands.len() as u64, relaxed);
-                metrics.fail_safe_commands.fetch_add(fail_safe, relaxed);
-                metrics
-                    .mode_changes_published
-                    .fetch_add(batch.mode_changes.len() as u64, relaxed);
+                metrics.count_published(&batch.commands);
+                metrics.mode_changes_published.fetch_add(
+                    batch.mode_changes.len() as u64,
+                    std::sync::atomic::Ordering::Relaxed,
+                );
             }
             Err(err) => {
                 metrics
@@ -740,11 +752,7 @@ impl Shared {
     /// The watchdog's decisions: each through the batch its vehicle was last heard
     /// through, or on its own key.
     fn publish_all(&self, decisions: &[Decision]) {
-        if self
-            .batched_vehicles
-            .load(std::sync::atomic::Ordering::Relaxed)
-            == 0
-        {
+        if !self.any_batched() {
             for decision in decisions {
                 self.publish(decision);
             }
@@ -976,11 +984,7 @@ async fn run_watchdog(shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             tracing::info!(vehicle = %vehicle_id, "vehicle silent too long: forgotten");
             shared.commands.forget(&vehicle_id);
-            if shared
-                .batched_vehicles
-                .load(std::sync::atomic::Ordering::Relaxed)
-                > 0
-            {
+            if shared.any_batched() {
                 shared.unroute(&vehicle_id);
             }
             let _ = shared.modes.send(ModeEvent::Forgotten { vehicle_id });

@@ -85,6 +85,23 @@ impl Metrics {
         self.rejections[index].fetch_add(1, Ordering::Relaxed);
     }
 
+    /// Commands that went out, on a vehicle's own key or in a batch: all of them, and
+    /// the FAIL_SAFE ones apart.
+    pub fn count_published<'a>(
+        &self,
+        commands: impl IntoIterator<Item = &'a crosswalk_proto::AccelerationCommand>,
+    ) {
+        let (mut published, mut fail_safe) = (0, 0);
+        for command in commands {
+            published += 1;
+            fail_safe += u64::from(command.mode() == crosswalk_proto::Mode::FailSafe);
+        }
+        self.commands_published
+            .fetch_add(published, Ordering::Relaxed);
+        self.fail_safe_commands
+            .fetch_add(fail_safe, Ordering::Relaxed);
+    }
+
     pub fn rejections(&self, label: &str) -> u64 {
         REJECTION_LABELS
             .iter()
