@@ -760,26 +760,19 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     net.spawn("b", &controller_bin, &b_args, &dir.join("controller-b.log"));
     await_controllers(&observer, &["shard-a", "shard-b"], Duration::from_secs(20));
 
-    // The simulator reaches the router over TLS: the deployment's client configuration,
-    // trusting the test's authority.
-    let sim_config = dir.join("sim-client.json5");
-    let mut tls_client = Config::from_file(&client_config)
-        .unwrap_or_else(|e| panic!("{}: {e}", client_config.display()));
-    tls_client
-        .insert_json5(
-            "transport/link/tls/root_ca_certificate",
-            &quoted(&certificates.ca),
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
-    std::fs::write(&sim_config, tls_client.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    // The simulator over TCP, as the deployment's client configuration has it. Over TLS
+    // it was once killed by SIGILL in Zenoh's transmit thread, in rustls code, as the
+    // router went down: zenoh-link-tls reads and writes one rustls stream from two tasks
+    // at once (eclipse-zenoh/zenoh#2557, open against 1.10). The TLS listener, its
+    // authority and its passwords are checked above, with sessions that end cleanly.
     let events = dir.join("events.jsonl");
     let report = dir.join("report.json");
     let sim_args = vec![
         s("run"),
         s("--zenoh-config"),
-        sim_config.display().to_string(),
+        client_config.display().to_string(),
         s("--connect"),
-        net.router_tls_endpoint(SIM_LINK),
+        net_endpoint(SIM_LINK),
         s("--zenoh-user"),
         s("simulator"),
         s("--zenoh-password-file"),
