@@ -550,17 +550,16 @@ impl<M: Clone + Default> SharedApproach<M> {
     pub fn run<P: Policy<Memory = M>>(&self, accepted_gap_s: f64, policy: &P) -> TrialOutcome {
         // A kept state is this crossing's own while no earlier step offered a gap its
         // pedestrian takes. The first always is (nothing came before it).
-        let (first, _) = &self.kept[0];
-        let probe = TrialConfig {
+        let config = TrialConfig {
             accepted_gap_s,
-            ..first.config
+            ..self.kept[0].0.config
         };
         let still_waiting = self
             .lowest_gap_before_s
-            .partition_point(|&lowest| !takes_gap(&probe, lowest));
+            .partition_point(|&lowest| !takes_gap(&config, lowest));
         let (crossing, memory) = &self.kept[still_waiting.saturating_sub(1)];
         let mut crossing = crossing.clone();
-        crossing.config.accepted_gap_s = accepted_gap_s;
+        crossing.config = config;
         crossing.outcome.accepted_gap_s = accepted_gap_s;
         drive(crossing, memory.clone(), policy, None)
     }

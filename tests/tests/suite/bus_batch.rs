@@ -338,7 +338,7 @@ async fn a_large_batch_is_answered_in_order_in_unfragmented_command_batches() {
     // about 1 MB, in some thirty 32 KiB messages sent back to back and dropped on
     // congestion. In Zenoh's default queue of two batches, a loaded machine lost some
     // (5 runs of 12 with four busy loops beside); in the controller's deeper one
-    // (`BATCH_ANSWER_QUEUE_BATCHES`), none in 36.
+    // (`BATCH_ANSWER_QUEUE_BATCHES`), none in 56.
     const VEHICLES: usize = 4000;
     let batch = (0..VEHICLES)
         .map(|i| perception(&format!("big-{i:04}"), 1, 20.0, 4.5, &[(-1.0, 1.2)]))
