@@ -1,5 +1,6 @@
 //! One law step, and the whole path of a perception through the service without the
-//! network: decode, validate, step, encode the command.
+//! network: decode, validate, step, encode the command; and that path for a perception
+//! of a large fleet, where the vehicle's state is seldom in cache.
 //!
 //! `cargo bench -p crosswalk-controller --bench law`
 
@@ -128,5 +129,59 @@ fn perception_to_command(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, law_step, perception_to_command);
+/// A batch source's fleet in turn: each perception (decoded, as a `PerceptionBatch`
+/// brings it) for the next of `FLEET` vehicles, stepped, its command encoded. With
+/// 5,000 vehicles the fleet's state is some 19 MB, so each vehicle's is out of cache,
+/// as in `bench --vehicles 5000 --keys batch`.
+fn fleet_in_turn(c: &mut Criterion) {
+    const FLEET: usize = 5_000;
+    let settings = Settings::new(
+        Arc::new(RuleTable::shipped()),
+        ControllerParams::default()
+            .validate()
+            .unwrap_or_else(|e| panic!("{e}")),
+    );
+    let fleet = Fleet::new(FleetLimits::default());
+    let mut perceptions: Vec<wire::Perception> = (0..FLEET)
+        .map(|i| wire::Perception {
+            vehicle_id: format!("sim-{i}"),
+            sequence: 0,
+            stamp_ns: 0,
+            distance_to_stop_m: 20.0,
+            speed_mps: 4.5,
+            lane: 0,
+            road: Some(wire::RoadGeometry {
+                lanes: 4,
+                lane_width_m: 3.5,
+                crosswalk_width_m: 3.0,
+            }),
+            state_code: "CA".into(),
+            pedestrians: vec![wire::PedestrianTrack {
+                id: 7,
+                lateral_position_m: -1.0,
+                lateral_velocity_mps: 1.2,
+            }],
+        })
+        .collect();
+    let mut next = 0usize;
+    let mut t = 0u64;
+    c.bench_function("perception_to_command/fleet_of_5000_in_turn", |b| {
+        b.iter(|| {
+            let perception = &mut perceptions[next];
+            next = (next + 1) % FLEET;
+            perception.sequence += 1;
+            t += 4_000;
+            let now = Now {
+                mono_ns: t,
+                wall_ns: t,
+            };
+            match fleet.on_batched_perception(black_box(perception), &settings, now) {
+                PerceptionOutcome::Applied(decision) => black_box(decision.command.encode_to_vec()),
+                other => panic!("{other:?}"),
+            }
+        })
+    });
+}
+
+criterion_group!(benches, law_step, perception_to_command, fleet_in_turn);
 criterion_main!(benches);
