@@ -167,7 +167,12 @@ const SHARDS: usize = 16;
 /// All vehicles, in shards so that perceptions of different vehicles rarely contend.
 #[derive(Debug)]
 pub struct Fleet {
-    shards: Vec<Mutex<HashMap<String, Vehicle>>>,
+    /// Boxed: a vehicle is some 3.8 KB (the law's fixed-size history and tracks). Held
+    /// inline, the map's buckets were as large, and in a large fleet a lookup read a
+    /// bucket out of cache before it reached the vehicle; with a key and a pointer per
+    /// bucket the table stays in cache. A perception of a 5,000-vehicle fleet took about
+    /// a third less time (`perception_to_command/fleet_of_5000_in_turn`).
+    shards: Vec<Mutex<HashMap<String, Box<Vehicle>>>>,
     limits: FleetLimits,
     count: std::sync::atomic::AtomicUsize,
 }
@@ -262,7 +267,7 @@ impl Fleet {
         self.len() == 0
     }
 
-    fn shard(&self, vehicle_id: &str) -> &Mutex<HashMap<String, Vehicle>> {
+    fn shard(&self, vehicle_id: &str) -> &Mutex<HashMap<String, Box<Vehicle>>> {
         let mut hasher = DefaultHasher::new();
         vehicle_id.hash(&mut hasher);
         &self.shards[(hasher.finish() as usize) % SHARDS]
@@ -305,7 +310,7 @@ impl Fleet {
             if self.len() >= self.limits.max_vehicles {
                 return PerceptionOutcome::OverCapacity;
             }
-            shard.insert(vehicle_id.to_owned(), Vehicle::new(now));
+            shard.insert(vehicle_id.to_owned(), Box::new(Vehicle::new(now)));
             self.count
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         }
