@@ -667,7 +667,7 @@ impl Shared {
             }
         }
         if let Some((entry, _)) = batches.sources.get(source) {
-            self.publish_batch(source, &entry.publisher, &decisions);
+            self.publish_batch(source, &entry.publisher, decisions);
         }
     }
 
@@ -702,7 +702,12 @@ impl Shared {
 
     /// `decisions`' commands and mode changes as [`crosswalk_proto::CommandBatch`]es, in
     /// order, each at most [`COMMAND_BATCH_BYTES`].
-    fn publish_batch(&self, source: &str, publisher: &Publisher<'static>, decisions: &[Decision]) {
+    fn publish_batch(
+        &self,
+        source: &str,
+        publisher: &Publisher<'static>,
+        decisions: Vec<Decision>,
+    ) {
         let mut batch = crosswalk_proto::CommandBatch::default();
         let mut bytes = 0;
         for decision in decisions {
@@ -714,10 +719,10 @@ impl Shared {
                 bytes = 0;
             }
             bytes += size;
-            batch.commands.push(decision.command.clone());
-            if let Some(change) = &decision.mode_change {
-                log_mode_change(&decision.vehicle_id, change);
-                batch.mode_changes.push(change.clone());
+            batch.commands.push(decision.command);
+            if let Some(change) = decision.mode_change {
+                log_mode_change(&decision.vehicle_id, &change);
+                batch.mode_changes.push(change);
             }
         }
         if !batch.commands.is_empty() {
@@ -751,9 +756,9 @@ impl Shared {
 
     /// The watchdog's decisions: each through the batch its vehicle was last heard
     /// through, or on its own key.
-    fn publish_all(&self, decisions: &[Decision]) {
+    fn publish_all(&self, decisions: Vec<Decision>) {
         if !self.any_batched() {
-            for decision in decisions {
+            for decision in &decisions {
                 self.publish(decision);
             }
             return;
@@ -763,20 +768,17 @@ impl Shared {
         let mut alone = Vec::new();
         for decision in decisions {
             match batches.vehicles.get(&decision.vehicle_id) {
-                Some(source) => by_source
-                    .entry(&**source)
-                    .or_default()
-                    .push(decision.clone()),
+                Some(source) => by_source.entry(&**source).or_default().push(decision),
                 None => alone.push(decision),
             }
         }
-        for (source, decisions) in &by_source {
-            if let Some((entry, _)) = batches.sources.get(*source) {
+        for (source, decisions) in by_source {
+            if let Some((entry, _)) = batches.sources.get(source) {
                 self.publish_batch(source, &entry.publisher, decisions);
             }
         }
         drop(batches);
-        for decision in alone {
+        for decision in &alone {
             self.publish(decision);
         }
     }
@@ -976,7 +978,7 @@ async fn run_watchdog(shared: Arc<Shared>, mut stopped: watch::Receiver<bool>) {
         let controller = &shared.controller;
         let settings = controller.settings.snapshot();
         let (decisions, forgotten) = controller.fleet.on_tick(&settings, controller.clock.now());
-        shared.publish_all(&decisions);
+        shared.publish_all(decisions);
         for vehicle_id in forgotten {
             controller
                 .metrics

@@ -116,11 +116,35 @@ struct Vehicle {
     /// Geometry and jurisdiction of the last valid perception, for fail-safe ticks.
     context: Option<(u8, RoadGeometry, StateCode)>,
     command_sequence: u64,
-    last_command: Option<wire::AccelerationCommand>,
+    last_command: Option<SentCommand>,
     last_rejection_log_mono_ns: Option<u64>,
     /// The law's time on its last tick, ns: what a tick without a perception reuses
     /// under [`LawClock::Perception`].
     last_law_stamp_ns: u64,
+}
+
+/// The last command sent to a vehicle, without the id its map key already holds: kept
+/// for every perception, and a copy of the wire message would allocate the id again.
+#[derive(Debug, Clone, Copy)]
+struct SentCommand {
+    sequence: u64,
+    stamp_ns: u64,
+    perception_sequence: u64,
+    accel_mps2: f64,
+    mode: i32,
+}
+
+impl SentCommand {
+    fn to_wire(self, vehicle_id: &str) -> wire::AccelerationCommand {
+        wire::AccelerationCommand {
+            vehicle_id: vehicle_id.to_owned(),
+            sequence: self.sequence,
+            stamp_ns: self.stamp_ns,
+            perception_sequence: self.perception_sequence,
+            accel_mps2: self.accel_mps2,
+            mode: self.mode,
+        }
+    }
 }
 
 impl Vehicle {
@@ -537,15 +561,15 @@ impl Fleet {
             .step(&mut vehicle.law, inputs, settings.params(), rule);
         vehicle.last_law_stamp_ns = inputs.stamp_ns;
         vehicle.command_sequence += 1;
-        let wire_command = wire::AccelerationCommand {
-            vehicle_id: vehicle_id.to_owned(),
+        let sent = SentCommand {
             sequence: vehicle.command_sequence,
             stamp_ns: now.wall_ns,
             perception_sequence: vehicle.last_sequence.unwrap_or(0),
             accel_mps2: command.accel_mps2,
             mode: wire_mode(command.mode) as i32,
         };
-        vehicle.last_command = Some(wire_command.clone());
+        vehicle.last_command = Some(sent);
+        let wire_command = sent.to_wire(vehicle_id);
         let mode_change = command.mode_changed().then(|| wire::ModeChange {
             vehicle_id: vehicle_id.to_owned(),
             from_mode: wire_mode(command.previous_mode) as i32,
@@ -606,7 +630,7 @@ impl Fleet {
         Some(wire::VehicleStatus {
             vehicle_id: vehicle_id.to_owned(),
             mode: wire_mode(vehicle.law.mode()) as i32,
-            last_command: vehicle.last_command.clone(),
+            last_command: vehicle.last_command.map(|sent| sent.to_wire(vehicle_id)),
             reason: Some(wire_reason(vehicle.law.reason(), code)),
             perception_age_ns: vehicle
                 .last_fresh_mono_ns
@@ -631,7 +655,7 @@ impl Fleet {
                             .last_fresh_mono_ns
                             .map(|at| now.mono_ns.saturating_sub(at) as f64 * 1e-9),
                         last_sequence: v.last_sequence,
-                        last_accel_mps2: v.last_command.as_ref().map(|c| c.accel_mps2),
+                        last_accel_mps2: v.last_command.map(|c| c.accel_mps2),
                         state_code: v.context.map(|(_, _, c)| c.as_str().to_owned()),
                     })
                     .collect::<Vec<_>>()
