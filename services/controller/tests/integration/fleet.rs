@@ -362,12 +362,13 @@ fn a_rule_change_changes_the_next_command() {
 fn status_and_summaries_report_mode_age_and_last_command() {
     let fleet = Fleet::new(FleetLimits::default());
     let s = settings();
-    applied(fleet.on_perception(
+    let sent_to_b = applied(fleet.on_perception(
         "b",
         &perception("b", 1, 20.0, 4.5, &[(-1.0, 1.2)]).encode_to_vec(),
         &s,
         now(0),
-    ));
+    ))
+    .command;
     applied(fleet.on_perception(
         "a",
         &perception("a", 1, 30.0, 4.5, &[]).encode_to_vec(),
@@ -377,7 +378,13 @@ fn status_and_summaries_report_mode_age_and_last_command() {
     let status = fleet.status("b", now(50)).unwrap();
     assert_eq!(status.mode(), wire::Mode::Yielding);
     assert_eq!(status.perception_age_ns, 50 * MS);
-    assert_eq!(status.last_command.unwrap().perception_sequence, 1);
+    // The command as it was sent, id, sequences, stamp and all.
+    assert_eq!(status.last_command.as_ref(), Some(&sent_to_b));
+    assert_eq!(sent_to_b.vehicle_id, "b");
+    assert_eq!(sent_to_b.sequence, 1);
+    assert_eq!(sent_to_b.perception_sequence, 1);
+    assert_eq!(sent_to_b.stamp_ns, now(0).wall_ns);
+    assert_eq!(sent_to_b.mode(), wire::Mode::Yielding);
     assert_eq!(status.reason.unwrap().cause, "comfortable_stop_possible");
     let all = fleet.summaries(now(50));
     assert_eq!(
@@ -387,5 +394,6 @@ fn status_and_summaries_report_mode_age_and_last_command() {
         ["a", "b"]
     );
     assert_eq!(all[1].state_code.as_deref(), Some("CA"));
+    assert_eq!(all[1].last_accel_mps2, Some(sent_to_b.accel_mps2));
     assert!(fleet.status("nobody", now(50)).is_none());
 }
