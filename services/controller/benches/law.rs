@@ -76,16 +76,21 @@ fn law_step(c: &mut Criterion) {
     }
 }
 
-fn perception_to_command(c: &mut Criterion) {
-    let settings = Settings::new(
+/// The shipped rule table and the default parameters, as a controller starts.
+fn shipped_settings() -> Settings {
+    Settings::new(
         Arc::new(RuleTable::shipped()),
         ControllerParams::default()
             .validate()
             .unwrap_or_else(|e| panic!("{e}")),
-    );
-    let fleet = Fleet::new(FleetLimits::default());
-    let mut perception = wire::Perception {
-        vehicle_id: "veh-0042".into(),
+    )
+}
+
+/// A vehicle 20 m before the stopping point at 4.5 m/s in California, with a pedestrian
+/// stepping off the curb: a tick that has a pedestrian to judge.
+fn yielding_perception(vehicle_id: String) -> wire::Perception {
+    wire::Perception {
+        vehicle_id,
         sequence: 0,
         stamp_ns: 0,
         distance_to_stop_m: 20.0,
@@ -102,7 +107,13 @@ fn perception_to_command(c: &mut Criterion) {
             lateral_position_m: -1.0,
             lateral_velocity_mps: 1.2,
         }],
-    };
+    }
+}
+
+fn perception_to_command(c: &mut Criterion) {
+    let settings = shipped_settings();
+    let fleet = Fleet::new(FleetLimits::default());
+    let mut perception = yielding_perception("veh-0042".into());
     let mut t = 0u64;
     c.bench_function("perception_to_command/decode_step_encode", |b| {
         b.iter_batched(
@@ -135,33 +146,10 @@ fn perception_to_command(c: &mut Criterion) {
 /// as in `bench --vehicles 5000 --keys batch`.
 fn fleet_in_turn(c: &mut Criterion) {
     const FLEET: usize = 5_000;
-    let settings = Settings::new(
-        Arc::new(RuleTable::shipped()),
-        ControllerParams::default()
-            .validate()
-            .unwrap_or_else(|e| panic!("{e}")),
-    );
+    let settings = shipped_settings();
     let fleet = Fleet::new(FleetLimits::default());
     let mut perceptions: Vec<wire::Perception> = (0..FLEET)
-        .map(|i| wire::Perception {
-            vehicle_id: format!("sim-{i}"),
-            sequence: 0,
-            stamp_ns: 0,
-            distance_to_stop_m: 20.0,
-            speed_mps: 4.5,
-            lane: 0,
-            road: Some(wire::RoadGeometry {
-                lanes: 4,
-                lane_width_m: 3.5,
-                crosswalk_width_m: 3.0,
-            }),
-            state_code: "CA".into(),
-            pedestrians: vec![wire::PedestrianTrack {
-                id: 7,
-                lateral_position_m: -1.0,
-                lateral_velocity_mps: 1.2,
-            }],
-        })
+        .map(|i| yielding_perception(format!("sim-{i}")))
         .collect();
     let mut next = 0usize;
     let mut t = 0u64;
