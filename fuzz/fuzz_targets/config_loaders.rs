@@ -1,3 +1,3 @@
 #![no_main]
 
-libfuzzer_sys::fuzz_target!(|data: &[u8]| crosswalk_controller::fuzz::config_loaders(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| crosswalk_fuzz_targets::config_loaders(data));

@@ -1,3 +1,3 @@
 #![no_main]
 
-libfuzzer_sys::fuzz_target!(|data: &[u8]| crosswalk_controller::fuzz::perception(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| crosswalk_fuzz_targets::perception(data));

@@ -1,3 +1,3 @@
 #![no_main]
 
-libfuzzer_sys::fuzz_target!(|data: &[u8]| crosswalk_controller::fuzz::rule_table(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| crosswalk_fuzz_targets::rule_table(data));

@@ -7,7 +7,7 @@ use std::time::Duration;
 use clap::Parser;
 use crosswalk_controller::bus::Controller;
 use crosswalk_controller::config::{ServeArgs, ServiceConfig};
-use crosswalk_controller::law::ControllerParams;
+use crosswalk_law::ControllerParams;
 use crosswalk_proto::{self as wire, Message};
 use tokio::sync::{mpsc, oneshot};
 use tokio::task::JoinHandle;

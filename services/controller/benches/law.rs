@@ -9,12 +9,12 @@ use std::sync::Arc;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
-use crosswalk_controller::law::{
+use crosswalk_controller::settings::Settings;
+use crosswalk_law::rule_table::RuleTable;
+use crosswalk_law::{
     step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, PedestrianTrack,
     RightOfWayRule, RoadGeometry,
 };
-use crosswalk_controller::rule_table::RuleTable;
-use crosswalk_controller::settings::Settings;
 use crosswalk_proto::{self as wire, Message};
 
 fn inputs(stamp_ns: u64, pedestrians: &[PedestrianTrack]) -> Inputs<'_> {

@@ -7,9 +7,9 @@ use std::time::Duration;
 
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 
-use crate::law::ControllerParams;
-use crate::policy::PolicyKind;
-use crate::rule_table::{RuleTable, StateCode};
+use crosswalk_law::policy::PolicyKind;
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::ControllerParams;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -119,7 +119,7 @@ fn read_params(path: &std::path::Path) -> Result<ControllerParams, String> {
 
 /// A parameter file's text, parsed and validated as a whole; the error quotes the text
 /// near a syntax error.
-pub(crate) fn params_from_json(text: &str) -> Result<ControllerParams, String> {
+pub fn params_from_json(text: &str) -> Result<ControllerParams, String> {
     let raw: ControllerParams =
         serde_json::from_str(text).map_err(|e| format!("{e}{}", near(text, &e)))?;
     raw.validate().map_err(|e| e.to_string())?;

@@ -4,154 +4,14 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{Args, ValueEnum};
-
-/// Zenoh session role.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ZenohMode {
-    Peer,
-    Client,
-    Router,
-}
-
-impl ZenohMode {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            ZenohMode::Peer => "peer",
-            ZenohMode::Client => "client",
-            ZenohMode::Router => "router",
-        }
-    }
-}
-
-/// How to join the Zenoh network: the same flags for every crosswalk process.
-#[derive(Debug, Clone, Args)]
-pub struct ZenohArgs {
-    /// Zenoh configuration file (JSON5), as for any Zenoh application.
-    #[arg(long, env = "ZENOH_CONFIG")]
-    pub zenoh_config: Option<PathBuf>,
-    /// Zenoh endpoint to connect to (repeatable), e.g. `tcp/127.0.0.1:7447`.
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// Zenoh endpoint to listen on (repeatable).
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Zenoh mode (overrides the file).
-    #[arg(long, value_enum)]
-    pub mode: Option<ZenohMode>,
-    /// Disable Zenoh multicast scouting (tests and explicit deployments).
-    #[arg(long)]
-    pub no_multicast_scouting: bool,
-    /// User name for Zenoh user/password authentication (the router's ACL grants by it).
-    #[arg(long, env = "CROSSWALK_ZENOH_USER", requires = "zenoh_password_file")]
-    pub zenoh_user: Option<String>,
-    /// File holding the Zenoh password (a mounted secret): its first line, trimmed.
-    #[arg(long, env = "CROSSWALK_ZENOH_PASSWORD_FILE", requires = "zenoh_user")]
-    pub zenoh_password_file: Option<PathBuf>,
-}
-
-/// A password read from a file: kept out of `Debug` output and logs.
-#[derive(Clone, PartialEq, Eq)]
-pub struct Secret(String);
-
-impl Secret {
-    pub fn expose(&self) -> &str {
-        &self.0
-    }
-}
-
-impl std::fmt::Debug for Secret {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("Secret(..)")
-    }
-}
-
-/// Zenoh user/password credentials.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ZenohCredentials {
-    pub user: String,
-    pub password: Secret,
-}
-
-/// The validated Zenoh flags.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ZenohOptions {
-    pub zenoh_config: Option<PathBuf>,
-    pub connect: Vec<String>,
-    pub listen: Vec<String>,
-    pub mode: Option<ZenohMode>,
-    pub multicast_scouting: bool,
-    pub credentials: Option<ZenohCredentials>,
-}
-
-fn read_password(path: &std::path::Path) -> Result<Secret, ConfigError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| error("zenoh-password-file", format!("{}: {e}", path.display())))?;
-    let password = text.lines().next().unwrap_or("").trim();
-    if password.is_empty() {
-        return Err(error(
-            "zenoh-password-file",
-            format!("{}: the first line is empty", path.display()),
-        ));
-    }
-    Ok(Secret(password.to_owned()))
-}
-
-impl ZenohArgs {
-    pub fn validate(self) -> Result<ZenohOptions, ConfigError> {
-        for (flag, endpoints) in [("connect", &self.connect), ("listen", &self.listen)] {
-            if let Some(bad) = endpoints
-                .iter()
-                .find(|e| !e.contains('/') || e.chars().any(char::is_whitespace))
-            {
-                return Err(error(
-                    flag,
-                    format!("{bad:?} is not a Zenoh endpoint like tcp/127.0.0.1:7447"),
-                ));
-            }
-        }
-        let credentials = match (self.zenoh_user, self.zenoh_password_file) {
-            (None, None) => None,
-            (Some(user), Some(path)) => {
-                if user.is_empty() || user.contains(':') || user.chars().any(char::is_whitespace) {
-                    return Err(error(
-                        "zenoh-user",
-                        format!("{user:?}: a user name is non-empty, without ':' or spaces"),
-                    ));
-                }
-                Some(ZenohCredentials {
-                    user,
-                    password: read_password(&path)?,
-                })
-            }
-            (Some(_), None) => {
-                return Err(error(
-                    "zenoh-password-file",
-                    "--zenoh-user needs a password file",
-                ))
-            }
-            (None, Some(_)) => {
-                return Err(error(
-                    "zenoh-user",
-                    "--zenoh-password-file needs a user name",
-                ))
-            }
-        };
-        Ok(ZenohOptions {
-            zenoh_config: self.zenoh_config,
-            connect: self.connect,
-            listen: self.listen,
-            mode: self.mode,
-            multicast_scouting: !self.no_multicast_scouting,
-            credentials,
-        })
-    }
-}
+use crosswalk_bus::keys::{is_literal_chunk, is_vehicle_filter, KeySpace, DEFAULT_PREFIX};
+use crosswalk_bus::{ConfigError, ZenohArgs, ZenohOptions};
 
 /// `crosswalk-controller serve` flags.
 #[derive(Debug, Clone, Args)]
 pub struct ServeArgs {
     /// Key-expression prefix of every key the service uses.
-    #[arg(long, default_value = "crosswalk/v1")]
+    #[arg(long, default_value = DEFAULT_PREFIX)]
     pub prefix: String,
     /// Which vehicle ids this instance controls: one key-expression chunk, e.g. `*`
     /// (all) or `shard-a-$*` (ids starting `shard-a-`), so a fleet shards across instances.
@@ -201,25 +61,15 @@ pub enum LogFormat {
     Json,
 }
 
-/// A configuration value that cannot work.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("--{flag}: {message}")]
-pub struct ConfigError {
-    pub flag: &'static str,
-    pub message: String,
-}
-
 fn error(flag: &'static str, message: impl Into<String>) -> ConfigError {
-    ConfigError {
-        flag,
-        message: message.into(),
-    }
+    ConfigError::new(flag, message)
 }
 
 /// The validated configuration.
 #[derive(Debug, Clone)]
 pub struct ServiceConfig {
-    pub prefix: String,
+    pub keys: KeySpace,
+    /// The vehicle ids this instance serves: one key-expression chunk.
     pub vehicles: String,
     pub zenoh: ZenohOptions,
     pub stale_after: Duration,
@@ -236,47 +86,15 @@ pub struct ServiceConfig {
     pub api_tokens: Option<String>,
 }
 
-/// Characters a key-expression chunk may not hold literally (Zenoh reserves them).
-fn bad_chunk_char(c: char) -> bool {
-    matches!(c, '/' | '#' | '?' | '[' | ']') || c.is_whitespace() || c.is_control()
-}
-
-/// `--prefix` must be a key expression of literal chunks: every crosswalk process checks
-/// it the same way.
-pub fn check_prefix(prefix: &str) -> Result<(), ConfigError> {
-    let chunks: Vec<&str> = prefix.split('/').collect();
-    if prefix.is_empty()
-        || chunks
-            .iter()
-            .any(|c| c.is_empty() || c.contains(['*', '$']) || c.chars().any(bad_chunk_char))
-    {
-        return Err(error(
-            "prefix",
-            format!("{prefix:?} is not a key expression of literal chunks (like crosswalk/v1)"),
-        ));
-    }
-    Ok(())
-}
-
-fn check_vehicle_filter(filter: &str) -> Result<(), ConfigError> {
-    let ok = !filter.is_empty()
-        && !filter.chars().any(bad_chunk_char)
-        && !filter.contains("**")
-        && (filter == "*" || !filter.replace("$*", "").contains(['*', '$']));
-    if ok {
-        Ok(())
-    } else {
-        Err(error(
-            "vehicles",
-            format!("{filter:?} is not one key-expression chunk (use *, an id, or a pattern with $* like shard-a-$*)"),
-        ))
-    }
-}
-
 impl ServeArgs {
     pub fn validate(self) -> Result<ServiceConfig, ConfigError> {
-        check_prefix(&self.prefix)?;
-        check_vehicle_filter(&self.vehicles)?;
+        let keys = KeySpace::new(self.prefix).map_err(|bad| error("prefix", bad.to_string()))?;
+        if !is_vehicle_filter(&self.vehicles) {
+            return Err(error(
+                "vehicles",
+                format!("{:?} is not one key-expression chunk (use *, an id, or a pattern with $* like shard-a-$*)", self.vehicles),
+            ));
+        }
         if !(self.stale_after_ms >= 10 && self.stale_after_ms <= 60_000) {
             return Err(error("stale-after-ms", "must be between 10 and 60000"));
         }
@@ -308,9 +126,7 @@ impl ServeArgs {
             })?),
         };
         let instance_id = match self.instance_id {
-            Some(id)
-                if id.is_empty() || id.chars().any(bad_chunk_char) || id.contains(['*', '$']) =>
-            {
+            Some(id) if !is_literal_chunk(&id) => {
                 return Err(error(
                     "instance-id",
                     format!("{id:?} is not a key-expression chunk"),
@@ -320,7 +136,7 @@ impl ServeArgs {
             None => default_instance_id(),
         };
         Ok(ServiceConfig {
-            prefix: self.prefix,
+            keys,
             vehicles: self.vehicles,
             zenoh,
             stale_after,
@@ -342,79 +158,31 @@ fn default_instance_id() -> String {
     let host = std::fs::read_to_string("/etc/hostname")
         .ok()
         .map(|h| h.trim().to_owned())
-        .filter(|h| !h.is_empty() && !h.chars().any(bad_chunk_char) && !h.contains(['*', '$']))
+        .filter(|h| is_literal_chunk(h))
         .unwrap_or_else(|| "controller".to_owned());
     format!("{host}-{}", std::process::id())
 }
 
 impl ServiceConfig {
+    /// Every perception key this instance serves.
     pub fn perception_keyexpr(&self) -> String {
-        format!("{}/vehicle/{}/perception", self.prefix, self.vehicles)
+        self.keys.perception(&self.vehicles)
     }
 
+    /// Every status key this instance answers.
     pub fn status_keyexpr(&self) -> String {
-        format!("{}/vehicle/{}/status", self.prefix, self.vehicles)
+        self.keys.status(&self.vehicles)
     }
 
-    /// One vehicle's perception key: what [`Self::perception_keyexpr`] matches.
-    pub fn perception_key(&self, vehicle_id: &str) -> String {
-        format!("{}/vehicle/{vehicle_id}/perception", self.prefix)
-    }
-
-    pub fn command_key(&self, vehicle_id: &str) -> String {
-        format!("{}/vehicle/{vehicle_id}/command", self.prefix)
-    }
-
-    pub fn mode_key(&self, vehicle_id: &str) -> String {
-        format!("{}/vehicle/{vehicle_id}/mode", self.prefix)
-    }
-
-    /// What a batch source publishes on: a [`crosswalk_proto::PerceptionBatch`] per
-    /// message. The source id is filtered like a vehicle id, so a sharded fleet's
-    /// gateway names its batches after the shard.
+    /// Every batch this instance serves: the source id is filtered like a vehicle id, so
+    /// a sharded fleet's gateway names its batches after the shard.
     pub fn batch_keyexpr(&self) -> String {
-        format!("{}/batch/{}/perception", self.prefix, self.vehicles)
+        self.keys.batch_perception(&self.vehicles)
     }
 
-    pub fn batch_perception_key(&self, source_id: &str) -> String {
-        format!("{}/batch/{source_id}/perception", self.prefix)
-    }
-
-    pub fn batch_command_key(&self, source_id: &str) -> String {
-        format!("{}/batch/{source_id}/command", self.prefix)
-    }
-
-    /// The source id in a batch key of this prefix.
-    pub fn batch_source_of<'k>(&self, key: &'k str) -> Option<&'k str> {
-        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/batch/")?;
-        let (id, _) = rest.split_once('/')?;
-        (!id.is_empty()).then_some(id)
-    }
-
+    /// This instance's liveliness token.
     pub fn liveliness_key(&self) -> String {
-        format!("{}/controller/{}", self.prefix, self.instance_id)
-    }
-
-    /// Echoes every payload put here back on [`Self::pong_key`], untouched: the raw
-    /// round trip a load test compares the controller's latency with.
-    pub fn ping_key(&self) -> String {
-        format!("{}/ping", self.liveliness_key())
-    }
-
-    pub fn pong_key(&self) -> String {
-        format!("{}/pong", self.liveliness_key())
-    }
-
-    /// Queryable: this instance's version, law clock, parameters, vehicles and memory.
-    pub fn info_key(&self) -> String {
-        format!("{}/info", self.liveliness_key())
-    }
-
-    /// The vehicle id in a perception or status key of this prefix.
-    pub fn vehicle_id_of<'k>(&self, key: &'k str) -> Option<&'k str> {
-        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/vehicle/")?;
-        let (id, _) = rest.split_once('/')?;
-        (!id.is_empty()).then_some(id)
+        self.keys.controller(&self.instance_id)
     }
 }
 
@@ -442,20 +210,11 @@ mod tests {
             config.perception_keyexpr(),
             "crosswalk/v1/vehicle/*/perception"
         );
-        assert_eq!(config.command_key("v7"), "crosswalk/v1/vehicle/v7/command");
-        assert_eq!(
-            config.perception_key("v7"),
-            "crosswalk/v1/vehicle/v7/perception"
-        );
+        assert_eq!(config.batch_keyexpr(), "crosswalk/v1/batch/*/perception");
         assert_eq!(config.liveliness_key(), "crosswalk/v1/controller/c1");
         assert_eq!(config.stale_after, Duration::from_millis(200));
         assert_eq!(config.control_period, Duration::from_millis(20));
         assert!(config.zenoh.multicast_scouting);
-        assert_eq!(
-            config.vehicle_id_of("crosswalk/v1/vehicle/v7/perception"),
-            Some("v7")
-        );
-        assert_eq!(config.vehicle_id_of("other/vehicle/v7/perception"), None);
     }
 
     #[test]
@@ -474,6 +233,7 @@ mod tests {
         ] {
             assert_eq!(parse(args).unwrap_err().flag, flag, "{args:?}");
         }
-        assert!(parse(&["--vehicles", "shard-a-$*"]).is_ok());
+        let shard = parse(&["--vehicles", "shard-a-$*", "--prefix", "fleet/a"]).unwrap();
+        assert_eq!(shard.status_keyexpr(), "fleet/a/vehicle/shard-a-$*/status");
     }
 }

@@ -1,9 +1,10 @@
-//! Every vehicle this instance controls: its law state, sequence checking, the stale
-//! watchdog, and the translation between wire messages and the law.
+//! Every vehicle this instance controls: its law state, sequence checking and the stale
+//! watchdog.
 //!
-//! One perception's path: [`Fleet::on_perception`] decodes and checks it, finds the
-//! rule for its jurisdiction in the [`Settings`] snapshot, steps the law, and returns
-//! the command (and mode change) to publish. Nothing here does I/O or reads a clock:
+//! One perception's path: [`Fleet::on_perception`] decodes and checks it (through
+//! [`crosswalk_bus::wire`], which owns the translation between the wire and the law),
+//! finds the rule for its jurisdiction in the [`Settings`] snapshot, steps the law, and
+//! returns the command (and mode change) to publish. Nothing here does I/O or reads a clock:
 //! the caller passes [`Now`], so the service's behaviour is testable tick by tick.
 
 use std::collections::hash_map::DefaultHasher;
@@ -11,15 +12,16 @@ use std::collections::HashMap;
 use std::hash::{Hash, Hasher};
 use std::sync::{Mutex, MutexGuard};
 
-use crosswalk_proto::{self as wire, Message};
+use crosswalk_bus::wire::{self as translate, mode_to_wire, reason_to_wire};
+use crosswalk_proto as wire;
 
-use crate::law::{
-    Cause, InputField, Inputs, Mode, PedestrianTrack, Reason, RightOfWayRule, RoadGeometry, Zone,
+use crate::settings::Settings;
+use crosswalk_law::policy::{AnyMemory, Policy};
+use crosswalk_law::rule_table::StateCode;
+use crosswalk_law::{
+    Cause, InputField, Inputs, Mode, PedestrianTrack, Reason, RightOfWayRule, RoadGeometry,
     MAX_PEDESTRIANS,
 };
-use crate::policy::{AnyMemory, Policy};
-use crate::rule_table::StateCode;
-use crate::settings::Settings;
 
 /// The service's two clocks at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -210,63 +212,6 @@ fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
     }
 }
 
-pub fn wire_mode(mode: Mode) -> wire::Mode {
-    match mode {
-        Mode::Driving => wire::Mode::Driving,
-        Mode::Yielding => wire::Mode::Yielding,
-        Mode::HardBraking => wire::Mode::HardBraking,
-        Mode::SpeedUp => wire::Mode::SpeedUp,
-        Mode::FailSafe => wire::Mode::FailSafe,
-    }
-}
-
-fn zone_text(zone: &Zone) -> String {
-    match *zone {
-        Zone::FullRoadway => "full_roadway".to_owned(),
-        Zone::HalfRoadway {
-            extra_lane,
-            extra_margin_m,
-        } => {
-            let mut text = "half_roadway".to_owned();
-            if extra_lane {
-                text.push_str("+lane");
-            }
-            if extra_margin_m > 0.0 {
-                text.push_str(&format!("+{extra_margin_m}m"));
-            }
-            text
-        }
-        Zone::Lanes { adjacent } => format!("lanes(adjacent={adjacent})"),
-    }
-}
-
-pub fn wire_reason(reason: &Reason, state_code: Option<StateCode>) -> wire::Reason {
-    wire::Reason {
-        cause: reason.cause.as_str().to_owned(),
-        invalid_field: match reason.cause {
-            Cause::InvalidInput(field) => field.as_str().to_owned(),
-            _ => String::new(),
-        },
-        pedestrian_id: reason.pedestrian_id,
-        state_code: state_code
-            .map(|c| c.as_str().to_owned())
-            .unwrap_or_default(),
-        obligation: match reason.rule.obligation {
-            crate::law::Obligation::Stop => "stop".to_owned(),
-            crate::law::Obligation::Yield => "yield".to_owned(),
-        },
-        zone: zone_text(&reason.rule.zone),
-        distance_to_stop_m: reason.distance_to_stop_m,
-        speed_mps: reason.speed_mps,
-        comfort_stop_distance_m: reason.comfort_stop_distance_m,
-        max_stop_distance_m: reason.max_stop_distance_m,
-        time_advantage_s: reason.time_advantage_s,
-        speed_up_clearance_m: reason.speed_up_clearance_m,
-        brake_clearance_m: reason.brake_clearance_m,
-        speed_up_accel_mps2: reason.speed_up_accel_mps2,
-    }
-}
-
 /// Placeholder geometry for ticks where the law ignores it (stale or rejected input).
 const NO_ROAD: RoadGeometry = RoadGeometry::TWO_LANES;
 
@@ -305,7 +250,7 @@ impl Fleet {
         settings: &Settings,
         now: Now,
     ) -> PerceptionOutcome {
-        let decoded = wire::Perception::decode(payload).ok();
+        let decoded = translate::decode_perception(payload);
         self.on_message(vehicle_id, decoded.as_ref(), settings, now)
     }
 
@@ -375,7 +320,7 @@ impl Fleet {
             }
         }
         vehicle.last_sequence = Some(perception.sequence);
-        let Some((code, rule)) = StateCode::parse(&perception.state_code)
+        let Some((code, rule)) = translate::state_code(perception)
             .ok()
             .and_then(|code| settings.rule_only(code).map(|rule| (code, rule)))
         else {
@@ -388,54 +333,27 @@ impl Fleet {
                 None,
             );
         };
-        if perception.pedestrians.len() > MAX_PEDESTRIANS {
-            return self.reject(
-                vehicle_id,
-                vehicle,
-                settings,
-                now,
-                InputField::PedestrianCount,
-                Some(code),
-            );
-        }
-        let Some(road) = perception.road else {
-            return self.reject(
-                vehicle_id,
-                vehicle,
-                settings,
-                now,
-                InputField::RoadLanes,
-                Some(code),
-            );
-        };
-        let road = RoadGeometry {
-            lanes: u8::try_from(road.lanes).unwrap_or(u8::MAX),
-            lane_width_m: road.lane_width_m,
-            crosswalk_width_m: road.crosswalk_width_m,
-        };
         let mut tracks = [PedestrianTrack {
             id: 0,
             lateral_position_m: 0.0,
             lateral_velocity_mps: 0.0,
         }; MAX_PEDESTRIANS];
-        for (slot, track) in tracks.iter_mut().zip(&perception.pedestrians) {
-            *slot = PedestrianTrack {
-                id: track.id,
-                lateral_position_m: track.lateral_position_m,
-                lateral_velocity_mps: track.lateral_velocity_mps,
-            };
-        }
-        let lane = u8::try_from(perception.lane).unwrap_or(u8::MAX);
+        let perceived = match translate::perceived(perception, &mut tracks) {
+            Ok(perceived) => perceived,
+            Err(field) => {
+                return self.reject(vehicle_id, vehicle, settings, now, field, Some(code))
+            }
+        };
         let inputs = Inputs {
             stamp_ns: match self.limits.law_clock {
                 LawClock::Local => now.mono_ns,
-                LawClock::Perception => perception.stamp_ns,
+                LawClock::Perception => perceived.stamp_ns,
             },
-            distance_to_stop_m: perception.distance_to_stop_m,
-            speed_mps: perception.speed_mps,
-            ego_lane: lane,
-            road,
-            pedestrians: &tracks[..perception.pedestrians.len()],
+            distance_to_stop_m: perceived.distance_to_stop_m,
+            speed_mps: perceived.speed_mps,
+            ego_lane: perceived.ego_lane,
+            road: perceived.road,
+            pedestrians: perceived.pedestrians,
             input_stale: false,
             rejected: None,
         };
@@ -459,7 +377,7 @@ impl Fleet {
             }
             _ => {
                 vehicle.last_fresh_mono_ns = Some(now.mono_ns);
-                vehicle.context = Some((lane, road, code));
+                vehicle.context = Some((inputs.ego_lane, inputs.road, code));
                 PerceptionOutcome::Applied(decision)
             }
         }
@@ -566,17 +484,11 @@ impl Fleet {
             stamp_ns: now.wall_ns,
             perception_sequence: vehicle.last_sequence.unwrap_or(0),
             accel_mps2: command.accel_mps2,
-            mode: wire_mode(command.mode) as i32,
+            mode: mode_to_wire(command.mode) as i32,
         };
         vehicle.last_command = Some(sent);
         let wire_command = sent.to_wire(vehicle_id);
-        let mode_change = command.mode_changed().then(|| wire::ModeChange {
-            vehicle_id: vehicle_id.to_owned(),
-            from_mode: wire_mode(command.previous_mode) as i32,
-            to_mode: wire_mode(command.mode) as i32,
-            reason: Some(wire_reason(&command.reason, code)),
-            stamp_ns: now.wall_ns,
-        });
+        let mode_change = translate::mode_change(vehicle_id, &command, code, now.wall_ns);
         let decision = Decision {
             vehicle_id: vehicle_id.to_owned(),
             command: wire_command,
@@ -629,9 +541,9 @@ impl Fleet {
         let code = vehicle.context.map(|(_, _, code)| code);
         Some(wire::VehicleStatus {
             vehicle_id: vehicle_id.to_owned(),
-            mode: wire_mode(vehicle.law.mode()) as i32,
+            mode: mode_to_wire(vehicle.law.mode()) as i32,
             last_command: vehicle.last_command.map(|sent| sent.to_wire(vehicle_id)),
-            reason: Some(wire_reason(vehicle.law.reason(), code)),
+            reason: Some(reason_to_wire(vehicle.law.reason(), code)),
             perception_age_ns: vehicle
                 .last_fresh_mono_ns
                 .map_or(u64::MAX, |at| now.mono_ns.saturating_sub(at)),

@@ -1,20 +1,16 @@
-//! crosswalk-controller: the hybrid crosswalk controller of Kapania, Govindarajan,
-//! Borrelli and Gerdes, as a pure control law ([`law`]) with the per-state
-//! right-of-way rules ([`rule_table`]).
+//! crosswalk-controller: the controller service. It runs the pure law of
+//! [`crosswalk_law`] for every vehicle of a fleet on the Zenoh bus ([`bus`], [`fleet`]),
+//! with an operator HTTP API for each state's right-of-way rule and the parameters
+//! ([`http`]), kept in SQLite ([`store`]) and shared between instances ([`sync`]).
 
-pub mod batch;
 pub mod bus;
 pub mod cli;
 pub mod clock;
 pub mod config;
 pub mod fleet;
-pub mod fuzz;
 pub mod http;
-pub mod law;
 pub mod metrics;
-pub mod policy;
 pub mod pomdp_tables;
-pub mod rule_table;
 pub mod service;
 pub mod settings;
 pub mod store;

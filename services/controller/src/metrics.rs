@@ -3,7 +3,8 @@
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use crate::law::InputField;
+use crosswalk_bus::wire::BatchFault;
+use crosswalk_law::InputField;
 
 /// Why a perception was refused, as a metric label.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -15,16 +16,8 @@ pub enum Rejection {
     /// A whole [`crosswalk_proto::PerceptionBatch`] refused before any of its
     /// perceptions was looked at.
     Batch(BatchFault),
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BatchFault {
-    /// Not a `PerceptionBatch`, or larger than [`crosswalk_proto::MAX_BATCH_BYTES`].
-    Payload,
-    /// More than [`crosswalk_proto::MAX_BATCH_PERCEPTIONS`] perceptions.
-    Size,
-    /// A new batch source while the instance already answers as many as it may.
-    Sources,
+    /// A batch from a new source while the instance already answers as many as it may.
+    BatchSources,
 }
 
 impl Rejection {
@@ -34,7 +27,7 @@ impl Rejection {
             Rejection::Capacity => "capacity",
             Rejection::Batch(BatchFault::Payload) => "batch_payload",
             Rejection::Batch(BatchFault::Size) => "batch_size",
-            Rejection::Batch(BatchFault::Sources) => "batch_sources",
+            Rejection::BatchSources => "batch_sources",
         }
     }
 }
@@ -245,8 +238,12 @@ mod tests {
     #[test]
     fn batch_faults_have_their_own_labels() {
         let m = Metrics::default();
-        for fault in [BatchFault::Payload, BatchFault::Size, BatchFault::Sources] {
-            m.count_rejection(Rejection::Batch(fault));
+        for rejection in [
+            Rejection::Batch(BatchFault::Payload),
+            Rejection::Batch(BatchFault::Size),
+            Rejection::BatchSources,
+        ] {
+            m.count_rejection(rejection);
         }
         assert_eq!(m.rejections("other"), 0);
         let text = m.render(0);

@@ -1,7 +1,7 @@
 //! The service's solved POMDP tables: in memory per model, on disk per model key, so
 //! a restart loads the table instead of solving it again.
 //!
-//! The pure library ([`crate::policy::pomdp`]) turns bytes into a table and back and
+//! The pure library ([`crosswalk_law::policy::pomdp`]) turns bytes into a table and back and
 //! says why bytes were refused; the file I/O is here. A file that cannot be read or is
 //! refused (truncated, corrupted, another version, another model) is logged with the
 //! reason and replaced by a fresh solve.
@@ -11,8 +11,8 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use crate::law::Params;
-use crate::policy::pomdp::{model_for, PedestrianRates, PomdpError, QmdpPolicy};
+use crosswalk_law::policy::pomdp::{model_for, PedestrianRates, PomdpError, QmdpPolicy};
+use crosswalk_law::Params;
 
 /// Where a policy came from, for logs and tests.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -145,7 +145,7 @@ fn store(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::ControllerParams;
+    use crosswalk_law::ControllerParams;
 
     fn scratch(name: &str) -> PathBuf {
         let dir =

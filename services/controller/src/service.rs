@@ -16,15 +16,15 @@ use crate::clock::Clock;
 use crate::config::ServiceConfig;
 use crate::fleet::{Fleet, FleetLimits};
 use crate::http::{self, ApiState, Tokens};
-use crate::law::ControllerParams;
 use crate::metrics::Metrics;
-use crate::policy::pomdp::PedestrianRates;
-use crate::policy::PolicyKind;
 use crate::pomdp_tables::PomdpTables;
-use crate::rule_table::RuleTable;
 use crate::settings::LiveSettings;
 use crate::store::Store;
 use crate::sync::{self, SyncContext};
+use crosswalk_law::policy::pomdp::PedestrianRates;
+use crosswalk_law::policy::PolicyKind;
+use crosswalk_law::rule_table::RuleTable;
+use crosswalk_law::ControllerParams;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -44,7 +44,7 @@ pub enum ServiceError {
     #[error("configuration sync: {0}")]
     Sync(String),
     #[error("POMDP: {0}")]
-    Pomdp(#[from] crate::policy::pomdp::PomdpError),
+    Pomdp(#[from] crosswalk_law::policy::pomdp::PomdpError),
 }
 
 fn duration_ns(d: std::time::Duration) -> u64 {
@@ -71,7 +71,7 @@ pub fn open(
     let stored = store.load()?;
     let tables = Arc::new(PomdpTables::new(
         Some(config.data_dir.join("pomdp")),
-        PedestrianRates::shipped().map_err(crate::policy::pomdp::PomdpError::from)?,
+        PedestrianRates::shipped().map_err(crosswalk_law::policy::pomdp::PomdpError::from)?,
     ));
     let settings =
         http::settings_from_store(Arc::new(RuleTable::shipped()), &stored, default_params)?;
@@ -140,7 +140,7 @@ pub async fn run(
         sync::stamps_from_store(&guard, &config.instance_id)
     };
     let context = SyncContext {
-        prefix: config.prefix.clone(),
+        keys: config.keys.clone(),
         instance_id: config.instance_id.clone(),
         settings: Arc::clone(&controller.settings),
         store: Arc::clone(&store),

@@ -7,10 +7,10 @@ use std::sync::{Arc, RwLock};
 
 use serde::Serialize;
 
-use crate::law::{Params, RightOfWayRule};
-use crate::policy::{AnyPolicy, HybridLaw, PolicyKind};
 use crate::pomdp_tables::PomdpTables;
-use crate::rule_table::{RuleTable, StateCode};
+use crosswalk_law::policy::{AnyPolicy, HybridLaw, PolicyKind};
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{Params, RightOfWayRule};
 
 /// A state's rule as it applies now.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -215,7 +215,7 @@ impl LiveSettings {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::{ControllerParams, Obligation, Zone};
+    use crosswalk_law::{ControllerParams, Obligation, Zone};
 
     fn settings() -> Settings {
         Settings::new(

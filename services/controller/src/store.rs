@@ -39,8 +39,8 @@ use std::time::Duration;
 use rusqlite::{Connection, OptionalExtension, Transaction, TransactionBehavior};
 use serde::Serialize;
 
-use crate::law::{ControllerParams, RightOfWayRule};
-use crate::rule_table::{RuleTable, StateCode};
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{ControllerParams, RightOfWayRule};
 
 /// The database file inside the data directory.
 pub const DB_FILE_NAME: &str = "crosswalk.sqlite3";

@@ -24,6 +24,8 @@ use zenoh_ext::{
     AdvancedSubscriberBuilderExt, CacheConfig, HistoryConfig, MissDetectionConfig,
 };
 
+use crosswalk_bus::KeySpace;
+
 use crate::clock::Clock;
 use crate::http::ConfigChange;
 use crate::settings::LiveSettings;
@@ -53,6 +55,16 @@ fn target(change: &ConfigChange) -> String {
     }
 }
 
+/// Where `change` is shared with the other instances.
+fn config_key(keys: &KeySpace, change: &ConfigChange) -> String {
+    match change {
+        ConfigChange::RuleSet { state_code, .. } | ConfigChange::RuleDeleted { state_code, .. } => {
+            keys.config_rule(state_code.as_str())
+        }
+        ConfigChange::ParamsSet { .. } => keys.config_params(),
+    }
+}
+
 fn lock<T>(mutex: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     match mutex.lock() {
         Ok(guard) => guard,
@@ -79,7 +91,7 @@ pub fn stamps_from_store(store: &Store, instance_id: &str) -> Stamps {
 /// What the sync needs from the instance.
 #[derive(Clone)]
 pub struct SyncContext {
-    pub prefix: String,
+    pub keys: KeySpace,
     pub instance_id: String,
     pub settings: Arc<LiveSettings>,
     pub store: Arc<Mutex<Store>>,
@@ -118,11 +130,11 @@ pub async fn start(
     context: SyncContext,
     outbox: mpsc::UnboundedReceiver<ConfigMessage>,
 ) -> Result<SyncHandle, zenoh::Error> {
-    let publisher_task = tokio::spawn(publish(session.clone(), context.prefix.clone(), outbox));
+    let publisher_task = tokio::spawn(publish(session.clone(), context.keys.clone(), outbox));
     let (inbox_tx, inbox_rx) = mpsc::unbounded_channel::<ConfigMessage>();
     let own = context.instance_id.clone();
     let subscriber = session
-        .declare_subscriber(format!("{}/config/**", context.prefix))
+        .declare_subscriber(context.keys.config_changes())
         .history(HistoryConfig::default().detect_late_publishers())
         .callback(move |sample: Sample| {
             let bytes = sample.payload().to_bytes();
@@ -165,12 +177,12 @@ impl SyncHandle {
 
 async fn publish(
     session: Session,
-    prefix: String,
+    keys: KeySpace,
     mut outbox: mpsc::UnboundedReceiver<ConfigMessage>,
 ) {
     let mut publishers: HashMap<String, AdvancedPublisher<'static>> = HashMap::new();
     while let Some(message) = outbox.recv().await {
-        let key = format!("{prefix}/config/{}", target(&message.change));
+        let key = config_key(&keys, &message.change);
         let Ok(payload) = serde_json::to_vec(&message) else {
             continue;
         };

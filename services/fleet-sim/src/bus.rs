@@ -1,5 +1,5 @@
 //! The simulator's side of the bus: the Zenoh session, the controllers it finds there,
-//! and the wire form of what a simulated vehicle perceives and is told.
+//! and the keys a simulated vehicle publishes and listens on.
 
 use std::time::{Duration, Instant};
 
@@ -7,9 +7,11 @@ use clap::Args;
 use serde::Deserialize;
 use zenoh::{Session, Wait};
 
-use crosswalk_controller::config::{ConfigError, ZenohArgs, ZenohOptions};
-use crosswalk_controller::law::{ControllerParams, Mode};
-use crosswalk_controller::rule_table::StateCode;
+use crosswalk_bus::keys::DEFAULT_PREFIX;
+use crosswalk_bus::wire::Perceived;
+use crosswalk_bus::{ConfigError, KeySpace, SessionError, ZenohArgs, ZenohOptions};
+use crosswalk_law::rule_table::StateCode;
+use crosswalk_law::ControllerParams;
 use crosswalk_proto as wire;
 
 use crate::trial::Observation;
@@ -18,7 +20,7 @@ use crate::trial::Observation;
 #[derive(Debug, Clone, Args)]
 pub struct BusArgs {
     /// Key-expression prefix of every key (the controller's `--prefix`).
-    #[arg(long, default_value = "crosswalk/v1")]
+    #[arg(long, default_value = DEFAULT_PREFIX)]
     pub prefix: String,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
@@ -30,23 +32,24 @@ pub struct BusArgs {
 /// The validated [`BusArgs`].
 #[derive(Debug, Clone)]
 pub struct BusOptions {
-    pub prefix: String,
+    pub keys: KeySpace,
     pub zenoh: ZenohOptions,
     pub controller_wait: Duration,
 }
 
 impl BusArgs {
     pub fn validate(self) -> Result<BusOptions, ConfigError> {
-        crosswalk_controller::config::check_prefix(&self.prefix)?;
+        let keys = KeySpace::new(self.prefix)
+            .map_err(|bad| ConfigError::new("prefix", bad.to_string()))?;
         if !(self.controller_wait_s.is_finite() && (0.0..=600.0).contains(&self.controller_wait_s))
         {
-            return Err(ConfigError {
-                flag: "controller-wait-s",
-                message: format!("must be in [0, 600], got {}", self.controller_wait_s),
-            });
+            return Err(ConfigError::new(
+                "controller-wait-s",
+                format!("must be in [0, 600], got {}", self.controller_wait_s),
+            ));
         }
         Ok(BusOptions {
-            prefix: self.prefix,
+            keys,
             zenoh: self.zenoh.validate()?,
             controller_wait: Duration::from_secs_f64(self.controller_wait_s),
         })
@@ -56,12 +59,14 @@ impl BusArgs {
 /// Something the bus or the controller on it did not do.
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
+    #[error(transparent)]
+    Session(#[from] SessionError),
     #[error("zenoh: {0}")]
-    Zenoh(String),
+    Zenoh(#[source] zenoh::Error),
     #[error("events log: {0}")]
-    Events(String),
-    #[error("no controller on {prefix}/controller/* within {waited:?}: start `crosswalk-controller serve` with the same --prefix and Zenoh endpoints")]
-    NoController { prefix: String, waited: Duration },
+    Events(#[source] std::io::Error),
+    #[error("no controller on {selector} within {waited:?}: start `crosswalk-controller serve` with the same --prefix and Zenoh endpoints")]
+    NoController { selector: String, waited: Duration },
     #[error("controller {instance}: {message}")]
     Misconfigured { instance: String, message: String },
     #[error("vehicle {vehicle_id}: no command answered perception {sequence} within {waited:?}")]
@@ -72,19 +77,16 @@ pub enum BusError {
     },
     #[error("vehicle {vehicle_id}: the controller answered perception {sequence} with FAIL_SAFE (it judged the input stale or invalid); a lock-step run needs --stale-after-ms well above the bus round trip")]
     FailSafe { vehicle_id: String, sequence: u64 },
+    #[error("the {0} thread panicked")]
+    Panicked(&'static str),
     #[error("operator API {url}: {message}")]
     Api { url: String, message: String },
 }
 
-pub fn zenoh_error(err: zenoh::Error) -> BusError {
-    BusError::Zenoh(err.to_string())
-}
-
 /// Opens the session with the same configuration rules as the controller.
 pub fn open(options: &BusOptions) -> Result<Session, BusError> {
-    let config = crosswalk_controller::bus::zenoh_config(&options.zenoh)
-        .map_err(|e| BusError::Zenoh(e.to_string()))?;
-    zenoh::open(config).wait().map_err(zenoh_error)
+    let config = crosswalk_bus::zenoh_config(&options.zenoh)?;
+    zenoh::open(config).wait().map_err(BusError::Zenoh)
 }
 
 /// What a controller says about itself on `<prefix>/controller/<id>/info`.
@@ -104,14 +106,14 @@ pub struct ControllerInfo {
 /// `options.controller_wait` for the first.
 pub fn find_controllers(session: &Session, options: &BusOptions) -> Result<Vec<String>, BusError> {
     let deadline = Instant::now() + options.controller_wait;
-    let selector = format!("{}/controller/*", options.prefix);
+    let selector = options.keys.controllers();
     loop {
         let replies = session
             .liveliness()
             .get(&selector)
             .timeout(Duration::from_secs(1))
             .wait()
-            .map_err(zenoh_error)?;
+            .map_err(BusError::Zenoh)?;
         let mut found = Vec::new();
         while let Ok(reply) = replies.recv() {
             if let Ok(sample) = reply.result() {
@@ -127,7 +129,7 @@ pub fn find_controllers(session: &Session, options: &BusOptions) -> Result<Vec<S
         }
         if Instant::now() >= deadline {
             return Err(BusError::NoController {
-                prefix: options.prefix.clone(),
+                selector: options.keys.controllers(),
                 waited: options.controller_wait,
             });
         }
@@ -138,15 +140,15 @@ pub fn find_controllers(session: &Session, options: &BusOptions) -> Result<Vec<S
 /// Asks one controller for its [`ControllerInfo`].
 pub fn controller_info(
     session: &Session,
-    prefix: &str,
+    keys: &KeySpace,
     instance: &str,
 ) -> Result<ControllerInfo, BusError> {
-    let key = format!("{prefix}/controller/{instance}/info");
+    let key = keys.info(instance);
     let replies = session
         .get(&key)
         .timeout(Duration::from_secs(5))
         .wait()
-        .map_err(zenoh_error)?;
+        .map_err(BusError::Zenoh)?;
     let misconfigured = |message: String| BusError::Misconfigured {
         instance: instance.to_owned(),
         message,
@@ -161,10 +163,6 @@ pub fn controller_info(
         .map_err(|e| misconfigured(format!("{key}: not a controller's info: {e}")))
 }
 
-pub fn perception_key(prefix: &str, vehicle_id: &str) -> String {
-    format!("{prefix}/vehicle/{vehicle_id}/perception")
-}
-
 /// A simulated vehicle's perception publisher, on a declared key expression, so this
 /// session resolves its route once rather than on every put. That is the sending side
 /// only: the declaration does not reach the controller (Zenoh 1.10.2 peer to peer,
@@ -172,24 +170,20 @@ pub fn perception_key(prefix: &str, vehicle_id: &str) -> String {
 /// [`declare_command_key`] for this side's share.
 pub fn perception_publisher(
     session: &Session,
-    prefix: &str,
+    keys: &KeySpace,
     vehicle_id: &str,
     congestion: zenoh::qos::CongestionControl,
 ) -> Result<zenoh::pubsub::Publisher<'static>, BusError> {
     let key = session
-        .declare_keyexpr(perception_key(prefix, vehicle_id))
+        .declare_keyexpr(keys.perception(vehicle_id))
         .wait()
-        .map_err(zenoh_error)?;
+        .map_err(BusError::Zenoh)?;
     session
         .declare_publisher(key)
         .priority(zenoh::qos::Priority::RealTime)
         .congestion_control(congestion)
         .wait()
-        .map_err(zenoh_error)
-}
-
-pub fn command_key(prefix: &str, vehicle_id: &str) -> String {
-    format!("{prefix}/vehicle/{vehicle_id}/command")
+        .map_err(BusError::Zenoh)
 }
 
 /// Declares a simulated vehicle's command key in this session, where its commands
@@ -202,35 +196,18 @@ pub fn command_key(prefix: &str, vehicle_id: &str) -> String {
 /// that grows with the fleet. Declared here, its route is computed once and kept.
 pub fn declare_command_key(
     session: &Session,
-    prefix: &str,
+    keys: &KeySpace,
     vehicle_id: &str,
 ) -> Result<zenoh::key_expr::KeyExpr<'static>, BusError> {
     session
-        .declare_keyexpr(command_key(prefix, vehicle_id))
+        .declare_keyexpr(keys.command(vehicle_id))
         .wait()
-        .map_err(zenoh_error)
-}
-
-/// Where a batch source puts its `PerceptionBatch`es.
-pub fn batch_perception_key(prefix: &str, source_id: &str) -> String {
-    format!("{prefix}/batch/{source_id}/perception")
-}
-
-/// Where the controller answers a batch source with `CommandBatch`es.
-pub fn batch_command_key(prefix: &str, source_id: &str) -> String {
-    format!("{prefix}/batch/{source_id}/command")
+        .map_err(BusError::Zenoh)
 }
 
 /// Every command key of the vehicles whose ids start with `id_prefix`.
-pub fn command_keyexpr(prefix: &str, id_prefix: &str) -> String {
-    format!("{prefix}/vehicle/{id_prefix}$*/command")
-}
-
-/// The vehicle id in a command key.
-pub fn vehicle_id_of<'k>(prefix: &str, key: &'k str) -> Option<&'k str> {
-    key.strip_prefix(prefix)?
-        .strip_prefix("/vehicle/")?
-        .strip_suffix("/command")
+pub fn command_keyexpr(keys: &KeySpace, id_prefix: &str) -> String {
+    keys.command(&format!("{id_prefix}$*"))
 }
 
 /// A run's vehicle ids start with this: unique per process and start time, so a rerun
@@ -249,41 +226,15 @@ pub fn perception(
     observation: &Observation,
     state_code: StateCode,
 ) -> wire::Perception {
-    wire::Perception {
-        vehicle_id: vehicle_id.to_owned(),
-        sequence,
+    let perceived = Perceived {
         stamp_ns: observation.stamp_ns,
         distance_to_stop_m: observation.distance_to_stop_m,
         speed_mps: observation.speed_mps,
-        lane: u32::from(observation.ego_lane),
-        road: Some(wire::RoadGeometry {
-            lanes: u32::from(observation.road.lanes),
-            lane_width_m: observation.road.lane_width_m,
-            crosswalk_width_m: observation.road.crosswalk_width_m,
-        }),
-        state_code: state_code.as_str().to_owned(),
-        pedestrians: observation
-            .pedestrian
-            .iter()
-            .map(|p| wire::PedestrianTrack {
-                id: p.id,
-                lateral_position_m: p.lateral_position_m,
-                lateral_velocity_mps: p.lateral_velocity_mps,
-            })
-            .collect(),
-    }
-}
-
-/// The law's mode for a wire mode (`None`: unspecified or unknown).
-pub fn law_mode(mode: wire::Mode) -> Option<Mode> {
-    match mode {
-        wire::Mode::Driving => Some(Mode::Driving),
-        wire::Mode::Yielding => Some(Mode::Yielding),
-        wire::Mode::HardBraking => Some(Mode::HardBraking),
-        wire::Mode::SpeedUp => Some(Mode::SpeedUp),
-        wire::Mode::FailSafe => Some(Mode::FailSafe),
-        wire::Mode::Unspecified => None,
-    }
+        ego_lane: observation.ego_lane,
+        road: observation.road,
+        pedestrians: observation.pedestrian.as_slice(),
+    };
+    crosswalk_bus::wire::perception(vehicle_id, sequence, state_code, &perceived)
 }
 
 /// The controller's operator API, for a run that must set the parameters it studies.

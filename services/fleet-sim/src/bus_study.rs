@@ -13,13 +13,16 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use crosswalk_controller::law::{ControllerParams, Mode, RightOfWayRule};
-use crosswalk_controller::rule_table::StateCode;
+use crosswalk_law::rule_table::StateCode;
+use crosswalk_law::{ControllerParams, Mode, RightOfWayRule};
 use crosswalk_proto as wire;
 
+use crosswalk_bus::wire::mode_from_wire;
+use crosswalk_bus::KeySpace;
+
 use crate::bus::{
-    command_keyexpr, controller_info, declare_command_key, find_controllers, law_mode, perception,
-    perception_publisher, run_nonce, vehicle_id_of, zenoh_error, BusError, BusOptions,
+    command_keyexpr, controller_info, declare_command_key, find_controllers, perception,
+    perception_publisher, run_nonce, BusError, BusOptions,
 };
 use crate::scenario::lane_name;
 use crate::study::{crossing_setup, method_params, Method, StudyCrossing};
@@ -58,7 +61,7 @@ pub fn check_controllers(
 ) -> Result<Vec<String>, BusError> {
     let instances = find_controllers(session, options)?;
     for instance in &instances {
-        let info = controller_info(session, &options.prefix, instance)?;
+        let info = controller_info(session, &options.keys, instance)?;
         let misconfigured = |message: String| BusError::Misconfigured {
             instance: instance.clone(),
             message,
@@ -103,11 +106,11 @@ pub struct LockStepStats {
 /// The command a controller last sent `vehicle_id`, from its status queryable.
 fn last_command(
     session: &Session,
-    prefix: &str,
+    keys: &KeySpace,
     vehicle_id: &str,
 ) -> Option<wire::AccelerationCommand> {
     let replies = session
-        .get(format!("{prefix}/vehicle/{vehicle_id}/status"))
+        .get(keys.status(vehicle_id))
         .timeout(Duration::from_secs(1))
         .wait()
         .ok()?;
@@ -155,15 +158,15 @@ pub fn run_study_via_bus(
         instance: "-".to_owned(),
         message: e.to_string(),
     })?;
-    let prefix = options.prefix.as_str();
+    let keys = &options.keys;
     let nonce = run_nonce("study");
     let (tx, rx) = mpsc::channel::<(String, wire::AccelerationCommand)>();
-    let callback_prefix = prefix.to_owned();
+    let callback_keys = keys.clone();
     let subscriber = session
-        .declare_subscriber(command_keyexpr(prefix, &nonce))
+        .declare_subscriber(command_keyexpr(keys, &nonce))
         .callback(move |sample: Sample| {
             let key = sample.key_expr().as_str();
-            let Some(vehicle_id) = vehicle_id_of(&callback_prefix, key) else {
+            let Some(vehicle_id) = callback_keys.vehicle_of(key) else {
                 return;
             };
             if let Ok(command) = wire::AccelerationCommand::decode(&*sample.payload().to_bytes()) {
@@ -171,7 +174,7 @@ pub fn run_study_via_bus(
             }
         })
         .wait()
-        .map_err(zenoh_error)?;
+        .map_err(BusError::Zenoh)?;
 
     let send = |flight: &mut InFlight| -> Result<(), BusError> {
         let observation = flight.crossing.observe();
@@ -186,16 +189,15 @@ pub fn run_study_via_bus(
             .publisher
             .put(message.encode_to_vec())
             .wait()
-            .map_err(zenoh_error)
+            .map_err(BusError::Zenoh)
     };
     let start = |index: usize| -> Result<InFlight, BusError> {
         let (_, _, config) = crossing_setup(&params, rule, seed, index);
         let vehicle_id = format!("{nonce}{index}");
         // Lock-step: a dropped perception would stall its crossing until the timeout,
         // so wait for room instead.
-        let publisher =
-            perception_publisher(session, prefix, &vehicle_id, CongestionControl::Block)?;
-        let command_key = declare_command_key(session, prefix, &vehicle_id)?;
+        let publisher = perception_publisher(session, keys, &vehicle_id, CongestionControl::Block)?;
+        let command_key = declare_command_key(session, keys, &vehicle_id)?;
         Ok(InFlight {
             index,
             vehicle_id,
@@ -232,7 +234,7 @@ pub fn run_study_via_bus(
                     if waited < lock_step.recover_after {
                         continue;
                     }
-                    match last_command(session, prefix, &flight.vehicle_id) {
+                    match last_command(session, keys, &flight.vehicle_id) {
                         Some(command) if command.perception_sequence == flight.sequence => {
                             stats.recovered_commands += 1;
                             recovered.push((flight.vehicle_id.clone(), command));
@@ -263,7 +265,7 @@ pub fn run_study_via_bus(
             if command.perception_sequence != flight.sequence {
                 continue;
             }
-            let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
+            let mode = mode_from_wire(command.mode()).unwrap_or(Mode::FailSafe);
             if mode == Mode::FailSafe {
                 return Err(BusError::FailSafe {
                     vehicle_id,
@@ -280,8 +282,8 @@ pub fn run_study_via_bus(
                 continue;
             };
             // Signs the vehicle off, so the controller stops commanding it.
-            done.publisher.delete().wait().map_err(zenoh_error)?;
-            done.publisher.undeclare().wait().map_err(zenoh_error)?;
+            done.publisher.delete().wait().map_err(BusError::Zenoh)?;
+            done.publisher.undeclare().wait().map_err(BusError::Zenoh)?;
             let (lane, side, _) = crossing_setup(&params, rule, seed, done.index);
             results.push(StudyCrossing {
                 index: done.index,
@@ -304,7 +306,7 @@ pub fn run_study_via_bus(
             }
         }
     }
-    subscriber.undeclare().wait().map_err(zenoh_error)?;
+    subscriber.undeclare().wait().map_err(BusError::Zenoh)?;
     results.sort_by_key(|c| c.index);
     Ok((results, stats))
 }

@@ -16,11 +16,11 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use crosswalk_controller::law::{
+use crosswalk_law::{
     ControllerParams, DecisionProfile, Footprint, Mode, ParamsError, RightOfWayRule, RoadGeometry,
 };
 
-use crosswalk_controller::policy::HybridLaw;
+use crosswalk_law::policy::HybridLaw;
 
 use crate::scenario::{lane_name, Profile, Side};
 use crate::trial::{run_trial, Crossing, SharedApproach, TrialConfig, TrialOutcome};

@@ -26,7 +26,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters::style::{register_font, FontStyle};
 
-use crosswalk_controller::law::{ControllerParams, Mode};
+use crosswalk_law::{ControllerParams, Mode};
 
 use crate::scenario::{Profile, Side};
 use crate::study::StudyCrossing;
@@ -1014,7 +1014,7 @@ pub fn trials_figure(
 mod tests {
     use super::*;
 
-    use crosswalk_controller::law::DecisionProfile;
+    use crosswalk_law::DecisionProfile;
 
     use crate::paper_trials::{experiment_rule, replay_all};
     use crate::study::run_study;

@@ -19,10 +19,10 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crosswalk_controller::law::{Mode, Params, RightOfWayRule, Scene};
-use crosswalk_controller::policy::pomdp::rates::{
+use crosswalk_law::policy::pomdp::rates::{
     FitSource, PedestrianRates, TransitionCount, RATES_FORMAT, RATES_VERSION,
 };
+use crosswalk_law::{Mode, Params, RightOfWayRule, Scene};
 
 use crate::pedestrian::{GapAcceptance, Pedestrian, Phase};
 use crate::scenario::Profile;
@@ -76,12 +76,12 @@ fn stream(seed: u64, index: u64) -> ChaCha8Rng {
 /// Fits the chain. The result is validated before it is returned.
 pub fn fit_pedestrian_rates(
     config: &FitConfig,
-) -> Result<PedestrianRates, crosswalk_controller::policy::pomdp::RatesError> {
+) -> Result<PedestrianRates, crosswalk_law::policy::pomdp::RatesError> {
     let profile = Profile::Simulation;
     let params: Params = profile
         .params()
         .validate()
-        .map_err(|e| crosswalk_controller::policy::pomdp::RatesError::Invalid(e.to_string()))?;
+        .map_err(|e| crosswalk_law::policy::pomdp::RatesError::Invalid(e.to_string()))?;
     let road = profile.road();
     let gaps = GapAcceptance::default();
     let mut onset = Counts::default();
@@ -131,7 +131,7 @@ pub fn fit_pedestrian_rates(
             loop {
                 if step >= phase && (step - phase) % sim_steps_per_sample == 0 {
                     let relevant = walker.phase != Phase::Gone
-                        && scene.is_relevant(&crosswalk_controller::law::PedestrianTrack {
+                        && scene.is_relevant(&crosswalk_law::PedestrianTrack {
                             id: walker.id,
                             lateral_position_m: walker.lateral_position_m,
                             lateral_velocity_mps: walker.lateral_velocity_mps(),
@@ -150,7 +150,7 @@ pub fn fit_pedestrian_rates(
         }
     }
     let trial = template.ok_or_else(|| {
-        crosswalk_controller::policy::pomdp::RatesError::Invalid("no pedestrians to fit".to_owned())
+        crosswalk_law::policy::pomdp::RatesError::Invalid("no pedestrians to fit".to_owned())
     })?;
     let rates = PedestrianRates {
         format: RATES_FORMAT.to_owned(),

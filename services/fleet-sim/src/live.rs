@@ -25,15 +25,15 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use crosswalk_controller::law::{
-    fail_safe_accel, DecisionProfile, Kinematics, Mode, Params, RightOfWayRule,
-};
-use crosswalk_controller::rule_table::StateCode;
+use crosswalk_law::rule_table::StateCode;
+use crosswalk_law::{fail_safe_accel, DecisionProfile, Kinematics, Mode, Params, RightOfWayRule};
 use crosswalk_proto as wire;
 
+use crosswalk_bus::wire::mode_from_wire;
+use crosswalk_bus::KeySpace;
+
 use crate::bus::{
-    batch_command_key, batch_perception_key, command_keyexpr, declare_command_key, law_mode,
-    perception, perception_publisher, run_nonce, vehicle_id_of, zenoh_error, BusError,
+    command_keyexpr, declare_command_key, perception, perception_publisher, run_nonce, BusError,
 };
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::Profile;
@@ -200,10 +200,10 @@ fn log_event(
     let Some(out) = events else {
         return Ok(());
     };
-    let line = serde_json::to_string(event).map_err(|e| BusError::Events(e.to_string()))?;
+    let line = serde_json::to_string(event).map_err(|e| BusError::Events(e.into()))?;
     writeln!(out, "{line}")
         .and_then(|()| out.flush())
-        .map_err(|e| BusError::Events(e.to_string()))
+        .map_err(BusError::Events)
 }
 
 /// The answer a vehicle is waiting for, shared with the subscriber callback.
@@ -238,7 +238,7 @@ impl Inbox {
             return;
         };
         self.received.fetch_add(1, Ordering::Relaxed);
-        let mode = law_mode(command.mode()).unwrap_or(Mode::FailSafe);
+        let mode = mode_from_wire(command.mode()).unwrap_or(Mode::FailSafe);
         let mut mailbox = lock(mailbox);
         if command.perception_sequence != mailbox.awaiting || mailbox.answer.is_some() {
             self.late.fetch_add(1, Ordering::Relaxed);
@@ -321,7 +321,7 @@ impl BatchKeys {
         self.publisher
             .put(batch.encode_to_vec())
             .wait()
-            .map_err(zenoh_error)
+            .map_err(BusError::Zenoh)
     }
 }
 
@@ -368,7 +368,7 @@ pub type Progress<'a> = &'a mut dyn FnMut(Duration, &LiveReport);
 /// Runs the fleet for `config.duration` against the controller(s) on the bus.
 pub fn run(
     session: &Session,
-    prefix: &str,
+    keys: &KeySpace,
     config: &LiveConfig,
     progress: Progress<'_>,
     mut events: Option<&mut dyn std::io::Write>,
@@ -394,7 +394,7 @@ pub fn run(
     let mut batches = Vec::new();
     for id_prefix in prefixes {
         let callback_inbox = Arc::clone(&inbox);
-        let callback_prefix = prefix.to_owned();
+        let callback_keys = keys.clone();
         let callback_start = format!("{id_prefix}{nonce}");
         let index_of = move |vehicle_id: &str| {
             vehicle_id
@@ -403,10 +403,11 @@ pub fn run(
         };
         let subscriber = match config.keys {
             KeyLayout::PerVehicle => session
-                .declare_subscriber(command_keyexpr(prefix, &format!("{id_prefix}{nonce}")))
+                .declare_subscriber(command_keyexpr(keys, &format!("{id_prefix}{nonce}")))
                 .callback(move |sample: Sample| {
                     let arrived = (Instant::now(), wall_ns());
-                    let Some(index) = vehicle_id_of(&callback_prefix, sample.key_expr().as_str())
+                    let Some(index) = callback_keys
+                        .vehicle_of(sample.key_expr().as_str())
                         .and_then(&index_of)
                     else {
                         return;
@@ -418,23 +419,23 @@ pub fn run(
                     }
                 })
                 .wait()
-                .map_err(zenoh_error)?,
+                .map_err(BusError::Zenoh)?,
             KeyLayout::Batch => {
                 let source = format!("{id_prefix}{nonce}");
                 let command_key = session
-                    .declare_keyexpr(batch_command_key(prefix, &source))
+                    .declare_keyexpr(keys.batch_command(&source))
                     .wait()
-                    .map_err(zenoh_error)?;
+                    .map_err(BusError::Zenoh)?;
                 let perception_key = session
-                    .declare_keyexpr(batch_perception_key(prefix, &source))
+                    .declare_keyexpr(keys.batch_perception(&source))
                     .wait()
-                    .map_err(zenoh_error)?;
+                    .map_err(BusError::Zenoh)?;
                 let publisher = session
                     .declare_publisher(perception_key)
                     .priority(Priority::RealTime)
                     .congestion_control(CongestionControl::Drop)
                     .wait()
-                    .map_err(zenoh_error)?;
+                    .map_err(BusError::Zenoh)?;
                 let subscriber = session
                     .declare_subscriber(command_key.clone())
                     .callback(move |sample: Sample| {
@@ -450,7 +451,7 @@ pub fn run(
                         }
                     })
                     .wait()
-                    .map_err(zenoh_error)?;
+                    .map_err(BusError::Zenoh)?;
                 batches.push(BatchKeys {
                     publisher,
                     _command_key: command_key,
@@ -472,8 +473,8 @@ pub fn run(
         let id = id.clone();
         let keys = match config.keys {
             KeyLayout::PerVehicle => Some(OwnKeys {
-                publisher: perception_publisher(session, prefix, &id, CongestionControl::Drop)?,
-                _command_key: declare_command_key(session, prefix, &id)?,
+                publisher: perception_publisher(session, keys, &id, CongestionControl::Drop)?,
+                _command_key: declare_command_key(session, keys, &id)?,
             }),
             KeyLayout::Batch => None,
         };
@@ -648,7 +649,7 @@ pub fn run(
                     .publisher
                     .put(message.encode_to_vec())
                     .wait()
-                    .map_err(zenoh_error)?,
+                    .map_err(BusError::Zenoh)?,
                 (None, Some(batch)) => {
                     batch.pending.push(message);
                     if batch.pending.len() >= BATCH_PERCEPTIONS {
@@ -700,7 +701,7 @@ pub fn run(
     }
     std::thread::sleep(Duration::from_millis(50));
     for subscriber in subscribers {
-        subscriber.undeclare().wait().map_err(zenoh_error)?;
+        subscriber.undeclare().wait().map_err(BusError::Zenoh)?;
     }
     report.duration_s = elapsed.as_secs_f64();
     {
@@ -740,7 +741,7 @@ pub fn perception_size(config: &LiveConfig) -> usize {
     let mut crossing = next_crossing(config, &mut rng);
     let mut observation = crossing.observe();
     if observation.pedestrian.is_none() {
-        observation.pedestrian = Some(crosswalk_controller::law::PedestrianTrack {
+        observation.pedestrian = Some(crosswalk_law::PedestrianTrack {
             id: 1,
             lateral_position_m: -1.0,
             lateral_velocity_mps: 1.2,
@@ -755,7 +756,7 @@ pub fn perception_size(config: &LiveConfig) -> usize {
 /// controller echoes the bytes without decoding them, so this is the bus alone.
 pub fn raw_round_trips(
     session: &Session,
-    prefix: &str,
+    keys: &KeySpace,
     instance: &str,
     payload_len: usize,
     rate_hz: f64,
@@ -763,7 +764,7 @@ pub fn raw_round_trips(
 ) -> Result<Histogram<u64>, BusError> {
     let (tx, rx) = std::sync::mpsc::channel::<(u64, Instant)>();
     let pong = session
-        .declare_subscriber(format!("{prefix}/controller/{instance}/pong"))
+        .declare_subscriber(keys.pong(instance))
         .callback(move |sample: Sample| {
             let arrived = Instant::now();
             let bytes = sample.payload().to_bytes();
@@ -774,8 +775,8 @@ pub fn raw_round_trips(
             }
         })
         .wait()
-        .map_err(zenoh_error)?;
-    let ping_key = format!("{prefix}/controller/{instance}/ping");
+        .map_err(BusError::Zenoh)?;
+    let ping_key = keys.ping(instance);
     let mut rtt = histogram();
     let pace = Duration::from_secs_f64(1.0 / rate_hz);
     let mut payload = vec![0u8; payload_len.max(8)];
@@ -789,7 +790,7 @@ pub fn raw_round_trips(
             .priority(Priority::RealTime)
             .congestion_control(CongestionControl::Drop)
             .wait()
-            .map_err(zenoh_error)?;
+            .map_err(BusError::Zenoh)?;
         let deadline = sent_at + Duration::from_secs(1);
         while let Ok((echoed, arrived)) =
             rx.recv_timeout(deadline.saturating_duration_since(Instant::now()))
@@ -802,6 +803,6 @@ pub fn raw_round_trips(
         }
         std::thread::sleep(pace.saturating_sub(sent_at.elapsed()));
     }
-    pong.undeclare().wait().map_err(zenoh_error)?;
+    pong.undeclare().wait().map_err(BusError::Zenoh)?;
     Ok(rtt)
 }

@@ -3,8 +3,8 @@
 
 use serde::Serialize;
 
-use crosswalk_controller::law::{DecisionProfile, Mode, RightOfWayRule};
-use crosswalk_controller::rule_table::{RuleTable, StateCode};
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{DecisionProfile, Mode, RightOfWayRule};
 
 use crate::scenario::{Profile, Side};
 use crate::trial::{run_trial_traced, TraceSample, TrialConfig, TrialOutcome};
@@ -98,7 +98,7 @@ pub fn replay(
     plant_delay_s: f64,
 ) -> PaperTrialResult {
     let profile = Profile::Experimental;
-    let params = crosswalk_controller::law::ControllerParams {
+    let params = crosswalk_law::ControllerParams {
         decision,
         ..profile.params()
     };

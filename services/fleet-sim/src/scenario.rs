@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crosswalk_controller::law::{ControllerParams, RoadGeometry};
+use crosswalk_law::{ControllerParams, RoadGeometry};
 
 /// Which parameter table a run uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]

@@ -7,11 +7,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crosswalk_controller::law::{
-    ControllerParams, DecisionProfile, Mode, Params, ParamsError, RightOfWayRule,
-};
-use crosswalk_controller::policy::pomdp::{PedestrianRates, PomdpError, QmdpPolicy};
-use crosswalk_controller::policy::{HybridLaw, PolicyKind};
+use crosswalk_law::policy::pomdp::{PedestrianRates, PomdpError, QmdpPolicy};
+use crosswalk_law::policy::{HybridLaw, PolicyKind};
+use crosswalk_law::{ControllerParams, DecisionProfile, Mode, Params, ParamsError, RightOfWayRule};
 
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::{lane_name, Profile, Side};
@@ -209,7 +207,7 @@ fn run_cases<P>(
     threads: usize,
 ) -> Vec<StudyCrossing>
 where
-    P: crosswalk_controller::policy::Policy + Sync,
+    P: crosswalk_law::policy::Policy + Sync,
     P::Memory: Sync,
 {
     // Crossing `index` is of case `index % CASES.len()`: the first crossings set up one

@@ -3,10 +3,8 @@
 
 use serde::Serialize;
 
-use crosswalk_controller::law::{
-    ControllerParams, DecisionProfile, Mode, ParamsError, RightOfWayRule,
-};
-use crosswalk_controller::policy::HybridLaw;
+use crosswalk_law::policy::HybridLaw;
+use crosswalk_law::{ControllerParams, DecisionProfile, Mode, ParamsError, RightOfWayRule};
 
 use crate::scenario::{lane_name, Profile, Side};
 use crate::trial::{SharedApproach, TrialConfig, TrialOutcome};

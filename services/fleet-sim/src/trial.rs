@@ -3,10 +3,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crosswalk_controller::law::{
+use crosswalk_law::policy::{HybridLaw, Policy};
+use crosswalk_law::{
     Command, Footprint, Inputs, Mode, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Scene,
 };
-use crosswalk_controller::policy::{HybridLaw, Policy};
 
 use crate::pedestrian::{Pedestrian, Phase};
 use crate::plant::PointMassPlant;
@@ -593,10 +593,8 @@ fn drive<P: Policy>(
 mod tests {
     use super::*;
     use crate::scenario::Profile;
-    use crosswalk_controller::law::{
-        step_in_place, ControllerParams, ControllerState, DecisionProfile,
-    };
-    use crosswalk_controller::policy::HybridLaw;
+    use crosswalk_law::policy::HybridLaw;
+    use crosswalk_law::{step_in_place, ControllerParams, ControllerState, DecisionProfile};
 
     fn config(profile: Profile, decision: DecisionProfile, side: Side, gap_s: f64) -> TrialConfig {
         let params = ControllerParams {

@@ -3,8 +3,8 @@
 //! physics let the vehicle avoid it, and the check is sharp enough to catch the
 //! `paper` profile where it does.
 
-use crosswalk_controller::law::{DecisionProfile, RightOfWayRule};
 use crosswalk_fleet_sim::envelope::{evaluate_cell, run_envelope, summarise, EnvelopeGrid};
+use crosswalk_law::{DecisionProfile, RightOfWayRule};
 
 /// Gaps every 0.05 s up to 3 s (where every contact of the dense grid lies) and every
 /// 0.5 s beyond; the slow speeds and long delays where full throttle is the only
@@ -63,7 +63,7 @@ fn guarded_makes_no_contact_where_contact_was_avoidable() {
 }
 
 fn yield_half_roadway() -> RightOfWayRule {
-    use crosswalk_controller::law::{Obligation, Zone};
+    use crosswalk_law::{Obligation, Zone};
     RightOfWayRule {
         obligation: Obligation::Yield,
         zone: Zone::HalfRoadway {

@@ -9,10 +9,10 @@
 //! - in lane A, same side, at gaps under about 1.4 s the `paper` rule meets the
 //!   pedestrian (SPEC section 5); the `guarded` profile does not.
 
-use crosswalk_controller::law::{ControllerParams, DecisionProfile, Mode};
 use crosswalk_fleet_sim::paper_trials::experiment_rule;
 use crosswalk_fleet_sim::scenario::Side;
 use crosswalk_fleet_sim::sweep::{gap_grid, sweep, SweepRow};
+use crosswalk_law::{ControllerParams, DecisionProfile, Mode};
 
 const A_CMF: f64 = 2.0;
 const V_LIMIT: f64 = 4.5;

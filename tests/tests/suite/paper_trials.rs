@@ -1,12 +1,12 @@
 //! SPEC 3.4: the six trials of the paper's experimental table, replayed with the test
 //! vehicle's 0.5 s actuation delay.
 
-use crosswalk_controller::law::{ControllerParams, DecisionProfile, Mode};
 use crosswalk_fleet_sim::paper_trials::{
     experiment_rule, replay, replay_all, PaperTrialResult, PAPER_TRIALS, TEST_VEHICLE_DELAY_S,
 };
 use crosswalk_fleet_sim::scenario::Profile;
 use crosswalk_fleet_sim::trial::{run_trial, TrialConfig};
+use crosswalk_law::{ControllerParams, DecisionProfile, Mode};
 
 const A_CMF: f64 = 2.0;
 

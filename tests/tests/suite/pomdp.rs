@@ -1,13 +1,13 @@
 //! The POMDP baseline (SPEC section 6) in the paper's study, beside the hybrid
 //! controller: it meets no pedestrian, and it reproduces (or not) the paper's findings.
 
-use crosswalk_controller::law::ControllerParams;
-use crosswalk_controller::policy::pomdp::{PedestrianRates, QmdpPolicy};
 use crosswalk_fleet_sim::paper_trials::experiment_rule;
 use crosswalk_fleet_sim::scenario::Profile;
 use crosswalk_fleet_sim::study::{run_method, summarise, Method};
 use crosswalk_fleet_sim::sweep::CASES;
 use crosswalk_fleet_sim::trial::{run_trial, run_trial_with, TrialConfig};
+use crosswalk_law::policy::pomdp::{PedestrianRates, QmdpPolicy};
+use crosswalk_law::ControllerParams;
 
 fn policy() -> QmdpPolicy {
     let params = ControllerParams::SIMULATION.validate().unwrap();

@@ -1,14 +1,14 @@
 //! The in-process Monte Carlo study: deterministic for a seed whatever the threads,
 //! and the guarded profile meets no pedestrian.
 
-use crosswalk_controller::law::DecisionProfile;
-use crosswalk_controller::policy::pomdp::{PedestrianRates, QmdpPolicy};
-use crosswalk_controller::policy::HybridLaw;
 use crosswalk_fleet_sim::paper_trials::experiment_rule;
 use crosswalk_fleet_sim::study::{
     crossing_setup, method_params, run_method, run_study, summarise, Method,
 };
 use crosswalk_fleet_sim::trial::run_trial_with;
+use crosswalk_law::policy::pomdp::{PedestrianRates, QmdpPolicy};
+use crosswalk_law::policy::HybridLaw;
+use crosswalk_law::DecisionProfile;
 
 fn outcomes(seed: u64, threads: usize) -> String {
     let crossings = run_study(

@@ -76,11 +76,11 @@ pub use openapi::{openapi, ApiDoc, DOCS_HTML};
 pub use ops::DEFAULT_AUDIT_PAGE;
 
 use crate::fleet::{Fleet, Now};
-use crate::law::{ControllerParams, ParamsError, RightOfWayRule, RuleError};
 use crate::metrics::Metrics;
-use crate::rule_table::{RuleTable, StateCode};
 use crate::settings::{LiveSettings, Settings};
 use crate::store::{Store, StoredConfig};
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{ControllerParams, ParamsError, RightOfWayRule, RuleError};
 
 /// Everything the handlers share. Cheap to clone (all `Arc`s).
 #[derive(Clone)]
@@ -198,7 +198,7 @@ impl ConfigChange {
 mod state_code_text {
     use serde::{Deserialize, Deserializer, Serializer};
 
-    use crate::rule_table::StateCode;
+    use crosswalk_law::rule_table::StateCode;
 
     pub fn serialize<S: Serializer>(code: &StateCode, serializer: S) -> Result<S::Ok, S::Error> {
         serializer.serialize_str(code.as_str())

@@ -8,8 +8,8 @@ use super::auth::Actor;
 use super::error::ApiError;
 use super::extract::{IfMatch, JsonBody};
 use super::{with_etag, with_store, ApiState, ConfigChange};
-use crate::law::ControllerParams;
-use crate::policy::PolicyKind;
+use crosswalk_law::policy::PolicyKind;
+use crosswalk_law::ControllerParams;
 
 /// The parameters in force. The body is exactly what a PUT takes, so a client can GET,
 /// edit one field and PUT the document back with the ETag in `If-Match`.

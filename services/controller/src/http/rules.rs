@@ -11,9 +11,9 @@ use super::auth::Actor;
 use super::error::{unknown_state, ApiError};
 use super::extract::{IfMatch, JsonBody};
 use super::{with_etag, with_store, ApiState, ConfigChange};
-use crate::law::RightOfWayRule;
-use crate::rule_table::StateCode;
 use crate::settings::EffectiveRule;
+use crosswalk_law::rule_table::StateCode;
+use crosswalk_law::RightOfWayRule;
 
 /// `GET /v1/rules`.
 #[derive(Debug, Serialize)]

@@ -4,9 +4,9 @@
 use std::sync::Arc;
 
 use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
-use crosswalk_controller::law::{ControllerParams, InputField, Obligation, RightOfWayRule, Zone};
-use crosswalk_controller::rule_table::{RuleTable, StateCode};
 use crosswalk_controller::settings::Settings;
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{ControllerParams, InputField, Obligation, RightOfWayRule, Zone};
 use crosswalk_proto::{self as wire, Message};
 
 const MS: u64 = 1_000_000;

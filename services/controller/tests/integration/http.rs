@@ -17,14 +17,14 @@ use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
 use crosswalk_controller::http::{
     router, serve, settings_from_store, ApiState, ConfigChange, Tokens, MAX_BODY_BYTES,
 };
-use crosswalk_controller::law::{ControllerParams, Obligation, RightOfWayRule, Zone};
 use crosswalk_controller::metrics::Metrics;
-use crosswalk_controller::policy::pomdp::PedestrianRates;
-use crosswalk_controller::policy::PolicyKind;
 use crosswalk_controller::pomdp_tables::PomdpTables;
-use crosswalk_controller::rule_table::{RuleTable, StateCode};
 use crosswalk_controller::settings::LiveSettings;
 use crosswalk_controller::store::Store;
+use crosswalk_law::policy::pomdp::PedestrianRates;
+use crosswalk_law::policy::PolicyKind;
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{ControllerParams, Obligation, RightOfWayRule, Zone};
 use crosswalk_proto::{self as wire, Message};
 
 const TOKEN: &str = "alice-0123456789abcdef";

@@ -15,7 +15,7 @@ use crate::support::{Fixture, TOKEN};
 use crosswalk_controller::http::{
     serve, serve_with, ServeLimits, HEADER_READ_TIMEOUT, MAX_BODY_BYTES,
 };
-use crosswalk_controller::law::ControllerParams;
+use crosswalk_law::ControllerParams;
 
 /// The longest the tests wait for anything to happen.
 const DEADLINE: Duration = Duration::from_secs(10);

@@ -7,14 +7,12 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 
-use crosswalk_controller::law::{
-    ControllerParams, DecisionProfile, Obligation, RightOfWayRule, Zone,
-};
-use crosswalk_controller::rule_table::{RuleTable, StateCode};
 use crosswalk_controller::store::{
     action, AuditEntry, Store, StoreError, DB_FILE_NAME, MAX_AUDIT_PAGE, SCHEMA_VERSION,
     SHIPPED_REVISION,
 };
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{ControllerParams, DecisionProfile, Obligation, RightOfWayRule, Zone};
 
 type TestResult = Result<(), Box<dyn Error>>;
 

@@ -8,9 +8,9 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use zenoh::{Session, Wait};
 
-use crosswalk_controller::law::{Params, RightOfWayRule};
-use crosswalk_controller::policy::PolicyKind;
-use crosswalk_controller::rule_table::StateCode;
+use crosswalk_law::policy::PolicyKind;
+use crosswalk_law::rule_table::StateCode;
+use crosswalk_law::{Params, RightOfWayRule};
 
 use super::{io, print_json, rule_for, usage, CliError};
 use crate::bus::{
@@ -80,7 +80,7 @@ fn connect(bus: &BusOptions) -> Result<(Session, Vec<String>, ControllerInfo), C
     let first = instances
         .first()
         .ok_or_else(|| CliError::Io("no controller on the bus".to_owned()))?;
-    let info = controller_info(&session, &bus.prefix, first).map_err(failed)?;
+    let info = controller_info(&session, &bus.keys, first).map_err(failed)?;
     Ok((session, instances, info))
 }
 
@@ -215,10 +215,7 @@ pub(crate) struct LiveArgs {
 
 impl LiveArgs {
     /// The run's configuration; the vehicles' physics are the controller's parameters.
-    fn config(
-        &self,
-        params: &crosswalk_controller::law::ControllerParams,
-    ) -> Result<LiveConfig, CliError> {
+    fn config(&self, params: &crosswalk_law::ControllerParams) -> Result<LiveConfig, CliError> {
         if self.vehicles == 0 || self.vehicles > 100_000 {
             return Err(usage(format!(
                 "--vehicles must be between 1 and 100000, got {}",
@@ -273,7 +270,7 @@ impl LiveArgs {
 
     /// Checks what can be checked before touching the bus.
     fn precheck(&self) -> Result<(), CliError> {
-        self.config(&crosswalk_controller::law::ControllerParams::SIMULATION)
+        self.config(&crosswalk_law::ControllerParams::SIMULATION)
             .map(|_| ())
     }
 }
@@ -321,7 +318,7 @@ fn live_run(
     };
     let report = crate::live::run(
         session,
-        &bus.prefix,
+        &bus.keys,
         config,
         &mut progress,
         events.as_mut().map(|w| w as &mut dyn Write),
@@ -461,7 +458,7 @@ pub(crate) fn bench(
         let pinger = scope.spawn(|| {
             raw_round_trips(
                 &session,
-                &bus.prefix,
+                &bus.keys,
                 &info.instance_id,
                 payload_bytes,
                 ping_rate_hz,
@@ -471,14 +468,14 @@ pub(crate) fn bench(
         let report = live_run(&session, &bus, &config, args.events.as_deref());
         let rtt = pinger
             .join()
-            .unwrap_or_else(|_| Err(BusError::Zenoh("the round-trip thread panicked".to_owned())));
+            .unwrap_or_else(|_| Err(BusError::Panicked("round-trip")));
         (report, rtt)
     });
     let report = report?;
     let rtt = LatencyUs::of(&rtt.map_err(failed)?);
     // An overloaded controller may still be working through its backlog: a few tries,
     // and a run whose controller never answers still reports what it measured.
-    let after = (0..3).find_map(|_| controller_info(&session, &bus.prefix, &info.instance_id).ok());
+    let after = (0..3).find_map(|_| controller_info(&session, &bus.keys, &info.instance_id).ok());
     if after.is_none() {
         eprintln!(
             "warning: controller {} did not answer its info query after the run: memory unknown",

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use serde::Serialize;
 
-use crosswalk_controller::law::{ControllerParams, DecisionProfile, Mode, RightOfWayRule};
-use crosswalk_controller::rule_table::{RuleTable, StateCode};
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{ControllerParams, DecisionProfile, Mode, RightOfWayRule};
 
 use crate::paper_trials::replay_all;
 use crate::scenario::{Profile, Side};
@@ -635,15 +635,13 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
             }
             let params = crate::study::study_params(DecisionProfile::default())
                 .map_err(|e| usage(e.to_string()))?;
-            let rates =
-                crosswalk_controller::policy::pomdp::PedestrianRates::shipped().map_err(io)?;
-            let model =
-                crosswalk_controller::policy::pomdp::model_for(&params, &rates).map_err(io)?;
+            let rates = crosswalk_law::policy::pomdp::PedestrianRates::shipped().map_err(io)?;
+            let model = crosswalk_law::policy::pomdp::model_for(&params, &rates).map_err(io)?;
             let mut times_ms = Vec::new();
             let mut last = None;
             for _ in 0..repeat {
                 let started = std::time::Instant::now();
-                let table = crosswalk_controller::policy::pomdp::solve(&model).map_err(io)?;
+                let table = crosswalk_law::policy::pomdp::solve(&model).map_err(io)?;
                 times_ms.push(started.elapsed().as_secs_f64() * 1e3);
                 last = Some(table);
             }
@@ -653,10 +651,10 @@ fn run(cli: Cli, mut out: &mut dyn Write) -> Result<(), CliError> {
             let report = SolveReport {
                 model_key: format!("{:016x}", model.key()),
                 states: model.state_count(),
-                actions: crosswalk_controller::policy::pomdp::ACTION_COUNT,
+                actions: crosswalk_law::policy::pomdp::ACTION_COUNT,
                 sweeps: table.iterations(),
                 residual: table.residual(),
-                bellman_residual: crosswalk_controller::policy::pomdp::bellman_residual(&table),
+                bellman_residual: crosswalk_law::policy::pomdp::bellman_residual(&table),
                 median_ms: sorted[sorted.len() / 2],
                 min_ms: sorted[0],
                 max_ms: sorted[sorted.len() - 1],

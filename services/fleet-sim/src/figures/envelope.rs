@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
-use crosswalk_controller::law::DecisionProfile;
+use crosswalk_law::DecisionProfile;
 
 use super::{
     draw_header, draw_mesh, font, prepare, write_svg_and_png, DrawResult, Figure, FigureError,

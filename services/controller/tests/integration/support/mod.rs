@@ -10,13 +10,13 @@ use std::sync::{Arc, Mutex};
 
 use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
 use crosswalk_controller::http::{settings_from_store, ApiState, Tokens};
-use crosswalk_controller::law::ControllerParams;
 use crosswalk_controller::metrics::Metrics;
-use crosswalk_controller::policy::pomdp::PedestrianRates;
 use crosswalk_controller::pomdp_tables::PomdpTables;
-use crosswalk_controller::rule_table::RuleTable;
 use crosswalk_controller::settings::LiveSettings;
 use crosswalk_controller::store::Store;
+use crosswalk_law::policy::pomdp::PedestrianRates;
+use crosswalk_law::rule_table::RuleTable;
+use crosswalk_law::ControllerParams;
 use crosswalk_proto::{self as wire, Message};
 
 /// A configured token (named `alice`).

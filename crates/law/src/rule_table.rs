@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use crate::law::{Obligation, RightOfWayRule, Zone};
+use crate::{Obligation, RightOfWayRule, Zone};
 
 /// The researched table, as shipped.
 pub const SHIPPED_CSV: &str = include_str!("../data/us_state_crosswalk_laws.csv");

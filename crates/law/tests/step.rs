@@ -2,7 +2,7 @@
 //! formula, and the edge cases (v = 0, d = 0, d < 0, standing, walking away, several
 //! pedestrians, a vanishing track, invalid and stale input).
 
-use crosswalk_controller::law::{
+use crosswalk_law::{
     step, Cause, Command, ControllerParams, ControllerState, DecisionProfile, InputField, Inputs,
     Mode, Obligation, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Zone, MAX_PEDESTRIANS,
 };

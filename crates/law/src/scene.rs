@@ -109,8 +109,8 @@ impl Scene {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::params::ControllerParams;
-    use crate::law::rule::Zone;
+    use crate::params::ControllerParams;
+    use crate::rule::Zone;
 
     fn scene(obligation: Obligation, zone: Zone, ego_lane: u8) -> Scene {
         let params = ControllerParams::SIMULATION.validate().unwrap();

@@ -3,7 +3,7 @@ use std::sync::OnceLock;
 use proptest::prelude::*;
 
 use super::*;
-use crate::law::{ControllerParams, InputField, PedestrianTrack, RoadGeometry};
+use crate::{ControllerParams, InputField, PedestrianTrack, RoadGeometry};
 
 fn params() -> Params {
     ControllerParams::SIMULATION

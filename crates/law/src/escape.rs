@@ -53,9 +53,9 @@ pub fn clearance_m(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::geometry::RoadGeometry;
-    use crate::law::params::ControllerParams;
-    use crate::law::rule::RightOfWayRule;
+    use crate::geometry::RoadGeometry;
+    use crate::params::ControllerParams;
+    use crate::rule::RightOfWayRule;
 
     #[test]
     fn spec_example_speeding_up_meets_the_pedestrian_braking_does_not() {

@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use crate::law::{step_in_place, Command, ControllerState, Inputs, Params, RightOfWayRule};
+use crate::{step_in_place, Command, ControllerState, Inputs, Params, RightOfWayRule};
 
 pub mod pomdp;
 
@@ -127,7 +127,7 @@ impl Default for AnyMemory {
 
 impl AnyMemory {
     /// The mode after the last tick.
-    pub fn mode(&self) -> crate::law::Mode {
+    pub fn mode(&self) -> crate::Mode {
         match self {
             AnyMemory::Hybrid(state) => state.mode(),
             AnyMemory::Pomdp(state) => state.mode(),
@@ -135,7 +135,7 @@ impl AnyMemory {
     }
 
     /// Why the vehicle is in that mode.
-    pub fn reason(&self) -> &crate::law::Reason {
+    pub fn reason(&self) -> &crate::Reason {
         match self {
             AnyMemory::Hybrid(state) => state.reason(),
             AnyMemory::Pomdp(state) => state.reason(),

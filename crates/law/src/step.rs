@@ -732,7 +732,7 @@ fn mode_command(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::params::ControllerParams;
+    use crate::params::ControllerParams;
 
     #[test]
     fn durations_follow_the_parameters_of_each_tick() {

@@ -21,17 +21,17 @@ use axum::http::{header, Method, Request};
 use clap::FromArgMatches;
 use tower::ServiceExt;
 
-use crate::fleet::{Decision, Fleet, FleetLimits, LawClock, Now, PerceptionOutcome};
-use crate::http::{router, settings_from_store, ApiState, Tokens};
-use crate::law::{
+use crosswalk_controller::fleet::{Decision, Fleet, FleetLimits, LawClock, Now, PerceptionOutcome};
+use crosswalk_controller::http::{router, settings_from_store, ApiState, Tokens};
+use crosswalk_controller::metrics::Metrics;
+use crosswalk_controller::settings::{LiveSettings, Settings};
+use crosswalk_controller::store::Store;
+use crosswalk_law::policy::pomdp::{PedestrianRates, PomdpModel, QTable};
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{
     step_in_place, ControllerParams, ControllerState, DecisionProfile, Params, PedestrianTrack,
     RightOfWayRule, RoadGeometry,
 };
-use crate::metrics::Metrics;
-use crate::policy::pomdp::{PedestrianRates, PomdpModel, QTable};
-use crate::rule_table::{RuleTable, StateCode};
-use crate::settings::{LiveSettings, Settings};
-use crate::store::Store;
 use crosswalk_proto::{self as wire, Message};
 
 /// A fuzz target's body.
@@ -248,14 +248,14 @@ pub fn perception(data: &[u8]) {
         let length = usize::from(input.u16());
         let payload = input.bytes(length);
         if vehicle & 0x40 != 0 {
-            let Ok(batch) = crate::batch::decode(payload) else {
+            let Ok(batch) = crosswalk_bus::wire::decode_batch(payload) else {
                 continue;
             };
             assert!(batch.perceptions.len() <= wire::MAX_BATCH_PERCEPTIONS);
             for perception in &batch.perceptions {
                 let id = perception.vehicle_id.as_str();
                 // This fleet's filter: the bus checks the instance's `--vehicles`.
-                if !crate::batch::is_vehicle_id(id) || !FUZZ_VEHICLES.contains(&id) {
+                if !crosswalk_bus::keys::is_vehicle_id(id) || !FUZZ_VEHICLES.contains(&id) {
                     continue;
                 }
                 let outcome = fleet.on_batched_perception(perception, &settings, now);
@@ -329,7 +329,7 @@ pub fn law_step(data: &[u8]) {
             .iter()
             .map(|tick| {
                 stamp_ns += tick.dt_ns;
-                let inputs = crate::law::Inputs {
+                let inputs = crosswalk_law::Inputs {
                     stamp_ns,
                     distance_to_stop_m: tick.distance_to_stop_m,
                     speed_mps: tick.speed_mps,
@@ -364,8 +364,9 @@ fn shipped_rule(code: &str) -> RightOfWayRule {
 /// The statuses the OpenAPI document gives an operation, by method and path template.
 fn documented_statuses(method: &str, path: &str) -> Vec<u16> {
     static DOCUMENT: OnceLock<serde_json::Value> = OnceLock::new();
-    let document =
-        DOCUMENT.get_or_init(|| serde_json::to_value(crate::http::openapi()).unwrap_or_default());
+    let document = DOCUMENT.get_or_init(|| {
+        serde_json::to_value(crosswalk_controller::http::openapi()).unwrap_or_default()
+    });
     document["paths"][path][method]["responses"]
         .as_object()
         .map(|responses| responses.keys().filter_map(|k| k.parse().ok()).collect())
@@ -683,7 +684,7 @@ pub fn config_loaders(data: &[u8]) {
             let Ok(text) = std::str::from_utf8(contents) else {
                 return;
             };
-            if let Ok(params) = crate::cli::params_from_json(text) {
+            if let Ok(params) = crosswalk_controller::cli::params_from_json(text) {
                 assert!(params.validate().is_ok(), "loaded invalid params");
             }
         }
@@ -730,17 +731,18 @@ pub fn config_loaders(data: &[u8]) {
             {
                 return;
             }
-            let Ok(matches) = crate::cli::command().try_get_matches_from(argv) else {
+            let Ok(matches) = crosswalk_controller::cli::command().try_get_matches_from(argv)
+            else {
                 return;
             };
             let Some(("serve", serve)) = matches.subcommand() else {
                 return;
             };
-            let Ok(args) = crate::config::ServeArgs::from_arg_matches(serve) else {
+            let Ok(args) = crosswalk_controller::config::ServeArgs::from_arg_matches(serve) else {
                 return;
             };
             if let Ok(config) = args.validate() {
-                let _ = crate::bus::zenoh_config(&config.zenoh);
+                let _ = crosswalk_bus::zenoh_config(&config.zenoh);
             }
         }
     }
@@ -876,7 +878,7 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
     seeds.push((
         "rule_table",
         "shipped".to_owned(),
-        crate::rule_table::SHIPPED_CSV.as_bytes().to_vec(),
+        crosswalk_law::rule_table::SHIPPED_CSV.as_bytes().to_vec(),
     ));
 
     let file = |selector: u8, contents: &[u8]| [&[selector][..], contents].concat();
@@ -898,7 +900,7 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
         "rates".to_owned(),
         file(
             2,
-            crate::policy::pomdp::rates::SHIPPED_RATES_JSON.as_bytes(),
+            crosswalk_law::policy::pomdp::rates::SHIPPED_RATES_JSON.as_bytes(),
         ),
     ));
     seeds.push((

@@ -13,7 +13,7 @@
 
 use serde::Serialize;
 
-use crate::law::{
+use crate::{
     input_fault, Cause, Command, Inputs, Mode, Params, Reason, RightOfWayRule, Scene, TrackMemory,
 };
 

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crosswalk_controller::fuzz::{seeds, TARGETS};
+use crosswalk_fuzz_targets::{seeds, TARGETS};
 
 fn fuzz_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz")
@@ -56,7 +56,7 @@ fn every_target_has_a_cargo_fuzz_binary_and_seeds() {
         let text = std::fs::read_to_string(&source)
             .unwrap_or_else(|err| panic!("{}: {err}", source.display()));
         assert!(
-            text.contains(&format!("crosswalk_controller::fuzz::{name}(")),
+            text.contains(&format!("crosswalk_fuzz_targets::{name}(")),
             "{} does not call its body",
             source.display()
         );

@@ -19,7 +19,7 @@ use serde::Serialize;
 
 use super::rates::{Chain, PedestrianRates};
 pub use super::rates::{AHEAD, PASSED, PEDESTRIAN_STATES, RELEVANT};
-use crate::law::Params;
+use crate::Params;
 
 /// Crosswalk width the grid assumes, m (SPEC section 1's default). Perception reports
 /// the width per message; the grid cannot follow it, so it fixes the default.
@@ -377,7 +377,7 @@ impl Fnv64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::ControllerParams;
+    use crate::ControllerParams;
 
     fn spec_model() -> PomdpModel {
         let params = ControllerParams::SIMULATION

@@ -1,6 +1,6 @@
 //! Properties of the law over generated inputs (proptest).
 
-use crosswalk_controller::law::{
+use crosswalk_law::{
     step, step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, Kinematics,
     Mode, Obligation, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Zone,
 };

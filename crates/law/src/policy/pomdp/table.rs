@@ -174,9 +174,9 @@ impl Reader<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::ControllerParams;
     use crate::policy::pomdp::rates::PedestrianRates;
     use crate::policy::pomdp::solve::solve;
+    use crate::ControllerParams;
 
     fn solved() -> (PomdpModel, QTable) {
         let params = ControllerParams::SIMULATION

@@ -248,9 +248,9 @@ pub fn bellman_residual(table: &QTable) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::law::ControllerParams;
     use crate::policy::pomdp::model::HOLD_ACTION;
     use crate::policy::pomdp::rates::PedestrianRates;
+    use crate::ControllerParams;
 
     fn spec_model() -> PomdpModel {
         let params = ControllerParams::SIMULATION

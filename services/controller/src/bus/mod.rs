@@ -1,0 +1,249 @@
+//! The Zenoh shell around the fleet: perception in, commands and mode changes out,
+//! a liveliness token, the status and info queryables and the stale-input watchdog.
+//!
+//! A perception's path, by file:
+//! - [`ingress`]: the subscriber callback takes a vehicle's perception (or a batch of
+//!   them), hands it to [`Fleet`], and publishes what it returns straight from the
+//!   callback;
+//! - [`egress`]: a vehicle's command on its own key, at real-time priority and dropped
+//!   on congestion (a late command is worse than none), or its source's
+//!   `CommandBatch`; mode changes go to the mode task;
+//! - [`vehicle_keys`]: the keys declared for each vehicle, so Zenoh routes its messages
+//!   from a cached route;
+//! - [`batch_routes`]: which vehicles are answered through which batch source;
+//! - [`modes`]: the task that owns one cached `AdvancedPublisher` per vehicle, so a late
+//!   subscriber learns the current mode;
+//! - [`watchdog`]: fail-safe commands for vehicles whose input went stale;
+//! - [`queries`]: the status and info queryables and the ping echo.
+//!
+//! Commands are not `express`: an express message needs a batch of its own, and with
+//! Zenoh's default real-time queue of two batches a burst of perceptions (a fleet's
+//! vehicles in step) dropped commands; batched, they go out at once when the link is
+//! free and share a batch only under back-pressure.
+//!
+//! A batch source (a fleet gateway, a simulator) sends many vehicles' perceptions in one
+//! `PerceptionBatch` and gets their commands and mode changes back in one
+//! `CommandBatch`: per vehicle, Zenoh's routing and dispatch cost several times the
+//! law's step, so a batch of twenty costs the bus about what one perception does. Its
+//! vehicles get no keys of their own, so a fleet that joins through a batch declares
+//! nothing per vehicle either.
+
+use std::sync::atomic::{AtomicU64, AtomicUsize};
+use std::sync::{Arc, Mutex};
+
+use tokio::sync::{mpsc, watch};
+use tokio::task::JoinHandle;
+use zenoh::key_expr::KeyExpr;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Subscriber;
+use zenoh::query::{Query, Queryable};
+use zenoh::sample::Sample;
+use zenoh::Session;
+
+use crate::clock::Clock;
+use crate::config::ServiceConfig;
+use crate::fleet::Fleet;
+use crate::metrics::Metrics;
+use crate::settings::LiveSettings;
+
+mod batch_routes;
+mod egress;
+mod ingress;
+mod modes;
+mod queries;
+mod vehicle_keys;
+mod watchdog;
+
+pub use batch_routes::{COMMAND_BATCH_BYTES, MAX_BATCH_SOURCES};
+
+use batch_routes::{BatchSource, Batches};
+use modes::ModeEvent;
+use vehicle_keys::CommandPublishers;
+
+/// A failure to start or stop the bus.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error(transparent)]
+    Config(#[from] crosswalk_bus::SessionError),
+    #[error("the served key expression {keyexpr}: {source}")]
+    KeyExpr {
+        keyexpr: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("zenoh: {0}")]
+    Zenoh(#[source] zenoh::Error),
+}
+
+/// The state the bus shares with the HTTP API.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    pub settings: Arc<LiveSettings>,
+    pub fleet: Arc<Fleet>,
+    pub metrics: Arc<Metrics>,
+    pub clock: Clock,
+}
+
+struct Shared {
+    controller: Controller,
+    session: Session,
+    config: ServiceConfig,
+    modes: mpsc::UnboundedSender<ModeEvent>,
+    commands: CommandPublishers,
+    batches: Mutex<Batches<BatchSource>>,
+    /// How many vehicles are routed through batches: while none are, a perception on
+    /// a vehicle's own key need not look at [`Shared::batches`].
+    batched_vehicles: AtomicUsize,
+    /// `<prefix>/vehicle/<filter>/perception`: which vehicle ids this instance serves,
+    /// for the ids inside a batch.
+    served: KeyExpr<'static>,
+    /// Rate limit of the warnings about refused batches, mono ns of the last one.
+    last_batch_warning_ns: AtomicU64,
+}
+
+/// The running bus; [`BusHandle::shutdown`] stops it cleanly.
+pub struct BusHandle {
+    shared: Arc<Shared>,
+    token: LivelinessToken,
+    subscriber: Subscriber<()>,
+    batch_subscriber: Subscriber<()>,
+    queryable: Queryable<()>,
+    ping: Subscriber<()>,
+    info: Queryable<()>,
+    stop: watch::Sender<bool>,
+    watchdog: JoinHandle<()>,
+    mode_task: JoinHandle<()>,
+}
+
+impl std::fmt::Debug for BusHandle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BusHandle")
+            .field("zid", &self.shared.session.zid())
+            .finish()
+    }
+}
+
+/// Opens the Zenoh session and starts serving the fleet on it.
+pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<BusHandle, BusError> {
+    let session = zenoh::open(crosswalk_bus::zenoh_config(&config.zenoh)?)
+        .await
+        .map_err(BusError::Zenoh)?;
+    let (modes_tx, modes_rx) = mpsc::unbounded_channel();
+    let served =
+        KeyExpr::try_from(config.perception_keyexpr()).map_err(|source| BusError::KeyExpr {
+            keyexpr: config.perception_keyexpr(),
+            source,
+        })?;
+    let shared = Arc::new(Shared {
+        controller,
+        session: session.clone(),
+        config: config.clone(),
+        modes: modes_tx,
+        commands: CommandPublishers::new(),
+        batches: Mutex::new(Batches::default()),
+        batched_vehicles: AtomicUsize::new(0),
+        served,
+        last_batch_warning_ns: AtomicU64::new(0),
+    });
+
+    let mode_task = tokio::spawn(modes::publish_modes(
+        session.clone(),
+        config.clone(),
+        Arc::clone(&shared.controller.metrics),
+        modes_rx,
+    ));
+    let on_sample = Arc::clone(&shared);
+    let subscriber = session
+        .declare_subscriber(config.perception_keyexpr())
+        .callback(move |sample: Sample| on_sample.on_sample(&sample))
+        .await
+        .map_err(BusError::Zenoh)?;
+    let on_batch = Arc::clone(&shared);
+    let batch_subscriber = session
+        .declare_subscriber(config.batch_keyexpr())
+        .callback(move |sample: Sample| on_batch.on_batch(&sample))
+        .await
+        .map_err(BusError::Zenoh)?;
+    let on_query = Arc::clone(&shared);
+    let queryable = session
+        .declare_queryable(config.status_keyexpr())
+        .callback(move |query: Query| on_query.on_query(&query))
+        .await
+        .map_err(BusError::Zenoh)?;
+    let on_ping = Arc::clone(&shared);
+    let ping = session
+        .declare_subscriber(config.keys.ping(&config.instance_id))
+        .callback(move |sample: Sample| on_ping.on_ping(&sample))
+        .await
+        .map_err(BusError::Zenoh)?;
+    let on_info = Arc::clone(&shared);
+    let info = session
+        .declare_queryable(config.keys.info(&config.instance_id))
+        .callback(move |query: Query| on_info.on_info(&query))
+        .await
+        .map_err(BusError::Zenoh)?;
+    let token = session
+        .liveliness()
+        .declare_token(config.liveliness_key())
+        .await
+        .map_err(BusError::Zenoh)?;
+
+    let (stop, stopped) = watch::channel(false);
+    let watchdog = tokio::spawn(watchdog::run(Arc::clone(&shared), stopped));
+    tracing::info!(
+        zid = %session.zid(),
+        perception = %config.perception_keyexpr(),
+        liveliness = %config.liveliness_key(),
+        "controller on the bus"
+    );
+    Ok(BusHandle {
+        shared,
+        token,
+        subscriber,
+        batch_subscriber,
+        queryable,
+        ping,
+        info,
+        stop,
+        watchdog,
+        mode_task,
+    })
+}
+
+impl BusHandle {
+    pub fn session(&self) -> &Session {
+        &self.shared.session
+    }
+
+    /// Stops taking perceptions, withdraws the liveliness token, publishes the mode
+    /// changes still queued, and closes the session.
+    pub async fn shutdown(self) -> Result<(), BusError> {
+        let BusHandle {
+            shared,
+            token,
+            subscriber,
+            batch_subscriber,
+            queryable,
+            ping,
+            info,
+            stop,
+            watchdog,
+            mode_task,
+        } = self;
+        let _ = stop.send(true);
+        let _ = watchdog.await;
+        subscriber.undeclare().await.map_err(BusError::Zenoh)?;
+        batch_subscriber
+            .undeclare()
+            .await
+            .map_err(BusError::Zenoh)?;
+        queryable.undeclare().await.map_err(BusError::Zenoh)?;
+        ping.undeclare().await.map_err(BusError::Zenoh)?;
+        info.undeclare().await.map_err(BusError::Zenoh)?;
+        token.undeclare().await.map_err(BusError::Zenoh)?;
+        let _ = shared.modes.send(ModeEvent::Stop);
+        let _ = mode_task.await;
+        shared.session.close().await.map_err(BusError::Zenoh)?;
+        Ok(())
+    }
+}

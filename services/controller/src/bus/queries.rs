@@ -1,0 +1,97 @@
+//! What the bus answers besides commands: a vehicle's status, the instance's info, and
+//! the ping echo a load test measures the raw round trip with.
+
+use crosswalk_proto::Message;
+use zenoh::key_expr::KeyExpr;
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::query::Query;
+use zenoh::sample::Sample;
+use zenoh::Wait;
+
+use super::Shared;
+
+impl Shared {
+    /// The raw round trip: the payload back, untouched, with the commands' QoS.
+    pub(super) fn on_ping(&self, sample: &Sample) {
+        let sent = self
+            .session
+            .put(
+                self.config.keys.pong(&self.config.instance_id),
+                sample.payload().clone(),
+            )
+            .priority(Priority::RealTime)
+            .congestion_control(CongestionControl::Drop)
+            .wait();
+        if let Err(err) = sent {
+            tracing::debug!(error = %err, "pong not published");
+        }
+    }
+
+    pub(super) fn on_info(&self, query: &Query) {
+        let settings = self.controller.settings.snapshot();
+        let info = serde_json::json!({
+            "instance_id": self.config.instance_id,
+            "version": env!("CARGO_PKG_VERSION"),
+            "law_clock": self.config.law_clock.as_str(),
+            "vehicles": self.controller.fleet.len(),
+            "rss_bytes": resident_set_bytes(),
+            "params_revision": settings.params_revision(),
+            "params": settings.params().get(),
+            "overridden_states": settings
+                .overridden_states()
+                .iter()
+                .map(|code| code.as_str())
+                .collect::<Vec<_>>(),
+        });
+        if let Err(err) = query
+            .reply(
+                self.config.keys.info(&self.config.instance_id),
+                info.to_string(),
+            )
+            .wait()
+        {
+            tracing::debug!(error = %err, "info reply failed");
+        }
+    }
+
+    pub(super) fn on_query(&self, query: &Query) {
+        let now = self.controller.clock.now();
+        let fleet = &self.controller.fleet;
+        let asked = query.key_expr();
+        let ids: Vec<String> = match self.config.keys.vehicle_of(asked.as_str()) {
+            Some(id) if !id.contains('*') && !id.contains('$') => vec![id.to_owned()],
+            _ => fleet
+                .summaries(now)
+                .into_iter()
+                .map(|v| v.vehicle_id)
+                .collect(),
+        };
+        for id in ids {
+            let Ok(key) = KeyExpr::try_from(self.config.keys.status(&id)) else {
+                continue;
+            };
+            if !asked.intersects(&key) {
+                continue;
+            }
+            if let Some(status) = fleet.status(&id, now) {
+                if let Err(err) = query.reply(key, status.encode_to_vec()).wait() {
+                    tracing::debug!(vehicle = %id, error = %err, "status reply failed");
+                }
+            }
+        }
+    }
+}
+
+/// This process's resident memory, from `/proc` (`None` where there is no `/proc`).
+fn resident_set_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kib: u64 = line
+        .trim_start_matches("VmRSS:")
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kib * 1024)
+}
