@@ -1,5 +1,5 @@
 //! The commands the controller issued recently, and the prediction built on them
-//! (SPEC 3.3): a command issued at `t` acts from `t + t_delay`, so the commands of the
+//! (SPEC section 3.3): a command issued at `t` acts from `t + t_delay`, so the commands of the
 //! last `t_delay` decide where the vehicle will be when a new command starts to act.
 
 /// Entries the history holds. It is a fixed array so a tick never allocates.

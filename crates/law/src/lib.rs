@@ -9,6 +9,33 @@
 //! Beside the law: [`policy`], one interface for the hybrid law and the POMDP baseline
 //! (SPEC section 6), and [`rule_table`], the researched right-of-way rule of each US
 //! state (SPEC section 2), compiled in from `data/`.
+//!
+//! ```
+//! use crosswalk_law::*;
+//!
+//! let params = ControllerParams::SIMULATION.validate()?; // every field checked, errors name it
+//! let rule = RightOfWayRule { obligation: Obligation::Yield, zone: Zone::FullRoadway };
+//! let walker = PedestrianTrack { id: 7, lateral_position_m: -1.0, lateral_velocity_mps: 1.2 };
+//! let inputs = Inputs {
+//!     stamp_ns: 0,
+//!     distance_to_stop_m: 20.0,
+//!     speed_mps: 4.5,
+//!     ego_lane: 0,
+//!     road: RoadGeometry::FOUR_LANES,
+//!     pedestrians: &[walker],
+//!     input_stale: false,
+//!     rejected: None,
+//! };
+//! let (next_state, command) = step(&ControllerState::new(), &inputs, &params, &rule);
+//! assert_eq!(command.mode, Mode::Yielding);
+//! assert_eq!(command.reason.cause, Cause::ComfortableStopPossible);
+//! assert_eq!(command.reason.pedestrian_id, Some(7));
+//! // Far from the stopping point, a yielding vehicle holds its speed until braking at
+//! // a_cmf would stop it there.
+//! assert_eq!(command.accel_mps2, 0.0);
+//! assert_eq!(next_state.mode(), Mode::Yielding);
+//! # Ok::<(), ParamsError>(())
+//! ```
 
 mod escape;
 mod geometry;

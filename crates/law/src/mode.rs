@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::rule::RightOfWayRule;
 
-/// The hybrid controller's discrete mode (SPEC 3.1).
+/// The hybrid controller's discrete mode (SPEC section 3.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {

@@ -286,7 +286,7 @@ mod tests {
     #[test]
     fn stopping_distances_include_the_brake_delay() {
         let p = ControllerParams::EXPERIMENTAL.validate().unwrap();
-        // SPEC 3.4: at 7 m/s, d_cmf = 12.25 + 3.5 and d_max = 2.72 + 3.5.
+        // SPEC section 3.4: at 7 m/s, d_cmf = 12.25 + 3.5 and d_max = 2.72 + 3.5.
         assert!((p.comfort_stop_distance_m(7.0) - 15.75).abs() < 1e-12);
         assert!((p.max_stop_distance_m(7.0) - (49.0 / 18.0 + 3.5)).abs() < 1e-12);
     }

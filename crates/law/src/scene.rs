@@ -1,5 +1,5 @@
 //! Who matters (relevance, SPEC section 2) and whether they block (time advantage,
-//! SPEC 3.2), for one tick's geometry and rule.
+//! SPEC section 3.2), for one tick's geometry and rule.
 
 use super::geometry::{Footprint, PedestrianTrack, RoadGeometry};
 use super::params::Params;

@@ -1,8 +1,8 @@
 //! One control tick: `step(state, inputs, params, rule) -> (state, command)`.
 //!
 //! The order inside a tick is fixed: check the clock and the input, predict where the
-//! vehicle will be when this tick's command acts, take the transitions of SPEC 3.2 for
-//! the current mode, then compute the new mode's command (SPEC 3.3).
+//! vehicle will be when this tick's command acts, take the transitions of SPEC section 3.2 for
+//! the current mode, then compute the new mode's command (SPEC section 3.3).
 
 use super::escape::clearance_m;
 use super::geometry::{PedestrianTrack, RoadGeometry};
@@ -423,7 +423,7 @@ fn fail_safe(
     fail_safe_accel(estimate.map(|est| est.kinematics), params)
 }
 
-/// The FAIL_SAFE brake (SPEC 5): `a_cmf`, harder if that is what stops the vehicle
+/// The FAIL_SAFE brake (SPEC section 5): `a_cmf`, harder if that is what stops the vehicle
 /// before the stopping point. A vehicle whose commands stop arriving applies the same
 /// brake on its own, so the controller's and the vehicle's fail-safe agree.
 pub fn fail_safe_accel(kinematics: Option<Kinematics>, params: &Params) -> f64 {
@@ -461,7 +461,7 @@ fn reason_at(
     reason
 }
 
-/// SPEC 3.2 for the current mode.
+/// SPEC section 3.2 for the current mode.
 fn transition(
     state: &mut ControllerState,
     scene: &Scene,
@@ -680,7 +680,7 @@ fn begin_hard_braking(
     };
 }
 
-/// SPEC 3.3: the command of the (new) mode.
+/// SPEC section 3.3: the command of the (new) mode.
 fn mode_command(
     state: &mut ControllerState,
     measured: Kinematics,

@@ -1,4 +1,4 @@
-//! The six trials of the paper's experimental table (SPEC 3.4), replayed with the test
+//! The six trials of the paper's experimental table (SPEC section 3.4), replayed with the test
 //! vehicle's 0.5 s actuation delay.
 
 use serde::Serialize;

@@ -19,4 +19,5 @@ mod fleet_sim_bus;
 mod paper_claims;
 mod paper_trials;
 mod pomdp;
+mod spec_citations;
 mod study;

@@ -1,4 +1,4 @@
-//! SPEC 3.4: the six trials of the paper's experimental table, replayed with the test
+//! SPEC section 3.4: the six trials of the paper's experimental table, replayed with the test
 //! vehicle's 0.5 s actuation delay.
 
 use crosswalk_fleet_sim::paper_trials::{
@@ -160,7 +160,7 @@ fn the_delay_compensation_is_what_keeps_trial_1_at_comfort() {
     assert!(compensated.peak_decel_mps2 <= A_CMF + 1e-6);
     let rest = compensated.stop_distance_m.unwrap();
     assert!(rest.abs() < 0.1, "rests at {rest}");
-    // And trial 4 is a hard brake only because d_cmf counts the delay (SPEC 8.2).
+    // And trial 4 is a hard brake only because d_cmf counts the delay (SPEC section 8.2).
     assert_eq!(with_controller_delay(4, 0.0).modes[1], Mode::Yielding);
     assert_eq!(
         with_controller_delay(4, TEST_VEHICLE_DELAY_S).modes[1],
