@@ -194,10 +194,10 @@ const SHARDS: usize = 16;
 #[derive(Debug)]
 pub struct Fleet {
     /// Boxed: a vehicle is some 3.8 KB (the law's fixed-size history and tracks). Held
-    /// inline, the map's buckets were as large, and in a large fleet a lookup read a
-    /// bucket out of cache before it reached the vehicle; with a key and a pointer per
-    /// bucket the table stays in cache. A perception of a 5,000-vehicle fleet took about
-    /// a third less time (`perception_to_command/fleet_of_5000_in_turn`).
+    /// inline, the map's buckets would be as large, and in a large fleet a lookup would
+    /// read a bucket out of cache before it reached the vehicle; with a key and a pointer
+    /// per bucket the table stays in cache (the bench row
+    /// `perception_to_command/fleet_of_5000_in_turn` measures it).
     shards: Vec<Mutex<HashMap<String, Box<Vehicle>>>>,
     limits: FleetLimits,
     count: std::sync::atomic::AtomicUsize,

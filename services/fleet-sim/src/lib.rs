@@ -8,6 +8,7 @@ pub mod envelope;
 pub mod figures;
 pub mod fit;
 pub mod live;
+pub mod output;
 pub mod paper_trials;
 pub mod parallel;
 pub mod pedestrian;

@@ -157,8 +157,9 @@ impl Observation {
 ///
 /// Each step is `observe` (the pedestrian decides, the vehicle perceives), then `apply`
 /// (the controller's answer acts: metrics at this instant, then plant and pedestrian
-/// move). The split is exactly where the law used to be called, so a crossing driven
-/// by `step_in_place` gives the same outcome, bit for bit, as the loop it replaced.
+/// move). The split is where the controller's answer enters the loop, so a crossing
+/// driven by `step_in_place` in-process and one driven by a controller on the bus give
+/// the same outcome, bit for bit, for the same commands.
 #[derive(Debug, Clone)]
 pub struct Crossing {
     config: TrialConfig,

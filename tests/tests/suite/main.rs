@@ -21,3 +21,4 @@ mod paper_trials;
 mod pomdp;
 mod spec_citations;
 mod study;
+mod workspace;

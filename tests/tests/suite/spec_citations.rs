@@ -45,7 +45,11 @@ fn spec_sections(spec: &str) -> BTreeSet<String> {
     spec.lines()
         .filter(|line| line.starts_with("## ") || line.starts_with("### "))
         .filter_map(|line| {
-            let number = line.trim_start_matches('#').trim_start().split(' ').next()?;
+            let number = line
+                .trim_start_matches('#')
+                .trim_start()
+                .split(' ')
+                .next()?;
             let number = number.trim_end_matches('.');
             (!number.is_empty() && number.split('.').all(|p| p.parse::<u32>().is_ok()))
                 .then(|| number.to_owned())
@@ -84,8 +88,13 @@ fn every_cited_spec_section_exists() {
     let root = repo_root();
     let spec = std::fs::read_to_string(root.join("docs/spec.md")).expect("docs/spec.md");
     let sections = spec_sections(&spec);
-    for must in ["1", "2", "3", "3.1", "3.2", "3.3", "3.4", "4", "5", "6", "7", "8"] {
-        assert!(sections.contains(must), "docs/spec.md has no section {must}");
+    for must in [
+        "1", "2", "3", "3.1", "3.2", "3.3", "3.4", "4", "5", "6", "7", "8",
+    ] {
+        assert!(
+            sections.contains(must),
+            "docs/spec.md has no section {must}"
+        );
     }
     let mut files = Vec::new();
     readable_files(&root, &mut files);
@@ -95,12 +104,18 @@ fn every_cited_spec_section_exists() {
         let Ok(text) = std::fs::read_to_string(&path) else {
             continue;
         };
-        let shown = path.strip_prefix(&root).unwrap_or(&path).display().to_string();
+        let shown = path
+            .strip_prefix(&root)
+            .unwrap_or(&path)
+            .display()
+            .to_string();
         if shown == "tests/tests/suite/spec_citations.rs" {
             continue;
         }
         if shown != "CHANGELOG.md" && text.contains("SPEC.md") {
-            problems.push(format!("{shown}: names SPEC.md, which is not in the repository"));
+            problems.push(format!(
+                "{shown}: names SPEC.md, which is not in the repository"
+            ));
         }
         for citation in citations(&text) {
             match citation {
@@ -115,7 +130,10 @@ fn every_cited_spec_section_exists() {
         }
     }
     assert!(problems.is_empty(), "{}", problems.join("\n"));
-    assert!(cited >= 50, "only {cited} citations found: is the scan reading the tree?");
+    assert!(
+        cited >= 50,
+        "only {cited} citations found: is the scan reading the tree?"
+    );
 }
 
 #[test]
@@ -123,7 +141,11 @@ fn the_scan_reads_citations_as_written() {
     let text = "as SPEC section 3.3 says; SPEC section 5, and SPEC 8.2. Not SPECIAL 4.";
     assert_eq!(
         citations(text),
-        [Ok("3.3".to_owned()), Ok("5".to_owned()), Err("8.2".to_owned())]
+        [
+            Ok("3.3".to_owned()),
+            Ok("5".to_owned()),
+            Err("8.2".to_owned())
+        ]
     );
     let sections = spec_sections("# Title\n## 1. One\n### 1.2 Sub\n## Not numbered\n");
     assert_eq!(sections.into_iter().collect::<Vec<_>>(), ["1", "1.2"]);

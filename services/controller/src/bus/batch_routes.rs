@@ -162,13 +162,12 @@ impl Shared {
             .declare_publisher(key)
             .priority(BATCH_ANSWER_PRIORITY)
             .congestion_control(CongestionControl::Drop)
-            // Not express, as a vehicle's own command. Express took the way back's p99
-            // at 1,000 vehicles from 1.3 ms to 0.4 ms in 10 s runs, but over 30 s runs it
-            // lost most of the answers silently: each express message takes a batch of
-            // the real-time queue to itself, and when none is free within Zenoh's drop
-            // wait the message is dropped without an error to count. Dropped rather than
-            // blocking all the same: the receive path and the watchdog must never wait
-            // on one congested subscriber.
+            // Not express, as a vehicle's own command: each express message takes a
+            // batch of the queue to itself, and when none is free within Zenoh's drop
+            // wait the message is dropped without an error to count, which under a
+            // sustained load loses most answers. Dropped rather than blocking all the
+            // same: the receive path and the watchdog must never wait on one congested
+            // subscriber.
             .wait()?;
         let perception = self
             .session

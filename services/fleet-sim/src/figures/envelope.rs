@@ -12,10 +12,10 @@ use plotters::prelude::*;
 
 use crosswalk_law::DecisionProfile;
 
-use super::{
-    draw_header, draw_mesh, font, prepare, write_svg_and_png, DrawResult, Figure, FigureError,
-    Swatch, COLLISION,
+use super::kit::{
+    draw_header, draw_mesh, font, prepare, write_svg_and_png, DrawResult, Figure, Swatch, COLLISION,
 };
+use super::FigureError;
 use crate::envelope::CellResult;
 use crate::scenario::{lane_name, Side};
 

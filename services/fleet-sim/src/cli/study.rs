@@ -1,0 +1,329 @@
+//! `study`: the paper's Monte Carlo study (SPEC section 4), in-process on every core or
+//! through the controller(s) on the bus in lock-step, with Fig. 4 and Fig. 5.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+use zenoh::{Session, Wait};
+
+use crosswalk_law::policy::PolicyKind;
+use crosswalk_law::rule_table::StateCode;
+use crosswalk_law::{DecisionProfile, Params, RightOfWayRule};
+
+use super::bus::{connect, progress_bar};
+use super::{
+    check_seconds, print_json, rule_for, state_code, threads, usage, CliError, DecisionArg,
+};
+use crate::bus::{BusArgs, BusError, BusOptions, OperatorApi};
+use crate::bus_study::{check_controllers, run_study_via_bus, LockStep};
+use crate::output::write_crossings;
+use crate::study::{method_params, run_method, Method, StudyCase, StudyCrossing};
+
+/// A method of the study: the hybrid controller with a decision profile, or the POMDP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum MethodArg {
+    HybridPaper,
+    HybridGuarded,
+    Pomdp,
+}
+
+impl From<MethodArg> for Method {
+    fn from(arg: MethodArg) -> Method {
+        match arg {
+            MethodArg::HybridPaper => Method::Paper,
+            MethodArg::HybridGuarded => Method::Guarded,
+            MethodArg::Pomdp => Method::Pomdp,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum Via {
+    /// Link the law and run on every core.
+    InProcess,
+    /// Drive the controller(s) on the bus in lock-step.
+    Zenoh,
+}
+
+#[derive(Debug, Args)]
+pub(crate) struct StudyArgs {
+    /// Crossings per method, spread evenly over the four cases.
+    #[arg(long, default_value_t = 750)]
+    crossings: usize,
+    /// One hybrid decision profile (the same as --method hybrid-paper or
+    /// hybrid-guarded).
+    #[arg(long, value_enum, conflicts_with = "method")]
+    decision: Option<DecisionArg>,
+    /// Methods to run, comma-separated; all three when neither this nor --decision
+    /// is given (through the bus without --controller-api: the method the
+    /// controller is set to).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    method: Vec<MethodArg>,
+    #[arg(long, value_enum, default_value = "in-process")]
+    via: Via,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[arg(long, default_value = "CA")]
+    state: String,
+    /// Write study.csv (one row per crossing), summary.json and the figures here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    lock_step: LockStepArgs,
+    #[command(flatten)]
+    bus: BusArgs,
+}
+
+/// `study --via zenoh` flags.
+#[derive(Debug, Clone, Args)]
+struct LockStepArgs {
+    /// Crossings in flight at once through the bus.
+    #[arg(long, default_value_t = 512)]
+    in_flight: usize,
+    /// A perception unanswered this long fails the study, s.
+    #[arg(long, default_value_t = 5.0, allow_negative_numbers = true)]
+    reply_timeout_s: f64,
+    /// The controller's operator API (like http://127.0.0.1:8080): the study sets the
+    /// parameters of each method it runs there, and restores them at the end.
+    #[arg(long)]
+    controller_api: Option<String>,
+    /// Bearer token for the operator API.
+    #[arg(long, env = "CROSSWALK_API_TOKEN", hide_env_values = true)]
+    api_token: Option<String>,
+}
+
+impl LockStepArgs {
+    fn lock_step(&self) -> Result<LockStep, CliError> {
+        if self.in_flight == 0 || self.in_flight > 100_000 {
+            return Err(usage(format!(
+                "--in-flight must be between 1 and 100000, got {}",
+                self.in_flight
+            )));
+        }
+        let timeout = check_seconds("--reply-timeout-s", self.reply_timeout_s, 0.01, 600.0)?;
+        Ok(LockStep {
+            in_flight: self.in_flight,
+            reply_timeout: Duration::from_secs_f64(timeout),
+            ..LockStep::default()
+        })
+    }
+
+    fn api(&self) -> Result<Option<OperatorApi>, CliError> {
+        let Some(url) = &self.controller_api else {
+            return Ok(None);
+        };
+        if !(url.starts_with("http://") || url.starts_with("https://")) {
+            return Err(usage(format!(
+                "--controller-api {url:?}: give a URL like http://127.0.0.1:8080"
+            )));
+        }
+        Ok(Some(OperatorApi {
+            url: url.clone(),
+            token: self.api_token.clone(),
+        }))
+    }
+}
+
+#[derive(Serialize)]
+struct StudySummary {
+    crossings: usize,
+    crossings_per_s: f64,
+    via: Via,
+    seed: u64,
+    cases: Vec<StudyCase>,
+}
+
+pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> {
+    let rule = rule_for(&args.state)?;
+    let code = state_code(&args.state)?;
+    let crossings = args.crossings;
+    if crossings == 0 || crossings > 10_000_000 {
+        return Err(usage(format!(
+            "--crossings must be between 1 and 10000000, got {crossings}"
+        )));
+    }
+    let mut requested: Vec<Method> = match args.decision {
+        Some(decision) => vec![Method::from(DecisionProfile::from(decision))],
+        None => args.method.into_iter().map(Method::from).collect(),
+    };
+    requested.dedup();
+    let threads = threads();
+    let seed = args.seed;
+    let started = Instant::now();
+    let all = match args.via {
+        Via::InProcess => {
+            let methods = if requested.is_empty() {
+                Method::ALL.to_vec()
+            } else {
+                requested
+            };
+            let mut all = Vec::new();
+            for method in methods {
+                all.extend(run_method(crossings, method, rule, seed, threads)?);
+            }
+            all
+        }
+        Via::Zenoh => {
+            let bus = args.bus.validate().map_err(|e| usage(e.to_string()))?;
+            via_bus(bus, &args.lock_step, crossings, requested, rule, code, seed)?
+        }
+    };
+    let elapsed = started.elapsed().as_secs_f64();
+    let summary = StudySummary {
+        crossings: all.len(),
+        crossings_per_s: all.len() as f64 / elapsed.max(1e-9),
+        via: args.via,
+        seed,
+        cases: crate::study::summarise(&all),
+    };
+    if let Some(dir) = &args.out {
+        write_study(dir, &all, &summary)?;
+        crate::figures::study_figures(&all, dir)?;
+    }
+    if args.json {
+        return print_json(out, &summary);
+    }
+    let how = match args.via {
+        Via::InProcess => format!("{threads} threads"),
+        Via::Zenoh => "through the bus".to_owned(),
+    };
+    writeln!(
+        out,
+        "{} crossings in {elapsed:.2} s ({:.0} crossings/s, {how}), seed {seed}",
+        summary.crossings, summary.crossings_per_s
+    )?;
+    writeln!(out, "method   lane  side      crossings  collisions  uncleared  min dist  avg speed  p95 |a|  max |a|  hard braking  slowed  median decel (slowed)")?;
+    for c in &summary.cases {
+        writeln!(
+            out,
+            "{:<8} {:<5} {:<8}  {:>9}  {:>10}  {:>9}  {:>6.2} m  {:>5.2} m/s  {:>7.2}  {:>7.2}  {:>11.1} %  {:>5.1} %  {:>10.2} m/s2",
+            c.method.as_str(),
+            c.lane,
+            c.side.as_str(),
+            c.crossings,
+            c.collisions,
+            c.uncleared,
+            c.min_distance_m,
+            c.avg_speed_mps,
+            c.peak_accel_mps2_p95,
+            c.peak_accel_mps2_max,
+            100.0 * c.hard_braking_share,
+            100.0 * c.slowed_share,
+            c.median_peak_decel_mps2_slowed
+        )?;
+    }
+    Ok(())
+}
+
+fn write_study(
+    dir: &Path,
+    crossings: &[StudyCrossing],
+    summary: &StudySummary,
+) -> Result<(), CliError> {
+    let rows = crossings.iter().map(|c| {
+        (
+            vec![
+                c.index.to_string(),
+                c.method.as_str().to_owned(),
+                c.lane.to_string(),
+                c.side.as_str().to_owned(),
+            ],
+            &c.outcome,
+        )
+    });
+    write_crossings(
+        dir,
+        "study.csv",
+        &["index", "method", "lane", "side"],
+        rows,
+        summary,
+    )?;
+    Ok(())
+}
+
+/// Waits until every controller reports `params` (a write reaches the other instances
+/// through the configuration topic).
+fn await_params(
+    session: &Session,
+    bus: &BusOptions,
+    params: &Params,
+    code: StateCode,
+) -> Result<(), CliError> {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        match check_controllers(session, bus, params.get(), code) {
+            Ok(_) => return Ok(()),
+            Err(BusError::Misconfigured { .. }) if Instant::now() < deadline => {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(err) => return Err(err.into()),
+        }
+    }
+}
+
+/// The study through the bus, method by method.
+fn via_bus(
+    bus: BusOptions,
+    args: &LockStepArgs,
+    crossings: usize,
+    requested: Vec<Method>,
+    rule: RightOfWayRule,
+    code: StateCode,
+    seed: u64,
+) -> Result<Vec<StudyCrossing>, CliError> {
+    let lock_step = args.lock_step()?;
+    let api = args.api()?;
+    let (session, info) = connect(&bus)?;
+    let methods = match (requested.is_empty(), &api) {
+        (false, _) => requested,
+        (true, Some(_)) => Method::ALL.to_vec(),
+        (true, None) => vec![match info.params.policy {
+            PolicyKind::Hybrid => Method::from(info.params.decision),
+            PolicyKind::Pomdp => Method::Pomdp,
+        }],
+    };
+    let mut previous = None;
+    let run_all = || -> Result<Vec<StudyCrossing>, CliError> {
+        let mut all = Vec::new();
+        for method in methods {
+            let params = method_params(method)?;
+            if let Some(api) = &api {
+                let before = api.put_params(params.get())?;
+                previous.get_or_insert(before);
+                await_params(&session, &bus, &params, code)?;
+            } else {
+                check_controllers(&session, &bus, params.get(), code)?;
+            }
+            let bar = progress_bar(crossings as u64, "crossings");
+            bar.set_message(format!("{} via zenoh", method.as_str()));
+            let mut tick = |done: usize| bar.set_position(done as u64);
+            let (results, stats) = run_study_via_bus(
+                &session, &bus, lock_step, crossings, method, rule, code, seed, &mut tick,
+            )?;
+            bar.finish_and_clear();
+            if stats.recovered_commands > 0 {
+                eprintln!(
+                    "{}: {} of {} commands lost on the bus, fetched from the status queryable",
+                    method.as_str(),
+                    stats.recovered_commands,
+                    stats.round_trips
+                );
+            }
+            all.extend(results);
+        }
+        Ok(all)
+    };
+    let outcome = run_all();
+    // Leave the controller as the operator had it, whether or not the study finished.
+    if let (Some(api), Some(before)) = (&api, previous) {
+        api.put_params(&before)?;
+    }
+    let _ = session.close().wait();
+    outcome
+}

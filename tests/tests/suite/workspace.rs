@@ -1,0 +1,93 @@
+//! The workspace's own promises about itself: crates by role (the law and the simulator
+//! never pull in the service's web server or database), and a build profile that leaves
+//! build-time crates unoptimised.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+fn workspace_file(rel: &str) -> toml::Table {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel);
+    let text =
+        std::fs::read_to_string(&path).unwrap_or_else(|err| panic!("{}: {err}", path.display()));
+    text.parse()
+        .unwrap_or_else(|err| panic!("{}: {err}", path.display()))
+}
+
+/// Every package the lock file says `root` depends on, directly or not. The lock file
+/// merges every feature and kind of dependency, so this is a superset of what a build
+/// of `root` compiles: what is absent here is absent from every build of it.
+fn dependency_closure(root: &str) -> BTreeSet<String> {
+    let lock = workspace_file("Cargo.lock");
+    let packages = lock["package"].as_array().expect("Cargo.lock: [[package]]");
+    let mut edges: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for package in packages {
+        let name = package["name"].as_str().expect("a package has a name");
+        let deps: Vec<String> = package
+            .get("dependencies")
+            .and_then(|d| d.as_array())
+            .map(|deps| {
+                deps.iter()
+                    // "name version" when two versions are locked.
+                    .filter_map(|d| d.as_str()?.split(' ').next().map(str::to_owned))
+                    .collect()
+            })
+            .unwrap_or_default();
+        edges.entry(name.to_owned()).or_default().extend(deps);
+    }
+    assert!(edges.contains_key(root), "Cargo.lock has no package {root}");
+    let mut seen = BTreeSet::new();
+    let mut todo = vec![root.to_owned()];
+    while let Some(name) = todo.pop() {
+        if seen.insert(name.clone()) {
+            todo.extend(edges.get(&name).into_iter().flatten().cloned());
+        }
+    }
+    seen
+}
+
+#[test]
+fn the_law_and_the_simulator_do_not_depend_on_the_service() {
+    let service_only = ["crosswalk-controller", "axum", "rusqlite", "libsqlite3-sys"];
+    let simulator = dependency_closure("crosswalk-fleet-sim");
+    for name in service_only.iter().chain(&["zenoh-ext"]) {
+        assert!(
+            !simulator.contains(*name),
+            "crosswalk-fleet-sim depends on {name}"
+        );
+    }
+    assert!(simulator.contains("crosswalk-law") && simulator.contains("crosswalk-bus"));
+    let law = dependency_closure("crosswalk-law");
+    for name in service_only
+        .iter()
+        .chain(&["zenoh", "tokio", "crosswalk-proto"])
+    {
+        assert!(!law.contains(*name), "crosswalk-law depends on {name}");
+    }
+}
+
+#[test]
+fn no_profile_optimises_every_package() {
+    // A `"*"` entry's opt-level would outrank `build-override` and optimise every proc
+    // macro and build script, which costs more build time than they ever run.
+    let manifest = workspace_file("Cargo.toml");
+    let profiles = manifest["profile"]
+        .as_table()
+        .expect("Cargo.toml: [profile]");
+    for (name, profile) in profiles {
+        let every = profile
+            .get("package")
+            .and_then(|p| p.get("*"))
+            .and_then(|p| p.as_table());
+        if let Some(every) = every {
+            assert!(
+                !every.contains_key("opt-level"),
+                "[profile.{name}.package.\"*\"] sets opt-level: set it in [profile.{name}] instead (docs/development.md)"
+            );
+        }
+    }
+    assert_eq!(
+        profiles["test"]["opt-level"].as_integer(),
+        Some(2),
+        "the suite replays thousands of crossings: the test profile is optimised"
+    );
+}
