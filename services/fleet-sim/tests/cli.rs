@@ -779,3 +779,26 @@ fn paper_trials_out_writes_every_step_and_figure_7() {
     let png = std::fs::read(dir.path().join("fig7_trials.png")).expect("fig7_trials.png");
     assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
 }
+
+/// The study's table for a fixed seed, byte for byte: what the simulator writes is the
+/// law's and the model's behaviour, so a change that moves code without changing them
+/// must leave it as it is. A change that means to alter behaviour regenerates it
+/// (`CROSSWALK_WRITE_GOLDEN=1`) and says why in its commit.
+#[test]
+fn the_study_table_for_a_fixed_seed_is_the_committed_one() {
+    let dir = TempDir::new("golden-study");
+    let out = dir.path().to_str().expect("a UTF-8 temp path").to_owned();
+    stdout_ok(&["study", "--crossings", "40", "--seed", "1", "--out", &out]);
+    let written = std::fs::read(dir.path().join("study.csv")).expect("study.csv written");
+    let golden = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/study-40-seed-1.csv");
+    if std::env::var_os("CROSSWALK_WRITE_GOLDEN").is_some() {
+        std::fs::write(&golden, &written).expect("rewrite the golden table");
+    }
+    let committed =
+        std::fs::read(&golden).unwrap_or_else(|err| panic!("{}: {err}", golden.display()));
+    assert!(
+        written == committed,
+        "study --crossings 40 --seed 1 wrote a study.csv other than {} (rerun with CROSSWALK_WRITE_GOLDEN=1 if the change is meant)",
+        golden.display()
+    );
+}

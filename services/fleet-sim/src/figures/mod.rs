@@ -67,8 +67,8 @@ mod tests {
 
     use crate::paper_trials::{experiment_rule, replay_all};
     use crate::scenario::Side;
-    use crate::trial::TraceSample;
     use crate::study::run_study;
+    use crate::trial::TraceSample;
 
     fn scratch_dir(name: &str) -> PathBuf {
         let dir =
