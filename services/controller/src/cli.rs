@@ -1,15 +1,67 @@
-//! The `crosswalk-controller` command line. The Zenoh service lands here next; for now
-//! it answers what an operator asks before deploying: which rule applies where, and
-//! whether a parameter file is valid.
+//! The `crosswalk-controller` command line: `serve` runs the service; `rules`, `params`
+//! and `healthcheck` answer what an operator asks before and after deploying (which rule
+//! applies where, whether a parameter file is valid, whether an instance is healthy).
+//!
+//! Exit codes: 0 on success, 2 for bad arguments or input (a flag, a parameter file, a
+//! state code), 1 when the service or the machine fails (the bus, the store, the HTTP
+//! port, standard output).
 
 use std::io::Write;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 
+use crosswalk_bus::ConfigError;
 use crosswalk_law::policy::PolicyKind;
-use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::rule_table::{RuleTable, RuleTableError, StateCode};
 use crosswalk_law::ControllerParams;
+
+use crate::service::ServiceError;
+
+/// Why a command did not complete.
+#[derive(Debug, thiserror::Error)]
+pub enum CliError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{}: {source}", path.display())]
+    ReadParams {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {message}", path.display())]
+    BadParams { path: PathBuf, message: String },
+    #[error("--state: {0}")]
+    StateCode(#[from] RuleTableError),
+    #[error("no rule for state {0}")]
+    NoRule(StateCode),
+    #[error("the tokio runtime: {0}")]
+    Runtime(#[source] std::io::Error),
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error("encoding JSON: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("writing to standard output: {0}")]
+    Stdout(#[from] std::io::Error),
+}
+
+impl CliError {
+    /// 2 for what the caller gave, 1 for what failed while running.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            CliError::Config(_)
+            | CliError::ReadParams { .. }
+            | CliError::BadParams { .. }
+            | CliError::StateCode(_)
+            | CliError::NoRule(_) => 2,
+            CliError::Runtime(_)
+            | CliError::Service(_)
+            | CliError::Json(_)
+            | CliError::Stdout(_) => 1,
+        }
+    }
+}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -37,7 +89,7 @@ enum Command {
         /// Controller parameters (JSON, every field): validated as a whole. Default: the
         /// paper's simulation table with the guarded profile.
         #[arg(long)]
-        params: Option<std::path::PathBuf>,
+        params: Option<PathBuf>,
         /// The policy that drives the vehicles, `hybrid` or `pomdp`: replaces the
         /// `policy` of the default parameters (parameters stored through `/v1/params`
         /// still take precedence, as they do over `--params`).
@@ -67,7 +119,7 @@ enum Command {
         profile: Profile,
         /// A JSON file with every parameter: validated as a whole.
         #[arg(long)]
-        check: Option<std::path::PathBuf>,
+        check: Option<PathBuf>,
     },
 }
 
@@ -76,7 +128,7 @@ pub fn command() -> clap::Command {
     Cli::command()
 }
 
-/// Runs the command line; returns the process exit code (2 for bad arguments or input).
+/// Runs the command line; returns the process exit code.
 pub fn main() -> i32 {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
@@ -86,35 +138,56 @@ pub fn main() -> i32 {
             return code;
         }
     };
-    if let Command::Healthcheck { url, timeout_ms } = &cli.command {
-        return match crate::http::probe::get_status(url, Duration::from_millis(*timeout_ms)) {
-            Ok(200) => 0,
-            Ok(status) => {
-                eprintln!("unhealthy: {url} answered {status}");
-                1
-            }
-            Err(crate::http::probe::ProbeError::BadUrl(message)) => {
-                eprintln!("error: --url: {message}");
-                2
-            }
-            Err(err) => {
-                eprintln!("unhealthy: {url}: {err}");
-                1
-            }
-        };
-    }
-    match run(cli) {
+    let done = match cli.command {
+        Command::Healthcheck { url, timeout_ms } => {
+            return healthcheck(&url, Duration::from_millis(timeout_ms))
+        }
+        Command::Serve {
+            args,
+            params,
+            policy,
+        } => serve(*args, params, policy),
+        Command::Rules { state, json } => rules(state, json),
+        Command::Params { profile, check } => print_params(profile, check),
+    };
+    match done {
         Ok(()) => 0,
-        Err(message) => {
-            eprintln!("error: {message}");
-            2
+        Err(err) => {
+            eprintln!("error: {err}");
+            err.exit_code()
         }
     }
 }
 
-fn read_params(path: &std::path::Path) -> Result<ControllerParams, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    params_from_json(&text).map_err(|e| format!("{}: {e}", path.display()))
+/// 0 when `url` answers 200; 1 when it answers anything else or nothing; 2 for a URL
+/// that is not one.
+fn healthcheck(url: &str, timeout: Duration) -> i32 {
+    match crate::http::probe::get_status(url, timeout) {
+        Ok(200) => 0,
+        Ok(status) => {
+            eprintln!("unhealthy: {url} answered {status}");
+            1
+        }
+        Err(crate::http::probe::ProbeError::BadUrl(message)) => {
+            eprintln!("error: --url: {message}");
+            2
+        }
+        Err(err) => {
+            eprintln!("unhealthy: {url}: {err}");
+            1
+        }
+    }
+}
+
+fn read_params(path: &Path) -> Result<ControllerParams, CliError> {
+    let text = std::fs::read_to_string(path).map_err(|source| CliError::ReadParams {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    params_from_json(&text).map_err(|message| CliError::BadParams {
+        path: path.to_path_buf(),
+        message,
+    })
 }
 
 /// A parameter file's text, parsed and validated as a whole; the error quotes the text
@@ -128,10 +201,10 @@ pub fn params_from_json(text: &str) -> Result<ControllerParams, String> {
 
 fn serve(
     args: crate::config::ServeArgs,
-    params: Option<std::path::PathBuf>,
+    params: Option<PathBuf>,
     policy: Option<PolicyKind>,
-) -> Result<(), String> {
-    let config = args.validate().map_err(|e| e.to_string())?;
+) -> Result<(), CliError> {
+    let config = args.validate()?;
     let mut params = match params {
         Some(path) => read_params(&path)?,
         None => ControllerParams::default(),
@@ -143,15 +216,12 @@ fn serve(
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
-        .map_err(|e| format!("tokio runtime: {e}"))?;
+        .map_err(CliError::Runtime)?;
     runtime.block_on(async move {
-        let instance = crate::service::open(&config, params).map_err(|e| e.to_string())?;
-        let http = crate::service::bind_http(&config)
-            .await
-            .map_err(|e| e.to_string())?;
-        crate::service::run(config, instance, http, crate::service::signal())
-            .await
-            .map_err(|e| e.to_string())
+        let instance = crate::service::open(&config, params)?;
+        let http = crate::service::bind_http(&config).await?;
+        crate::service::run(config, instance, http, crate::service::signal()).await?;
+        Ok(())
     })
 }
 
@@ -167,59 +237,47 @@ fn init_tracing(format: crate::config::LogFormat) {
     };
 }
 
-fn run(cli: Cli) -> Result<(), String> {
+fn rules(state: Option<String>, json: bool) -> Result<(), CliError> {
     let mut out = std::io::stdout().lock();
-    match cli.command {
-        Command::Serve {
-            args,
-            params,
-            policy,
-        } => {
-            drop(out);
-            return serve(*args, params, policy);
+    let table = RuleTable::shipped();
+    let rows: Vec<_> = match state {
+        Some(code) => {
+            let code = StateCode::parse(&code)?;
+            vec![table.get(code).ok_or(CliError::NoRule(code))?]
         }
-        Command::Rules { state, json } => {
-            let table = RuleTable::shipped();
-            let rows: Vec<_> = match state {
-                Some(code) => {
-                    let code = StateCode::parse(&code).map_err(|e| e.to_string())?;
-                    vec![table
-                        .get(code)
-                        .ok_or_else(|| format!("no rule for state {code}"))?]
-                }
-                None => table.iter().collect(),
-            };
-            if json {
-                let text = serde_json::to_string_pretty(&rows).map_err(|e| e.to_string())?;
-                writeln!(out, "{text}").map_err(|e| e.to_string())?;
-            } else {
-                for row in rows {
-                    writeln!(
-                        out,
-                        "{}  {:<22} {:<6} {:<60} {}",
-                        row.state_code,
-                        row.state_name,
-                        format!("{:?}", row.rule.obligation).to_lowercase(),
-                        serde_json::to_string(&row.rule.zone).map_err(|e| e.to_string())?,
-                        if row.verified { "" } else { "UNVERIFIED" }
-                    )
-                    .map_err(|e| e.to_string())?;
-                }
-            }
-        }
-        Command::Healthcheck { .. } => unreachable!("answered before run"),
-        Command::Params { profile, check } => {
-            let params = match check {
-                Some(path) => read_params(&path)?,
-                None => match profile {
-                    Profile::Simulation => ControllerParams::SIMULATION,
-                    Profile::Experimental => ControllerParams::EXPERIMENTAL,
-                },
-            };
-            let text = serde_json::to_string_pretty(&params).map_err(|e| e.to_string())?;
-            writeln!(out, "{text}").map_err(|e| e.to_string())?;
-        }
+        None => table.iter().collect(),
+    };
+    if json {
+        writeln!(out, "{}", serde_json::to_string_pretty(&rows)?)?;
+        return Ok(());
     }
+    for row in rows {
+        writeln!(
+            out,
+            "{}  {:<22} {:<6} {:<60} {}",
+            row.state_code,
+            row.state_name,
+            format!("{:?}", row.rule.obligation).to_lowercase(),
+            serde_json::to_string(&row.rule.zone)?,
+            if row.verified { "" } else { "UNVERIFIED" }
+        )?;
+    }
+    Ok(())
+}
+
+fn print_params(profile: Profile, check: Option<PathBuf>) -> Result<(), CliError> {
+    let params = match check {
+        Some(path) => read_params(&path)?,
+        None => match profile {
+            Profile::Simulation => ControllerParams::SIMULATION,
+            Profile::Experimental => ControllerParams::EXPERIMENTAL,
+        },
+    };
+    writeln!(
+        std::io::stdout().lock(),
+        "{}",
+        serde_json::to_string_pretty(&params)?
+    )?;
     Ok(())
 }
 

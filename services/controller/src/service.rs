@@ -42,7 +42,7 @@ pub enum ServiceError {
         source: std::io::Error,
     },
     #[error("configuration sync: {0}")]
-    Sync(String),
+    Sync(#[source] zenoh::Error),
     #[error("POMDP: {0}")]
     Pomdp(#[from] crosswalk_law::policy::pomdp::PomdpError),
 }
@@ -151,7 +151,7 @@ pub async fn run(
     let on_change = sync::local_change_hook(&context, outbox_tx);
     let sync = sync::start(bus.session(), context, outbox_rx)
         .await
-        .map_err(|e| ServiceError::Sync(e.to_string()))?;
+        .map_err(ServiceError::Sync)?;
 
     let (stop_http, http_stopped) = watch::channel(false);
     let api = http.map(|listener| {

@@ -259,3 +259,38 @@ fn unknown_subcommand_is_refused() {
         &["--policy", "qmdp", "hybrid or pomdp"],
     );
 }
+
+// ---- serve --------------------------------------------------------------------------
+
+#[test]
+fn serve_with_a_bad_flag_exits_2_and_names_it() {
+    assert_refused(
+        &["serve", "--stale-after-ms", "1", "--http", "off"],
+        &["--stale-after-ms"],
+    );
+}
+
+#[test]
+fn serve_that_cannot_take_its_http_port_exits_1_and_says_which() {
+    // The port is held here, so the service's bind fails after its flags were accepted:
+    // a failure of the machine, not of the caller's input.
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a loopback port");
+    let addr = taken.local_addr().expect("its address").to_string();
+    let data = TempDir::new("serve-port-taken");
+    let out = controller(&[
+        OsStr::new("serve"),
+        OsStr::new("--http"),
+        OsStr::new(&addr),
+        OsStr::new("--data-dir"),
+        data.0.as_os_str(),
+        OsStr::new("--listen"),
+        OsStr::new("tcp/127.0.0.1:0"),
+        OsStr::new("--no-multicast-scouting"),
+    ]);
+    let stderr = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "stderr:\n{stderr}");
+    assert!(
+        stderr.contains("HTTP API") && stderr.contains(&addr),
+        "stderr should name the HTTP address:\n{stderr}"
+    );
+}

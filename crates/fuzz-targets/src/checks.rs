@@ -1,0 +1,110 @@
+//! The promises every target checks, and the fixtures they share.
+
+use std::sync::{Arc, OnceLock};
+
+use crosswalk_controller::fleet::{Decision, Fleet, PerceptionOutcome};
+use crosswalk_law::rule_table::{RuleTable, StateCode};
+use crosswalk_law::{ControllerParams, DecisionProfile, Params, RightOfWayRule};
+use crosswalk_proto as wire;
+
+pub(crate) fn shipped_table() -> &'static Arc<RuleTable> {
+    static TABLE: OnceLock<Arc<RuleTable>> = OnceLock::new();
+    TABLE.get_or_init(|| Arc::new(RuleTable::shipped()))
+}
+
+/// One of the paper's two parameter tables with one of the two decision profiles.
+pub(crate) fn preset_params(selector: u8) -> Params {
+    let mut raw = if selector & 1 == 0 {
+        ControllerParams::SIMULATION
+    } else {
+        ControllerParams::EXPERIMENTAL
+    };
+    raw.decision = if selector & 2 == 0 {
+        DecisionProfile::Guarded
+    } else {
+        DecisionProfile::Paper
+    };
+    match raw.validate() {
+        Ok(params) => params,
+        Err(err) => panic!("a shipped parameter table is invalid: {err}"),
+    }
+}
+
+/// The promise every command makes, whatever came in: a finite acceleration that the
+/// tyres can give (no harder braking than `a_max`) and the powertrain can give (no more
+/// than full throttle), and FAIL_SAFE when the input was refused.
+pub(crate) fn check_accel(accel_mps2: f64, params: &Params, command: &dyn std::fmt::Debug) {
+    let p = params.get();
+    assert!(accel_mps2.is_finite(), "non-finite command {command:?}");
+    assert!(
+        accel_mps2 >= -p.max_accel_mps2,
+        "brakes harder than a_max: {command:?}"
+    );
+    assert!(
+        accel_mps2 <= p.full_throttle_accel_mps2,
+        "beyond full throttle: {command:?}"
+    );
+}
+
+pub(crate) fn check_command(command: &wire::AccelerationCommand, params: &Params, refused: bool) {
+    check_accel(command.accel_mps2, params, command);
+    if refused {
+        assert_eq!(
+            command.mode,
+            wire::Mode::FailSafe as i32,
+            "a refused input did not put the vehicle in FAIL_SAFE: {command:?}"
+        );
+    }
+}
+
+pub(crate) fn check_decision(decision: &Decision, params: &Params, refused: bool) {
+    check_command(&decision.command, params, refused);
+    if let Some(change) = &decision.mode_change {
+        assert_eq!(
+            change.to_mode, decision.command.mode,
+            "the mode change disagrees with its command: {decision:?}"
+        );
+    }
+}
+
+/// The vehicles the `perception` target's frames name.
+pub(crate) const FUZZ_VEHICLES: [&str; 6] = ["v0", "v1", "v2", "v3", "v4", "v5"];
+
+pub(crate) fn check_outcome(
+    fleet: &Fleet,
+    vehicle_id: &str,
+    outcome: PerceptionOutcome,
+    params: &Params,
+) {
+    match outcome {
+        PerceptionOutcome::Applied(decision) => {
+            assert_eq!(decision.vehicle_id, vehicle_id);
+            check_decision(&decision, params, false);
+        }
+        PerceptionOutcome::Rejected { decision, .. } => {
+            assert_eq!(decision.vehicle_id, vehicle_id);
+            check_decision(&decision, params, true);
+        }
+        PerceptionOutcome::OutOfOrder {
+            last_applied,
+            received,
+        } => assert!(
+            received <= last_applied,
+            "dropped as out of order: {received} after {last_applied}"
+        ),
+        PerceptionOutcome::OverCapacity => {
+            assert!(
+                fleet.len() >= 4,
+                "refused with room: {} vehicles",
+                fleet.len()
+            );
+        }
+    }
+}
+
+pub(crate) fn shipped_rule(code: &str) -> RightOfWayRule {
+    StateCode::parse(code)
+        .ok()
+        .and_then(|code| shipped_table().get(code))
+        .map_or(RightOfWayRule::CONSERVATIVE, |row| row.rule)
+}
