@@ -6,9 +6,9 @@
 #   docker compose -f deploy/compose/docker-compose.yml up --build \
 #       --abort-on-container-exit --exit-code-from fleet-sim
 #
-# deploy/README.md tells how to read the bench's JSON. Nothing here was run on the
-# machine that wrote it (no container engine); tests/tests/deploy_manifests.rs checks
-# every command, port, file and secret below against the real services.
+# deploy/README.md tells how to read the bench's JSON. The test suite runs no container
+# engine; tests/tests/suite/deploy_manifests.rs checks every command, port, file and
+# secret below against the real services.
 #
 # In this file a literal `$` is written `$$` (compose interpolates `$NAME`): the
 # controllers receive `--vehicles 'a-$*'`.

@@ -4,9 +4,9 @@
 #
 #   docker build -f deploy/docker/controller.Dockerfile -t crosswalk/controller:0.1.0 .
 #
-# (deploy/compose/docker-compose.yml does the same.) Nothing here was built on the machine
-# that wrote it: it has no container engine. tests/tests/deploy_manifests.rs checks the
-# image's command, port and health check against the real command-line parser.
+# (deploy/compose/docker-compose.yml does the same.) The test suite builds no image:
+# tests/tests/suite/deploy_manifests.rs checks the image's command, port and health check
+# against the real command-line parser.
 
 FROM rust:1.95-bookworm AS builder
 WORKDIR /src

@@ -4,9 +4,8 @@
 #
 #   docker build -f deploy/docker/fleet-sim.Dockerfile -t crosswalk/fleet-sim:0.1.0 .
 #
-# Nothing here was built on the machine that wrote it: it has no container engine.
-# tests/tests/deploy_manifests.rs checks the commands given to this image against the
-# real command-line parser.
+# The test suite builds no image: tests/tests/suite/deploy_manifests.rs checks the
+# commands given to this image against the real command-line parser.
 
 FROM rust:1.95-bookworm AS builder
 WORKDIR /src

@@ -78,9 +78,9 @@ spec:
             periodSeconds: 5
             failureThreshold: 2
           resources:
-            # README, "Load": 11 to 14 µs of CPU per perception and its command, so about
-            # 0.1 CPU for 200 vehicles at 50 Hz and 0.6 for 1,000; resident memory 20 MiB
-            # and 37 MiB. The limits leave room for bursts and for the POMDP's table.
+            # Sized from the load figures (docs/performance.md): a shard of the bench's
+            # fleet takes a small part of the requests. The limits leave room for bursts,
+            # for a larger fleet and for the POMDP's table.
             requests:
               cpu: 500m
               memory: 128Mi
@@ -223,9 +223,9 @@ spec:
             periodSeconds: 5
             failureThreshold: 2
           resources:
-            # README, "Load": 11 to 14 µs of CPU per perception and its command, so about
-            # 0.1 CPU for 200 vehicles at 50 Hz and 0.6 for 1,000; resident memory 20 MiB
-            # and 37 MiB. The limits leave room for bursts and for the POMDP's table.
+            # Sized from the load figures (docs/performance.md): a shard of the bench's
+            # fleet takes a small part of the requests. The limits leave room for bursts,
+            # for a larger fleet and for the POMDP's table.
             requests:
               cpu: 500m
               memory: 128Mi

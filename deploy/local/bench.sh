@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# The load figures in the README (not in CI): `crosswalk-fleet-sim bench` against one
-# controller on a loopback Zenoh bus, both release builds on this machine, RUNS runs
-# per fleet size, each against a fresh controller on a fresh port. Every run's JSON is
-# kept in OUT_DIR; the summary gives the median of the runs, column by column.
+# The load figures of docs/performance.md (not in CI): `crosswalk-fleet-sim bench`
+# against one controller on a loopback Zenoh bus, both release builds on this machine,
+# RUNS runs per fleet size, each against a fresh controller on a fresh port. Every run's
+# JSON is kept in OUT_DIR; the summary gives the median of the runs, column by column.
 #
 #   deploy/local/bench.sh [OUT_DIR]      (default: results/bench)
 #

@@ -23,7 +23,7 @@ echo "installing zenohd ${want} with cargo (a few minutes on 2 cores)"
 # A debug build without debug info: the router only carries a test's few hundred messages a
 # second, and it builds in a fraction of a release build's time. Only the links and the
 # authentication the deployment's router.json5 uses (TCP, TLS, user and password): the
-# QUIC, WebSocket, UDP, Unix-socket, compression and public-key parts are a quarter of
+# QUIC, WebSocket, UDP, Unix-socket, compression and public-key parts would only lengthen
 # the build.
 CARGO_PROFILE_DEV_DEBUG=0 cargo install zenohd --version "$want" --locked --debug \
     --no-default-features --features zenoh/auth_usrpwd,zenoh/transport_tcp,zenoh/transport_tls \

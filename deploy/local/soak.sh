@@ -109,7 +109,7 @@ lines = [
 for name, ok, detail in checks:
     lines.append(f"{'PASS' if ok else 'FAIL'}  {name}: {detail}")
 # The join is reported, not judged: a fleet that appears in one instant waits for the
-# controller to declare its keys, which issue 4's load work is about.
+# controller to declare its keys, a cost of the start and not of the soak's steady state.
 lines.append(
     f"INFO  join: the last vehicle's first command came "
     + (f"{joined_after:.2f} s" if joined_after is not None else "never")

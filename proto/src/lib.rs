@@ -453,7 +453,7 @@ mod tests {
     fn full_perception_with_one_pedestrian_is_small() {
         let p = perception_one_pedestrian();
         let len = p.encode_to_vec().len();
-        // Measured, and what the encoding gives by hand: vehicle_id 2+19, sequence 1+10,
+        // What the encoding gives, counted by hand: vehicle_id 2+19, sequence 1+10,
         // stamp_ns 1+9, distance and speed 9 each, lane 2, road 2+20, state_code 2+2,
         // one pedestrian 2+29 = 119 bytes, with every field set and maximal ids.
         assert_eq!(len, 119);

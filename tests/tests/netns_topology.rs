@@ -761,10 +761,10 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     await_controllers(&observer, &["shard-a", "shard-b"], Duration::from_secs(20));
 
     // The simulator over TCP, as the deployment's client configuration has it. Over TLS
-    // it was once killed by SIGILL in Zenoh's transmit thread, in rustls code, as the
-    // router went down: zenoh-link-tls reads and writes one rustls stream from two tasks
-    // at once (eclipse-zenoh/zenoh#2557, open against 1.10). The TLS listener, its
-    // authority and its passwords are checked above, with sessions that end cleanly.
+    // Zenoh's transmit thread can die of SIGILL, in rustls code, as the router goes
+    // down: zenoh-link-tls reads and writes one rustls stream from two tasks at once
+    // (eclipse-zenoh/zenoh#2557, open against 1.10). The TLS listener, its authority and
+    // its passwords are checked above, with sessions that end cleanly.
     let events = dir.join("events.jsonl");
     let report = dir.join("report.json");
     let sim_args = vec![

@@ -206,10 +206,10 @@ pub enum SessionError {
 /// a vehicle's own command but not in its queue.
 ///
 /// A batch's answers go out as back-to-back messages of up to 32 KiB, and Zenoh's default
-/// queue of two 64 KiB batches per priority dropped some of a large batch's answers
-/// whenever the transmit task fell a millisecond behind on a loaded machine. A deep queue
-/// holds such a burst while the link drains it; the real-time queue stays shallow for the
-/// vehicles on their own keys, where holding a command late is worse than dropping it.
+/// queue of two 64 KiB batches per priority drops some of a large batch's answers
+/// whenever the transmit task falls a millisecond behind. A deep queue holds such a
+/// burst while the link drains it; the real-time queue stays shallow for the vehicles
+/// on their own keys, where holding a command late is worse than dropping it.
 pub const BATCH_ANSWER_PRIORITY: Priority = Priority::InteractiveHigh;
 
 /// Batches of 64 KiB the queue of [`BATCH_ANSWER_PRIORITY`] holds (Zenoh's most, 1 MiB a

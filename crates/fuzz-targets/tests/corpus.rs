@@ -22,8 +22,8 @@ fn files_in(dir: &Path) -> Vec<PathBuf> {
     files
 }
 
-/// The seed files are what `fuzz::seeds()` builds, so they follow the input formats as
-/// those change. `CROSSWALK_WRITE_FUZZ_SEEDS=1` rewrites them.
+/// The seed files are what `crosswalk_fuzz_targets::seeds()` builds, so they follow the
+/// input formats as those change. `CROSSWALK_WRITE_FUZZ_SEEDS=1` rewrites them.
 #[test]
 fn the_committed_seeds_are_the_seed_builders_output() {
     let rewrite = std::env::var_os("CROSSWALK_WRITE_FUZZ_SEEDS").is_some();
@@ -42,7 +42,7 @@ fn the_committed_seeds_are_the_seed_builders_output() {
         });
         assert!(
             committed == bytes,
-            "{} is not what fuzz::seeds() builds (rerun with CROSSWALK_WRITE_FUZZ_SEEDS=1)",
+            "{} is not what crosswalk_fuzz_targets::seeds() builds (rerun with CROSSWALK_WRITE_FUZZ_SEEDS=1)",
             path.display()
         );
     }

@@ -208,7 +208,7 @@ mod tests {
             out_of_order.push(stamp_ms * MS, accel, 0);
         }
         assert!(!out_of_order.in_order);
-        // The first entry issued after 50 ms is the one at 100 ms, as it always was.
+        // The first entry issued after 50 ms is the one at 100 ms, found from the oldest.
         assert_eq!(out_of_order.issued_at_or_before(50 * i128::from(MS)), 1);
         let mut in_order = CommandHistory::default();
         for stamp_ms in [0, 40, 100, 200] {

@@ -58,7 +58,7 @@ pub struct ControllerParams {
     /// `a_accel_max`: the largest forward acceleration the powertrain gives (a car's
     /// usable full throttle), in `[a_cmf, a_max]`, m/s^2. The `guarded` profile may speed
     /// up this hard where `a_cmf` would not clear the pedestrian. Optional in JSON
-    /// (3 m/s^2), so parameters stored before it existed still load.
+    /// (3 m/s^2), so a stored parameter document without it loads.
     #[serde(default = "default_full_throttle_accel_mps2")]
     pub full_throttle_accel_mps2: f64,
     /// `Delta`: distance from the stopping point to the crosswalk, m.
@@ -79,7 +79,7 @@ pub struct ControllerParams {
     /// Decision profile: `paper` or `guarded`.
     pub decision: DecisionProfile,
     /// Which policy drives the vehicles: `hybrid` (this law, with `decision`) or
-    /// `pomdp` (SPEC section 6). Absent in older documents: `hybrid`.
+    /// `pomdp` (SPEC section 6). Absent from a document: `hybrid`.
     #[serde(default)]
     pub policy: crate::policy::PolicyKind,
 }

@@ -136,8 +136,9 @@ pub struct ControllerState {
     estimate: Option<Estimate>,
     last_stamp_ns: Option<u64>,
     /// The last parameters' durations: the parameters seldom change between ticks,
-    /// and converting three durations took a tenth of a tick. A cache only: a tick
-    /// with other parameters converts them afresh, so results do not depend on it.
+    /// and converting three durations every tick is a measurable share of a tick's work.
+    /// A cache only: a tick with other parameters converts them afresh, so results do not
+    /// depend on it.
     durations: Option<Durations>,
 }
 
@@ -228,8 +229,8 @@ pub fn step(
 
 /// [`step`] updating the state where it lies, for loops that run millions of ticks.
 // Inlined into such a loop, the command comes back in registers. Returned through
-// memory, the caller's load of its mode spanned two byte-sized stores, could not be
-// forwarded, and waited for the tick's stores to drain: an eighth of a simulated step.
+// memory, the caller's load of its mode would span two byte-sized stores, which cannot
+// be forwarded, and wait for the tick's stores to drain.
 #[inline]
 pub fn step_in_place(
     state: &mut ControllerState,
@@ -334,8 +335,8 @@ pub fn step_in_place(
 
 /// The relevant pedestrians, when they are the pedestrians seen as they came, with
 /// nothing to copy: every one seen is relevant, or none is, and no relevant one is held.
-/// That is most ticks; copying tracks into a buffer, the tick stalled on loads that
-/// spanned two stores and could not be forwarded.
+/// That is most ticks; with the tracks copied into a buffer, the tick would stall on
+/// loads that span two stores and cannot be forwarded.
 fn relevant_as_seen<'a>(
     inputs: &Inputs<'a>,
     tracks: &TrackMemory,

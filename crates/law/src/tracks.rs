@@ -60,7 +60,8 @@ impl TrackMemory {
 
     /// Remembers `current`, forgets what was not relevant or has expired.
     // Once per tick, from the inlined `step_in_place`: left out of line (as the code
-    // generation units happen to fall), it cost the simulator 3 % more instructions.
+    // generation units happen to fall), it would cost the simulator a call and a return
+    // on every step.
     #[inline]
     pub fn update(
         &mut self,

@@ -355,7 +355,7 @@ fn full_throttle_must_lie_between_comfort_and_the_tyre_limit() {
         .unwrap_err();
         assert_eq!(err.field, "full_throttle_accel_mps2");
     }
-    // Parameters written before the field existed still read, at 3 m/s^2.
+    // Parameters without the field still read, at 3 m/s^2.
     let mut json = serde_json::to_value(ControllerParams::SIMULATION).unwrap();
     json.as_object_mut()
         .unwrap()

@@ -17,6 +17,7 @@ use crosswalk_law::policy::PolicyKind;
 use crosswalk_law::rule_table::{RuleTable, RuleTableError, StateCode};
 use crosswalk_law::ControllerParams;
 
+use crate::bus::BusError;
 use crate::service::ServiceError;
 
 /// Why a command did not complete.
@@ -54,7 +55,9 @@ impl CliError {
             | CliError::ReadParams { .. }
             | CliError::BadParams { .. }
             | CliError::StateCode(_)
-            | CliError::NoRule(_) => 2,
+            | CliError::NoRule(_)
+            | CliError::Service(ServiceError::Tokens(_))
+            | CliError::Service(ServiceError::Bus(BusError::Config(_))) => 2,
             CliError::Runtime(_)
             | CliError::Service(_)
             | CliError::Json(_)

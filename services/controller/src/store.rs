@@ -707,11 +707,12 @@ fn to_i64(value: u64, what: &str) -> Result<i64, StoreError> {
 /// Serializes a value about to be written and checks that the value [`Store::load`]
 /// will read back from that text still validates.
 ///
-/// Without serde_json's `float_roundtrip` feature (not enabled in this workspace), its
-/// float parser is off by one ulp for about one f64 in ten, so a value at the edge of a
-/// range (a `comfort_accel_mps2` one ulp below `max_accel_mps2`) could pass validation
-/// here and fail it on the way back in: an acknowledged write that then loads as
-/// [`StoreError::Corrupt`]. Such a write is refused instead.
+/// serde_json's float parser is exact only with its `float_roundtrip` feature, which the
+/// workspace enables; without it, it is off by one ulp for about one f64 in ten, so a
+/// value at the edge of a range (a `comfort_accel_mps2` one ulp below `max_accel_mps2`)
+/// could pass validation here and fail it on the way back in: an acknowledged write that
+/// then loads as [`StoreError::Corrupt`]. Such a write is refused instead, whichever
+/// parser the build gets.
 fn encode<T>(
     value: &T,
     what: &str,

@@ -1,7 +1,6 @@
-//! The safety envelope (SPEC section 5, issue "safety envelope"): over a dense grid of
-//! accepted gaps, lanes, sides, speed limits, actuation delays and lane counts, whether
-//! physics let the vehicle avoid contact with the pedestrian, and whether each decision
-//! profile did.
+//! The safety envelope (SPEC section 5.4): over a dense grid of accepted gaps, lanes,
+//! sides, speed limits, actuation delays and lane counts, whether physics let the
+//! vehicle avoid contact with the pedestrian, and whether each decision profile did.
 //!
 //! Avoidability is decided from the kinematics alone, never by running the controller:
 //! the vehicle cruises at its speed limit until the pedestrian steps off (found by
@@ -56,8 +55,8 @@ impl EnvelopeGrid {
         }
     }
 
-    /// The issue's dense grid: gaps every 0.05 s, speeds every 0.5 m/s, delays every
-    /// 0.1 s.
+    /// SPEC section 5.4's dense grid: gaps every 0.05 s, speeds every 0.5 m/s, delays
+    /// every 0.1 s.
     pub fn dense() -> EnvelopeGrid {
         EnvelopeGrid::new(0.05, 0.5, 0.1)
     }
@@ -490,8 +489,8 @@ pub struct AvoidableContact {
     pub best_escape_margin_m: f64,
 }
 
-/// The envelope's verdict per profile (the issue's JSON, plus the grid and the cells
-/// that break the claim).
+/// The envelope's verdict per profile, as `envelope --json` and `summary.json` give it:
+/// the counts of cells and contacts, and the cells that break the claim.
 #[derive(Debug, Clone, Serialize)]
 pub struct EnvelopeSummary {
     pub cells: usize,

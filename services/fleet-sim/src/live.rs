@@ -41,10 +41,10 @@ use crate::sweep::CASES;
 use crate::trial::{Crossing, TrialConfig};
 
 /// The live loop wakes at most this often: perceptions that fall due within one tick
-/// leave together. Waking for every vehicle (1,000 at 50 Hz are 20 µs apart) costs a
-/// third of the simulator's main thread in waking Zenoh's transmit task, once per
-/// message; a tick of a millisecond makes the bursts themselves queue, and raises the
-/// latency of a small fleet; a quarter of one does neither.
+/// leave together. Waking for every vehicle (1,000 at 50 Hz are 20 µs apart) spends much
+/// of the simulator's main thread on waking Zenoh's transmit task, once per message; a
+/// tick of a millisecond makes the bursts themselves queue, and raises the latency of a
+/// small fleet; a quarter of one does neither.
 pub const SEND_TICK: Duration = Duration::from_micros(250);
 
 /// Most perceptions the simulator puts in one batch: what falls due in a wake is sent in

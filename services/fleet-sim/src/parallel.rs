@@ -9,9 +9,9 @@ const CHUNK: usize = 16;
 /// `run(0) .. run(count - 1)` on `threads` threads (clamped to 1..=64), in index order.
 /// Each free thread takes the next chunk of indices, so threads whose runs happen to be
 /// cheaper take more of them: dealt out in a fixed pattern instead, the study's four
-/// cases (a crossing's case is its index modulo four) put the two longest on one of two
-/// threads, which then ran some 15 % longer than the other. Results do not depend on the
-/// split: each index is run on its own. A panic in `run` is raised again here rather
+/// cases (a crossing's case is its index modulo four) would put the two longest on one
+/// of two threads, which would then run well after the other. Results do not depend on
+/// the split: each index is run on its own. A panic in `run` is raised again here rather
 /// than losing that thread's results.
 pub fn map_indexed<T: Send>(
     count: usize,

@@ -178,7 +178,7 @@ pub struct Crossing {
     time_s: f64,
     /// This step's pedestrian has decided: `observe` ran and `apply` answers it. (The
     /// observation itself is rebuilt from the state, which only `apply` changes, rather
-    /// than kept: copying it in and out of the struct stalled every step on store
+    /// than kept: copying it in and out of the struct would stall every step on store
     /// forwarding.)
     observed: bool,
     /// The footprint overlapped the crosswalk illegally at the previous step.
@@ -315,8 +315,8 @@ impl Crossing {
     /// An ego at rest before the crosswalk offers an unbounded gap, and the pedestrian
     /// takes it: without that, a policy that stops before its pedestrian has moved
     /// (the POMDP does) and a pedestrian waiting for the gap to fall would wait for
-    /// each other for ever. The hybrid law never stops for nobody, so its crossings
-    /// are as before.
+    /// each other for ever. The hybrid law never stops for nobody, so none of its
+    /// crossings meets this case.
     fn let_the_pedestrian_decide(&mut self) {
         if self.pedestrian.phase != Phase::Waiting {
             return;

@@ -190,7 +190,8 @@ async fn bad_batches_are_refused_and_counted_and_bad_entries_get_nothing_or_fail
     assert_eq!(controller.controller.fleet.len(), 0);
 
     // Ids outside this instance's filter, that are no key chunk, or too long, are
-    // refused one by one; an entry with a bad number puts its vehicle in FAIL_SAFE; the rest is served.
+    // refused one by one; an entry with a bad number puts its vehicle in FAIL_SAFE; the
+    // rest is served.
     let mut nan_speed = perception("fleet-nan", 1, 30.0, 4.5, &[]);
     nan_speed.speed_mps = f64::NAN;
     let entries = vec![
@@ -336,9 +337,8 @@ async fn a_large_batch_is_answered_in_order_in_unfragmented_command_batches() {
 
     // Every one of them yields, so each answer carries a mode change with its reason:
     // about 1 MB, in some thirty 32 KiB messages sent back to back and dropped on
-    // congestion. In Zenoh's default queue of two batches, a loaded machine lost some
-    // (5 runs of 12 with four busy loops beside); in the controller's deeper one
-    // (`BATCH_ANSWER_QUEUE_BATCHES`), none in 56.
+    // congestion. Zenoh's default queue of two batches drops some of them on a loaded
+    // machine; the controller's deeper one (`BATCH_ANSWER_QUEUE_BATCHES`) holds them all.
     const VEHICLES: usize = 4000;
     let batch = (0..VEHICLES)
         .map(|i| perception(&format!("big-{i:04}"), 1, 20.0, 4.5, &[(-1.0, 1.2)]))

@@ -42,7 +42,7 @@ async fn silence_fails_safe_within_a_control_period_of_the_timeout() {
         fail_safe.push(c);
     }
     let first_after_ms = (fail_safe[0].stamp_ns - last_fresh.stamp_ns) as f64 / 1e6;
-    // 200 ms timeout + one 20 ms period; the slack is for a loaded 2-core CI machine.
+    // 200 ms timeout + one 20 ms period; the slack is for a loaded CI machine.
     assert!(
         first_after_ms >= 200.0,
         "failed safe after {first_after_ms} ms"

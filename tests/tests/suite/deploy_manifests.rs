@@ -1,16 +1,15 @@
 //! The deployment (`deploy/`) against the services it deploys.
 //!
-//! Nothing in `deploy/` has been run in a container on the machine that wrote it (it has
-//! no container engine), so this test is what keeps the files honest. It reads the
-//! Dockerfiles, the compose file and the Kubernetes manifests as data and checks them
-//! against the real thing: every command line a container is given goes through the
-//! binary's own clap parser (and the service's validation); every environment variable is
-//! one the binary reads; every file a container is pointed at is mounted from a file that
-//! exists, and every Zenoh configuration loads with `zenoh::Config::from_file`; the ports
-//! agree from `--http` to the Dockerfile's `EXPOSE`, the health checks, the probes and the
-//! Services; the images are the ones the Dockerfiles build, from real workspace binaries;
-//! and no secret is committed, while every secret path a service is given is where its
-//! secret is mounted.
+//! The test suite runs no container engine, so this test is what keeps the files in
+//! `deploy/` honest. It reads the Dockerfiles, the compose file and the Kubernetes
+//! manifests as data and checks them against the real thing: every command line a
+//! container is given goes through the binary's own clap parser (and the service's
+//! validation); every environment variable is one the binary reads; every file a
+//! container is pointed at is mounted from a file that exists, and every Zenoh
+//! configuration loads with `zenoh::Config::from_file`; the ports agree from `--http` to
+//! the Dockerfile's `EXPOSE`, the health checks, the probes and the Services; the images
+//! are the ones the Dockerfiles build, from real workspace binaries; and no secret is
+//! committed, while every secret path a service is given is where its secret is mounted.
 //!
 //! Every failure names the file and the thing in it that is wrong.
 

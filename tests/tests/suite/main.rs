@@ -1,8 +1,8 @@
 //! The workspace's behaviour tests, one module per subject, in one test binary: linked
-//! once, they build in a fraction of the time that fourteen binaries, each
-//! instantiating the same Zenoh and Tokio code, took. The network-namespace topology
-//! test stays a binary of its own (`tests/netns_topology.rs`): it times failovers, and
-//! runs best without the rest of the suite beside it.
+//! once, they build in a fraction of the time that a binary per subject, each
+//! instantiating the same Zenoh and Tokio code, would take. The network-namespace
+//! topology test stays a binary of its own (`tests/netns_topology.rs`): it times
+//! failovers, and runs best without the rest of the suite beside it.
 //!
 //! One subject: `cargo test -p crosswalk-tests --test suite pomdp::`.
 

@@ -3,7 +3,7 @@
 //! California's rule (yield, full roadway).
 //!
 //! Two of the paper's claims do not survive SPEC's definitions and are asserted as
-//! they come out instead (the README explains both):
+//! they come out instead (docs/results.md explains both):
 //! - hard braking appears in lane B, same side, too: a same-side pedestrian is at most
 //!   3.75 s from lane B's near edge, under `tau_max` = 4 s, so lane B decides as lane A;
 //! - in lane A, same side, at gaps under about 1.4 s the `paper` rule meets the
@@ -72,7 +72,7 @@ fn lane_b_keeps_its_distance_from_the_pedestrian() {
             .map(|r| r.outcome.min_distance_m)
             .fold(f64::INFINITY, f64::min);
         // The paper reports at least ~4 m; with SPEC's geometry (point pedestrian, 1.8 m
-        // wide footprint) the closest pass is 2.1 m, the README reports it.
+        // wide footprint) the closest pass is 2.1 m, as docs/results.md reports.
         assert!(closest >= 2.0, "lane B, {side:?}: {closest} m");
     }
 }

@@ -28,7 +28,8 @@ fn the_pomdp_study_covers_the_four_cases_without_a_collision() {
     }
     // Every crossing gets through before the cut-off: with `passed` in the chain it
     // drives on once its pedestrian has crossed, and the pedestrian takes the gap a
-    // car at rest offers (the two-state chain waited before the crosswalk for ever).
+    // car at rest offers (a chain that could turn relevant again would wait before the
+    // crosswalk for ever).
     assert!(
         crossings.iter().all(|c| c.outcome.cleared),
         "{:?}",

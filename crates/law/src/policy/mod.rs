@@ -31,7 +31,7 @@ pub trait Policy {
     ) -> Command;
 }
 
-/// The hybrid controller of the paper, as the law module implements it. A wrapper
+/// The hybrid controller of the paper, as this crate's law implements it. A wrapper
 /// only: the law's code is the one [`step_in_place`] runs.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct HybridLaw;

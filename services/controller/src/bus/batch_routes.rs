@@ -19,9 +19,9 @@ pub const MAX_BATCH_SOURCES: usize = 256;
 
 /// Largest `CommandBatch` the controller sends, bytes; more answers go in further
 /// batches. Half of Zenoh's default 64 KiB batch on a link, so an answer is never
-/// fragmented: a fragmented message is lost whole when one fragment is dropped, and the
-/// simulator's run with unfragmented batches lost no command where one with whole-fleet
-/// batches of about 95 KB went silent for 200 ms at a time.
+/// fragmented: a fragmented message is lost whole when one of its fragments is dropped,
+/// so a whole fleet's answers sent as one message fall silent together; split into
+/// unfragmented batches, only a dropped batch's answers are lost.
 pub const COMMAND_BATCH_BYTES: usize = 32 * 1024;
 
 /// A repeated message field's tag and length prefix, at most, for messages this size.

@@ -18,14 +18,14 @@
 //!
 //! Commands are not `express`: an express message needs a batch of its own, and with
 //! Zenoh's default real-time queue of two batches a burst of perceptions (a fleet's
-//! vehicles in step) dropped commands; batched, they go out at once when the link is
+//! vehicles in step) drops commands; batched, they go out at once when the link is
 //! free and share a batch only under back-pressure.
 //!
 //! A batch source (a fleet gateway, a simulator) sends many vehicles' perceptions in one
 //! `PerceptionBatch` and gets their commands and mode changes back in one
 //! `CommandBatch`: per vehicle, Zenoh's routing and dispatch cost several times the
-//! law's step, so a batch of twenty costs the bus about what one perception does. Its
-//! vehicles get no keys of their own, so a fleet that joins through a batch declares
+//! law's step, and a batch pays them once for all its vehicles.
+//! Its vehicles get no keys of their own, so a fleet that joins through a batch declares
 //! nothing per vehicle either.
 
 use std::sync::atomic::{AtomicU64, AtomicUsize};

@@ -310,9 +310,10 @@ pub async fn serve(
 
 /// [`serve`] with the given connection limits.
 ///
-/// HTTP/1.1 only, as before (axum was built without HTTP/2). The loop takes a
-/// connection slot before it accepts, so at the limit new connections wait in the
-/// kernel's backlog rather than being accepted and dropped.
+/// HTTP/1.1 only: each connection is hyper's HTTP/1 server (the workspace builds axum
+/// and hyper without HTTP/2). The loop takes a connection slot before it accepts, so at
+/// the limit new connections wait in the kernel's backlog rather than being accepted
+/// and dropped.
 pub async fn serve_with(
     listener: tokio::net::TcpListener,
     state: ApiState,

@@ -1,15 +1,16 @@
 //! The OpenAPI document, generated from the handlers' `#[utoipa::path]` annotations,
 //! and `/docs`, a page that renders it.
 //!
-//! The law's types live in modules that know nothing of HTTP, so their schemas are
-//! described here by mirror types (`*Doc`, never built, only read by `utoipa`). The
-//! integration tests check every mirror against what the API actually returns, so a
-//! field added to the law without its mirror fails the build's tests.
+//! The law's types live in `crosswalk-law`, which knows nothing of HTTP, so their
+//! schemas are described here by mirror types (`*Doc`, never built, only read by
+//! `utoipa`). The integration tests check every mirror against what the API actually
+//! returns, so a field added to the law without its mirror fails the build's tests.
 //!
 //! The mirrors state the validators' ranges as `minimum`/`maximum` (a generated client
 //! can check them before sending) and `deny_unknown_fields` as `additionalProperties:
-//! false`. `tests/integration/http_schema.rs` sends values at, just inside and just outside every
-//! documented bound, so a bound here that drifts from its validator fails the tests.
+//! false`. `tests/integration/http_schema.rs` sends values at, just inside and just
+//! outside every documented bound, so a bound here that drifts from its validator fails
+//! the tests.
 
 // The mirrors only describe JSON; nothing constructs them.
 #![allow(dead_code)]

@@ -326,8 +326,8 @@ async fn put_rule_changes_the_settings_the_loop_reads_and_publishes_once() {
 
 fn perception(sequence: u64) -> Vec<u8> {
     // A pedestrian in the far lane walking toward the ego's lane: under a yield rule its
-    // time advantage (it reaches the ego lane about 10 s after the car, over tau_max = 4 s) lets the car pass; under a stop
-    // rule the car must stop for it.
+    // time advantage (it reaches the ego lane about 10 s after the car, over
+    // tau_max = 4 s) lets the car pass; under a stop rule the car must stop for it.
     wire::Perception {
         vehicle_id: "car-1".into(),
         sequence,
@@ -502,7 +502,7 @@ async fn the_policy_is_a_parameter_and_pomdp_round_trips() {
         "{vehicle}"
     );
 
-    // An older document without `policy` means the hybrid.
+    // A document without `policy` means the hybrid.
     let mut old = params_json(&ControllerParams::SIMULATION);
     old.as_object_mut().unwrap().remove("policy");
     let reply = api.write(Method::PUT, "/v1/params", &old).await;

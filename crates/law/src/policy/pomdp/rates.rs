@@ -3,11 +3,11 @@
 //!
 //! The chain has three states, `ahead` (not yet relevant), `relevant` and `passed`,
 //! and moves only forward: onset takes `ahead` to `relevant`, exit takes `relevant` to
-//! `passed`, which is absorbing. A two-state chain that could turn relevant again
-//! after its pedestrian had left made the solved policy wait before the crosswalk for
-//! ever: with three pedestrians expected in every four steps, crossing looked worse
-//! than never arriving. The simulator's crossing has one pedestrian, who does not come
-//! back.
+//! `passed`, which is absorbing. A two-state chain, which could turn relevant again
+//! after its pedestrian has left, would make the solved policy wait before the
+//! crosswalk for ever: with three pedestrians expected in every four steps, crossing
+//! would look worse than never arriving. The simulator's crossing has one pedestrian,
+//! who does not come back.
 //!
 //! The file carries its counts as well as its probabilities, so that the reader can
 //! check one against the other, and the model it was fitted from, so that a reader

@@ -231,8 +231,8 @@ fn a_relevant_pedestrian_makes_the_belief_certain_within_two_perceptions() {
     assert!(belief < 0.01, "{belief}");
 }
 
-/// The stall the two-state chain had: stopped before the crosswalk after its
-/// pedestrian crossed, it waited for the next one. With `passed` it drives on.
+/// Stopped before the crosswalk after its pedestrian has crossed, the policy drives on
+/// rather than wait for another one: `passed` is absorbing.
 #[test]
 fn once_its_pedestrian_has_crossed_it_drives_on_from_rest() {
     let policy = policy();
