@@ -1,6 +1,6 @@
-//! The code, the tests and the documents cite the specification as "SPEC section N" or
-//! "SPEC section N.M": each citation must name a section `docs/spec.md` has, so a reader
-//! who follows one lands on the text it means.
+//! The documents a reader follows: every "SPEC section N" or "SPEC section N.M" in the
+//! code, the tests and the documents names a section `docs/spec.md` has, and every
+//! relative link in a Markdown file leads to a file (and a heading) that exists.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
@@ -109,7 +109,7 @@ fn every_cited_spec_section_exists() {
             .unwrap_or(&path)
             .display()
             .to_string();
-        if shown == "tests/tests/suite/spec_citations.rs" {
+        if shown == "tests/tests/suite/documents.rs" {
             continue;
         }
         if shown != "CHANGELOG.md" && text.contains("SPEC.md") {
@@ -149,4 +149,119 @@ fn the_scan_reads_citations_as_written() {
     );
     let sections = spec_sections("# Title\n## 1. One\n### 1.2 Sub\n## Not numbered\n");
     assert_eq!(sections.into_iter().collect::<Vec<_>>(), ["1", "1.2"]);
+}
+
+/// GitHub's anchor for a heading: lower case, punctuation dropped, spaces as hyphens.
+fn anchor(heading: &str) -> String {
+    heading
+        .trim()
+        .to_lowercase()
+        .chars()
+        .filter(|c| c.is_alphanumeric() || matches!(c, ' ' | '-' | '_'))
+        .map(|c| if c == ' ' { '-' } else { c })
+        .collect()
+}
+
+fn anchors(markdown: &str) -> BTreeSet<String> {
+    let mut in_code = false;
+    let mut found = BTreeSet::new();
+    for line in markdown.lines() {
+        if line.starts_with("```") {
+            in_code = !in_code;
+        } else if !in_code && line.starts_with('#') {
+            found.insert(anchor(line.trim_start_matches('#')));
+        }
+    }
+    found
+}
+
+/// The targets of `[text](target)` links outside code blocks and code spans.
+fn link_targets(markdown: &str) -> Vec<String> {
+    let mut in_code = false;
+    let mut targets = Vec::new();
+    for line in markdown.lines() {
+        if line.starts_with("```") {
+            in_code = !in_code;
+            continue;
+        }
+        if in_code {
+            continue;
+        }
+        // Code spans hold examples, not links.
+        let prose: String = line.split('`').step_by(2).collect::<Vec<_>>().join(" ");
+        for (at, _) in prose.match_indices("](") {
+            let rest = &prose[at + 2..];
+            if let Some(end) = rest.find(')') {
+                targets.push(rest[..end].trim().to_owned());
+            }
+        }
+    }
+    targets
+}
+
+#[test]
+fn every_relative_link_in_the_documents_leads_somewhere() {
+    let root = repo_root();
+    let mut files = Vec::new();
+    readable_files(&root, &mut files);
+    let mut checked = 0;
+    let mut broken = Vec::new();
+    for path in files
+        .iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "md"))
+    {
+        let Ok(text) = std::fs::read_to_string(path) else {
+            continue;
+        };
+        let shown = path
+            .strip_prefix(&root)
+            .unwrap_or(path)
+            .display()
+            .to_string();
+        for target in link_targets(&text) {
+            if target.contains("://") || target.starts_with("mailto:") || target.is_empty() {
+                continue;
+            }
+            let (file, fragment) = match target.split_once('#') {
+                Some((file, fragment)) => (file, Some(fragment)),
+                None => (target.as_str(), None),
+            };
+            let linked = if file.is_empty() {
+                path.clone()
+            } else {
+                path.parent().unwrap_or(&root).join(file)
+            };
+            checked += 1;
+            if !linked.exists() {
+                broken.push(format!("{shown}: ({target}): no such file"));
+                continue;
+            }
+            if let Some(fragment) = fragment {
+                let Ok(linked_text) = std::fs::read_to_string(&linked) else {
+                    continue;
+                };
+                if linked.extension().is_some_and(|e| e == "md")
+                    && !anchors(&linked_text).contains(fragment)
+                {
+                    broken.push(format!("{shown}: ({target}): no such heading"));
+                }
+            }
+        }
+    }
+    assert!(broken.is_empty(), "{}", broken.join("\n"));
+    assert!(
+        checked >= 30,
+        "only {checked} links checked: is the scan reading the tree?"
+    );
+}
+
+#[test]
+fn anchors_and_links_are_read_as_github_does() {
+    assert_eq!(
+        anchor(" 2.3 The shipped US-state table"),
+        "23-the-shipped-us-state-table"
+    );
+    assert_eq!(anchor(" `serve` flags"), "serve-flags");
+    let text = "See [a](x.md#b) and `[not](y.md)`.\n```\n[no](z.md)\n```\n[c](d.md)";
+    assert_eq!(link_targets(text), ["x.md#b", "d.md"]);
 }
