@@ -14,6 +14,38 @@ use tokio::task::JoinHandle;
 use zenoh::sample::Sample;
 use zenoh::{Config, Session};
 
+/// The zenohd version the workspace's zenoh speaks.
+pub const ZENOHD_VERSION: &str = "1.10.2";
+
+/// `zenohd` at [`ZENOHD_VERSION`]: `$ZENOHD`, the PATH, or cargo's bin folder
+/// (`deploy/local/install-zenohd.sh` puts it there).
+pub fn zenohd() -> std::path::PathBuf {
+    let mut candidates: Vec<std::path::PathBuf> = Vec::new();
+    if let Some(path) = std::env::var_os("ZENOHD") {
+        candidates.push(path.into());
+    }
+    if let Some(paths) = std::env::var_os("PATH") {
+        candidates.extend(std::env::split_paths(&paths).map(|p| p.join("zenohd")));
+    }
+    if let Some(home) = std::env::var_os("HOME") {
+        candidates.push(std::path::PathBuf::from(home).join(".cargo/bin/zenohd"));
+    }
+    for candidate in candidates {
+        let Ok(out) = std::process::Command::new(&candidate)
+            .arg("--version")
+            .output()
+        else {
+            continue;
+        };
+        if String::from_utf8_lossy(&out.stdout).contains(&format!("zenohd v{ZENOHD_VERSION}")) {
+            return candidate;
+        }
+    }
+    panic!(
+        "no zenohd {ZENOHD_VERSION} found ($ZENOHD, PATH, ~/.cargo/bin): run deploy/local/install-zenohd.sh"
+    );
+}
+
 /// A free TCP port on 127.0.0.1 (the OS picks it; the listener is closed again).
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

@@ -21,7 +21,6 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use zenoh::sample::Sample;
 use zenoh::{Config, Session, Wait};
 
-const ZENOHD_VERSION: &str = "1.10.2";
 const STALE_MS: u64 = 200;
 const RATE_HZ: f64 = 20.0;
 const VEHICLES: usize = 8;
@@ -50,33 +49,6 @@ fn workspace_bin(name: &str) -> PathBuf {
         path.display()
     );
     path
-}
-
-/// `zenohd` at the version the workspace's zenoh speaks: `$ZENOHD`, the PATH, or cargo's
-/// bin folder.
-fn zenohd() -> PathBuf {
-    let mut candidates: Vec<PathBuf> = Vec::new();
-    if let Some(path) = std::env::var_os("ZENOHD") {
-        candidates.push(PathBuf::from(path));
-    }
-    if let Some(paths) = std::env::var_os("PATH") {
-        candidates.extend(std::env::split_paths(&paths).map(|p| p.join("zenohd")));
-    }
-    if let Some(home) = std::env::var_os("HOME") {
-        candidates.push(PathBuf::from(home).join(".cargo/bin/zenohd"));
-    }
-    for candidate in candidates {
-        let Ok(out) = Command::new(&candidate).arg("--version").output() else {
-            continue;
-        };
-        let text = String::from_utf8_lossy(&out.stdout);
-        if text.contains(&format!("zenohd v{ZENOHD_VERSION}")) {
-            return candidate;
-        }
-    }
-    panic!(
-        "no zenohd {ZENOHD_VERSION} found ($ZENOHD, PATH, ~/.cargo/bin): run deploy/local/install-zenohd.sh"
-    );
 }
 
 fn wall_ns() -> u64 {
@@ -657,7 +629,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     let Some(mut net) = Network::create() else {
         return;
     };
-    let zenohd = zenohd();
+    let zenohd = crosswalk_tests::zenohd();
     let controller_bin = workspace_bin("crosswalk-controller");
     let sim_bin = workspace_bin("crosswalk-fleet-sim");
     let root = repo_root();

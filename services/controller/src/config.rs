@@ -53,6 +53,113 @@ pub struct ServeArgs {
     /// API tokens for writes, comma separated (`name:token,...`).
     #[arg(long, env = "CROSSWALK_API_TOKENS", hide_env_values = true)]
     pub api_tokens: Option<String>,
+    #[command(flatten)]
+    pub ros2: Ros2Args,
+}
+
+/// The ROS 2 distribution the rmw_zenoh interface speaks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Ros2Distro {
+    /// Humble: no type hash in the keys.
+    Humble,
+    /// Jazzy and later: REP-2016 type hashes in the keys.
+    Jazzy,
+}
+
+impl From<Ros2Distro> for crosswalk_ros2::rmw::Distro {
+    fn from(distro: Ros2Distro) -> Self {
+        match distro {
+            Ros2Distro::Humble => crosswalk_ros2::rmw::Distro::Humble,
+            Ros2Distro::Jazzy => crosswalk_ros2::rmw::Distro::Jazzy,
+        }
+    }
+}
+
+/// `serve`'s ROS 2 flags: the same fleet, for ROS 2 nodes on rmw_zenoh and for DDS topics
+/// that zenoh-bridge-ros2dds puts on Zenoh.
+#[derive(Debug, Clone, Args)]
+pub struct Ros2Args {
+    /// Serve ROS 2 nodes on rmw_zenoh too: `jazzy` (Jazzy and later) or `humble`.
+    #[arg(long, value_enum)]
+    pub ros2: Option<Ros2Distro>,
+    /// The ROS 2 domain of the rmw_zenoh interface.
+    #[arg(long, env = "ROS_DOMAIN_ID", default_value_t = 0)]
+    pub ros2_domain: u32,
+    /// Serve DDS topics bridged by zenoh-bridge-ros2dds too, under the bridge's
+    /// `namespace` option (`/` for none).
+    #[arg(long)]
+    pub ros2_bridge_namespace: Option<String>,
+    /// The vehicle whose ROS 2 topics have no namespace (`/crosswalk/perception`): a
+    /// stack that is one vehicle. Without it, the namespace names the vehicle.
+    #[arg(long)]
+    pub ros2_vehicle: Option<String>,
+}
+
+/// The validated [`Ros2Args`].
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Ros2Options {
+    /// The rmw_zenoh interface, if on.
+    pub rmw: Option<crosswalk_ros2::rmw::Distro>,
+    pub domain: u32,
+    /// The zenoh-bridge-ros2dds interface, if on: its namespace (empty for none).
+    pub bridge_namespace: Option<String>,
+    pub root_vehicle: Option<String>,
+}
+
+impl Ros2Options {
+    pub fn enabled(&self) -> bool {
+        self.rmw.is_some() || self.bridge_namespace.is_some()
+    }
+}
+
+/// ROS 2's largest domain id that maps to valid DDS ports (REP-2000's range).
+const MAX_ROS2_DOMAIN: u32 = 232;
+
+impl Ros2Args {
+    pub fn validate(self) -> Result<Ros2Options, ConfigError> {
+        if self.ros2_domain > MAX_ROS2_DOMAIN {
+            return Err(error(
+                "ros2-domain",
+                format!(
+                    "{} is not a ROS 2 domain (0 to {MAX_ROS2_DOMAIN})",
+                    self.ros2_domain
+                ),
+            ));
+        }
+        let bridge_namespace = match self.ros2_bridge_namespace {
+            None => None,
+            Some(namespace) => {
+                let trimmed = namespace.trim_matches('/');
+                if !trimmed.is_empty() && !trimmed.split('/').all(is_literal_chunk) {
+                    return Err(error(
+                        "ros2-bridge-namespace",
+                        format!("{namespace:?} is not a ROS 2 namespace like / or /robot_a"),
+                    ));
+                }
+                Some(trimmed.to_owned())
+            }
+        };
+        if let Some(vehicle) = &self.ros2_vehicle {
+            if !crosswalk_bus::keys::is_vehicle_id(vehicle) {
+                return Err(error(
+                    "ros2-vehicle",
+                    format!("{vehicle:?} is not a vehicle id (one key chunk, at most 128 bytes)"),
+                ));
+            }
+            if self.ros2.is_none() && bridge_namespace.is_none() {
+                return Err(error(
+                    "ros2-vehicle",
+                    "needs --ros2 or --ros2-bridge-namespace",
+                ));
+            }
+        }
+        Ok(Ros2Options {
+            rmw: self.ros2.map(Into::into),
+            domain: self.ros2_domain,
+            bridge_namespace,
+            root_vehicle: self.ros2_vehicle,
+        })
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -84,6 +191,7 @@ pub struct ServiceConfig {
     pub data_dir: PathBuf,
     pub api_tokens_file: Option<PathBuf>,
     pub api_tokens: Option<String>,
+    pub ros2: Ros2Options,
 }
 
 impl ServeArgs {
@@ -116,6 +224,7 @@ impl ServeArgs {
             ));
         }
         let zenoh = self.zenoh.validate()?;
+        let ros2 = self.ros2.validate()?;
         let http = match self.http.as_str() {
             "off" => None,
             text => Some(text.parse().map_err(|_| {
@@ -150,6 +259,7 @@ impl ServeArgs {
             data_dir: self.data_dir,
             api_tokens_file: self.api_tokens_file,
             api_tokens: self.api_tokens,
+            ros2,
         })
     }
 }
@@ -230,9 +340,36 @@ mod tests {
             (&["--connect", "nowhere"][..], "connect"),
             (&["--instance-id", "a b"][..], "instance-id"),
             (&["--http", "localhost"][..], "http"),
+            (&["--ros2-domain", "233"][..], "ros2-domain"),
+            (
+                &["--ros2", "jazzy", "--ros2-vehicle", "a/b"][..],
+                "ros2-vehicle",
+            ),
+            (&["--ros2-vehicle", "car_1"][..], "ros2-vehicle"),
+            (
+                &["--ros2-bridge-namespace", "/a b"][..],
+                "ros2-bridge-namespace",
+            ),
         ] {
             assert_eq!(parse(args).unwrap_err().flag, flag, "{args:?}");
         }
+        let ros2 = parse(&[
+            "--ros2",
+            "humble",
+            "--ros2-domain",
+            "7",
+            "--ros2-bridge-namespace",
+            "/robot_a/",
+            "--ros2-vehicle",
+            "car_1",
+        ])
+        .unwrap()
+        .ros2;
+        assert_eq!(ros2.rmw, Some(crosswalk_ros2::rmw::Distro::Humble));
+        assert_eq!(ros2.domain, 7);
+        assert_eq!(ros2.bridge_namespace.as_deref(), Some("robot_a"));
+        assert_eq!(ros2.root_vehicle.as_deref(), Some("car_1"));
+        assert!(!parse(&[]).unwrap().ros2.enabled());
         let shard = parse(&["--vehicles", "shard-a-$*", "--prefix", "fleet/a"]).unwrap();
         assert_eq!(shard.status_keyexpr(), "fleet/a/vehicle/shard-a-$*/status");
     }

@@ -18,6 +18,32 @@ pub enum Rejection {
     Batch(BatchFault),
     /// A batch from a new source while the instance already answers as many as it may.
     BatchSources,
+    /// A ROS 2 sample refused before it became a perception.
+    Ros2(Ros2Fault),
+}
+
+/// Why a ROS 2 sample was refused; none of them creates vehicle state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ros2Fault {
+    /// The payload is not a `crosswalk_msgs/msg/Perception` in CDR.
+    Cdr,
+    /// The key's type hash is neither this version's nor Humble's none.
+    TypeHash,
+    /// No rmw_zenoh attachment, or not one.
+    Attachment,
+    /// The namespace is not a vehicle id this instance serves.
+    Namespace,
+}
+
+impl Ros2Fault {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Ros2Fault::Cdr => "ros2_cdr",
+            Ros2Fault::TypeHash => "ros2_type_hash",
+            Ros2Fault::Attachment => "ros2_attachment",
+            Ros2Fault::Namespace => "ros2_namespace",
+        }
+    }
 }
 
 impl Rejection {
@@ -28,11 +54,12 @@ impl Rejection {
             Rejection::Batch(BatchFault::Payload) => "batch_payload",
             Rejection::Batch(BatchFault::Size) => "batch_size",
             Rejection::BatchSources => "batch_sources",
+            Rejection::Ros2(fault) => fault.as_str(),
         }
     }
 }
 
-const REJECTION_LABELS: [&str; 18] = [
+const REJECTION_LABELS: [&str; 22] = [
     "payload",
     "vehicle_id",
     "state_code",
@@ -50,6 +77,10 @@ const REJECTION_LABELS: [&str; 18] = [
     "batch_payload",
     "batch_size",
     "batch_sources",
+    "ros2_cdr",
+    "ros2_type_hash",
+    "ros2_attachment",
+    "ros2_namespace",
     "other",
 ];
 

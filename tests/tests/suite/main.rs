@@ -20,5 +20,6 @@ mod fleet_sim_bus;
 mod paper_claims;
 mod paper_trials;
 mod pomdp;
+mod ros2;
 mod study;
 mod workspace;

@@ -15,9 +15,18 @@ use super::modes::{log_mode_change, ModeEvent};
 use super::Shared;
 
 impl Shared {
-    /// Publishes one decision: the command now, the mode change through the mode task.
+    /// Publishes one decision: the command now, the mode change through the mode task;
+    /// for a vehicle answered on ROS 2, on its ROS 2 topics instead.
     pub(super) fn publish(&self, decision: &Decision) {
         let metrics = &self.controller.metrics;
+        if let Some(ros2) = self.ros2.as_ref().filter(|r| r.any()) {
+            if let Some(endpoints) = ros2.get(&decision.vehicle_id) {
+                let settings = self.controller.settings.snapshot();
+                let wall_ns = self.controller.clock.now().wall_ns;
+                let limit = settings.params().get().speed_limit_mps;
+                return ros2.publish(&endpoints, decision, limit, wall_ns, metrics);
+            }
+        }
         let sent = self.commands.put(
             &self.session,
             &self.config,

@@ -17,7 +17,7 @@ use super::modes::ModeEvent;
 use super::{Controller, Shared};
 
 /// What became of one perception, ready to publish (or nothing to publish).
-fn counted_decision(
+pub(super) fn counted_decision(
     controller: &Controller,
     vehicle_id: &str,
     outcome: PerceptionOutcome,
@@ -78,6 +78,9 @@ impl Shared {
             // Heard on its own key again: answered there from now on.
             self.unroute(vehicle_id);
         }
+        if let Some(ros2) = self.ros2.as_ref().filter(|r| r.any()) {
+            ros2.forget(vehicle_id);
+        }
         if sample.kind() == SampleKind::Delete {
             // The vehicle signs off (parked, or a simulated crossing over): no fail-safe
             // commands for it until the forget timeout.
@@ -117,7 +120,7 @@ impl Shared {
     }
 
     /// Whether this instance serves `vehicle_id`: one key chunk its filter admits.
-    fn serves(&self, vehicle_id: &str) -> bool {
+    pub(super) fn serves(&self, vehicle_id: &str) -> bool {
         if !is_vehicle_id(vehicle_id) {
             return false;
         }

@@ -14,7 +14,8 @@
 //! - [`modes`]: the task that owns one cached `AdvancedPublisher` per vehicle, so a late
 //!   subscriber learns the current mode;
 //! - [`watchdog`]: fail-safe commands for vehicles whose input went stale;
-//! - [`queries`]: the status and info queryables and the ping echo.
+//! - [`queries`]: the status and info queryables and the ping echo;
+//! - [`ros2`]: the same, for ROS 2 nodes on rmw_zenoh and topics bridged from DDS.
 //!
 //! Commands are not `express`: an express message needs a batch of its own, and with
 //! Zenoh's default real-time queue of two batches a burst of perceptions (a fleet's
@@ -51,6 +52,7 @@ mod egress;
 mod ingress;
 mod modes;
 mod queries;
+mod ros2;
 mod vehicle_keys;
 mod watchdog;
 
@@ -73,6 +75,8 @@ pub enum BusError {
     },
     #[error("zenoh: {0}")]
     Zenoh(#[source] zenoh::Error),
+    #[error("the ROS 2 messages: {0}")]
+    Ros2(#[from] crosswalk_ros2::msg::MsgError),
 }
 
 /// The state the bus shares with the HTTP API.
@@ -99,6 +103,8 @@ struct Shared {
     served: KeyExpr<'static>,
     /// Rate limit of the warnings about refused batches, mono ns of the last one.
     last_batch_warning_ns: AtomicU64,
+    /// The ROS 2 interface, when `serve` was asked for one.
+    ros2: Option<ros2::Ros2Routes>,
 }
 
 /// The running bus; [`BusHandle::shutdown`] stops it cleanly.
@@ -110,6 +116,7 @@ pub struct BusHandle {
     queryable: Queryable<()>,
     ping: Subscriber<()>,
     info: Queryable<()>,
+    ros2_subscribers: Vec<Subscriber<()>>,
     stop: watch::Sender<bool>,
     watchdog: JoinHandle<()>,
     mode_task: JoinHandle<()>,
@@ -144,6 +151,11 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         batched_vehicles: AtomicUsize::new(0),
         served,
         last_batch_warning_ns: AtomicU64::new(0),
+        ros2: if config.ros2.enabled() {
+            Some(ros2::Ros2Routes::new(config.ros2.clone())?)
+        } else {
+            None
+        },
     });
 
     let mode_task = tokio::spawn(modes::publish_modes(
@@ -187,6 +199,17 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         .declare_token(config.liveliness_key())
         .await
         .map_err(BusError::Zenoh)?;
+    let mut ros2_subscribers = Vec::new();
+    for (keyexpr, transport) in ros2::perception_keyexprs(&config.ros2) {
+        let on_ros2 = Arc::clone(&shared);
+        ros2_subscribers.push(
+            session
+                .declare_subscriber(keyexpr)
+                .callback(move |sample: Sample| on_ros2.on_ros2_perception(&sample, transport))
+                .await
+                .map_err(BusError::Zenoh)?,
+        );
+    }
 
     let (stop, stopped) = watch::channel(false);
     let watchdog = tokio::spawn(watchdog::run(Arc::clone(&shared), stopped));
@@ -204,6 +227,7 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         queryable,
         ping,
         info,
+        ros2_subscribers,
         stop,
         watchdog,
         mode_task,
@@ -226,6 +250,7 @@ impl BusHandle {
             queryable,
             ping,
             info,
+            ros2_subscribers,
             stop,
             watchdog,
             mode_task,
@@ -240,6 +265,9 @@ impl BusHandle {
         queryable.undeclare().await.map_err(BusError::Zenoh)?;
         ping.undeclare().await.map_err(BusError::Zenoh)?;
         info.undeclare().await.map_err(BusError::Zenoh)?;
+        for subscriber in ros2_subscribers {
+            subscriber.undeclare().await.map_err(BusError::Zenoh)?;
+        }
         token.undeclare().await.map_err(BusError::Zenoh)?;
         let _ = shared.modes.send(ModeEvent::Stop);
         let _ = mode_task.await;

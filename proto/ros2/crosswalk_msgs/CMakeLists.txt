@@ -1,0 +1,20 @@
+cmake_minimum_required(VERSION 3.8)
+project(crosswalk_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/AccelerationCommand.msg"
+  "msg/Mode.msg"
+  "msg/ModeChange.msg"
+  "msg/PedestrianTrack.msg"
+  "msg/Perception.msg"
+  "msg/Reason.msg"
+  "msg/RoadGeometry.msg"
+  DEPENDENCIES std_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
