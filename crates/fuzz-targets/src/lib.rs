@@ -18,6 +18,7 @@ mod http_write;
 mod input;
 mod law_step;
 mod perception;
+mod ros2_perception;
 mod rule_table;
 mod seeds;
 
@@ -25,6 +26,7 @@ pub use config_loaders::config_loaders;
 pub use http_write::http_write;
 pub use law_step::law_step;
 pub use perception::perception;
+pub use ros2_perception::ros2_perception;
 pub use rule_table::rule_table;
 pub use seeds::seeds;
 
@@ -32,10 +34,11 @@ pub use seeds::seeds;
 pub type Target = fn(&[u8]);
 
 /// The fuzz targets, by the name of their file in `fuzz/fuzz_targets/`.
-pub const TARGETS: [(&str, Target); 5] = [
+pub const TARGETS: [(&str, Target); 6] = [
     ("perception", perception),
     ("law_step", law_step),
     ("http_write", http_write),
     ("rule_table", rule_table),
     ("config_loaders", config_loaders),
+    ("ros2_perception", ros2_perception),
 ];

@@ -166,5 +166,39 @@ pub fn seeds() -> Vec<(&'static str, String, Vec<u8>)> {
             b"--prefix\0fleet/v1\0--connect\0tcp/127.0.0.1:7447\0--no-multicast-scouting\0--stale-after-ms\x00300",
         ),
     ));
+    let ros2_frame = |sequence: u64, distance: f64| {
+        let message = crosswalk_ros2::convert::perception_from_wire(&seed_perception(
+            0,
+            sequence,
+            distance,
+            vec![walker],
+        ));
+        let payload = match crosswalk_ros2::cdr::encode(&message) {
+            Ok(payload) => payload,
+            Err(err) => panic!("a seed perception does not encode: {err}"),
+        };
+        let mut frame = vec![0];
+        frame.extend_from_slice(&20u16.to_le_bytes());
+        frame.extend_from_slice(&(payload.len() as u16).to_le_bytes());
+        frame.extend_from_slice(&payload);
+        frame
+    };
+    let mut ros2 = vec![0u8];
+    for sequence in 1..=20 {
+        ros2.extend(ros2_frame(sequence, 30.0 - sequence as f64));
+    }
+    let attachment = crosswalk_ros2::rmw::Attachment {
+        sequence_number: 1,
+        source_timestamp_ns: 1_800_000_000_000_000_000,
+        source_gid: [7; 16],
+    }
+    .to_bytes()
+    .to_bytes()
+    .to_vec();
+    ros2.push(0x80);
+    ros2.extend_from_slice(&0u16.to_le_bytes());
+    ros2.extend_from_slice(&(attachment.len() as u16).to_le_bytes());
+    ros2.extend_from_slice(&attachment);
+    seeds.push(("ros2_perception", "approach-with-walker".to_owned(), ros2));
     seeds
 }
