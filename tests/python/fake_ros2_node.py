@@ -118,6 +118,8 @@ def main():
                 payload, attachment=z_serialize((Int64(1), Int64(now), gid)))
     session.put(key("car_cdr", "crosswalk/perception", "crosswalk_msgs/msg/Perception"),
                 b"\x00\x01\x00\x00\x07", attachment=z_serialize((Int64(1), Int64(now), gid)))
+    session.put(key("c" * 129, "crosswalk/perception", "crosswalk_msgs/msg/Perception"),
+                payload, attachment=z_serialize((Int64(1), Int64(now), gid)))
     time.sleep(0.5)
 
     # Transient local: a subscriber that joins now still learns the current mode.

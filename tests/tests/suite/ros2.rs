@@ -226,6 +226,7 @@ async fn a_ros_2_node_on_rmw_zenoh_drives_a_vehicle_and_sees_the_controller() {
         ("ros2_attachment", "car_noatt"),
         ("ros2_type_hash", "car_hash"),
         ("ros2_cdr", "car_cdr"),
+        ("ros2_namespace", &"c".repeat(129)),
     ] {
         assert_eq!(metrics.rejections(label), 1, "{label}");
         let now = controller.controller.clock.now();
