@@ -7,8 +7,10 @@
 #   deploy/local/bench.sh [OUT_DIR]      (default: results/bench)
 #
 # Environment: VEHICLES (default "100 1000 5000"), KEYS ("per-vehicle batch": each
-# vehicle on its own keys, or the fleet through batch keys as a gateway sends),
-# RATE_HZ (50), DURATION_S (10), RUNS (3). Needs python3 for the summary.
+# vehicle on its own keys, or the fleet through batch keys as a gateway sends; also
+# "ros2", each vehicle a ROS 2 node on rmw_zenoh, and "mixed", half and half, with each
+# path's latency in the summary), RATE_HZ (50), DURATION_S (10), RUNS (3). Needs python3
+# for the summary.
 set -euo pipefail
 
 out=${1:-results/bench}
@@ -22,8 +24,8 @@ cd "$root"
 
 for keys in $layouts; do
     case $keys in
-        per-vehicle | batch) ;;
-        *) echo "KEYS: $keys is neither per-vehicle nor batch" >&2; exit 2 ;;
+        per-vehicle | batch | ros2 | mixed) ;;
+        *) echo "KEYS: $keys is none of per-vehicle, batch, ros2, mixed" >&2; exit 2 ;;
     esac
 done
 command -v python3 > /dev/null || { echo "bench.sh needs python3 for its summary" >&2; exit 2; }
@@ -48,9 +50,11 @@ for vehicles in $fleets; do
         endpoint=tcp/127.0.0.1:$(free_port)
         name=$keys-$vehicles-$run
         rm -rf "$data"/*
+        ros2=()
+        case $keys in ros2 | mixed) ros2=(--ros2 jazzy) ;; esac
         "$controller" serve \
             --listen "$endpoint" --no-multicast-scouting \
-            --http off --data-dir "$data" --instance-id "bench-$name" \
+            --http off --data-dir "$data" --instance-id "bench-$name" "${ros2[@]}" \
             > "$out/controller-$name.log" 2>&1 &
         controller_pid=$!
         echo "$vehicles vehicles on $keys keys at $rate_hz Hz for $duration_s s, run $run of $runs ($endpoint)"
@@ -113,6 +117,15 @@ for keys, vehicles in [(k, v) for k in layouts for v in fleets]:
             cell(median([r["controller_rss_mb"] for r in results]), 6, 1),
         ])
     )
+# Each path of a run with more than one, side by side.
+for keys, vehicles in [(k, v) for k in layouts for v in fleets]:
+    results = [json.load(open(path)) for path in sorted(glob.glob(f"{out}/bench-{keys}-{vehicles}-*.json"))]
+    paths = sorted({p for r in results for p in r.get("latency_by_keys_us", {})})
+    if len(paths) > 1:
+        for path in paths:
+            p50 = median([r["latency_by_keys_us"].get(path, {}).get("p50") for r in results])
+            p99 = median([r["latency_by_keys_us"].get(path, {}).get("p99") for r in results])
+            lines.append(f"{keys:>11}  {vehicles:>8}  {path:>11}: p50 {cell(p50, 9)} us  p99 {cell(p99, 9)} us")
 text = "\n".join(lines)
 print(text)
 open(f"{out}/summary.txt", "w").write(text + "\n")

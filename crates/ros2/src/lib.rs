@@ -9,11 +9,13 @@
 //! - [`rmw`]: rmw_zenoh's key expressions, liveliness tokens, QoS strings and attachment;
 //! - [`bridge`]: zenoh-bridge-ros2dds's keys;
 //! - [`convert`]: the translation between these messages and the protobuf contract the
-//!   controller's fleet speaks.
+//!   controller's fleet speaks;
+//! - [`topics`]: the controller's topics and their types.
 
 pub mod bridge;
 pub mod cdr;
 pub mod convert;
 pub mod msg;
 pub mod rmw;
+pub mod topics;
 pub mod types;

@@ -77,6 +77,10 @@ pub enum BusError {
     },
     #[error("vehicle {vehicle_id}: the controller answered perception {sequence} with FAIL_SAFE (it judged the input stale or invalid); a lock-step run needs --stale-after-ms well above the bus round trip")]
     FailSafe { vehicle_id: String, sequence: u64 },
+    #[error("a ROS 2 message: {0}")]
+    Ros2Cdr(#[from] crosswalk_ros2::cdr::CdrError),
+    #[error("the ROS 2 messages: {0}")]
+    Ros2Types(#[from] crosswalk_ros2::msg::MsgError),
     #[error("the {0} thread panicked")]
     Panicked(&'static str),
     #[error("operator API {url}: {message}")]

@@ -84,6 +84,12 @@ pub enum KeyLayout {
     /// `PerceptionBatch` per id prefix (of at most [`BATCH_PERCEPTIONS`]), answered in
     /// `CommandBatch`es.
     Batch,
+    /// Each vehicle a ROS 2 node on rmw_zenoh (Jazzy's keys, domain 0), its id the
+    /// namespace: CDR with rmw_zenoh's attachment, against `serve --ros2 jazzy`.
+    Ros2,
+    /// Half the fleet on its own protobuf keys, half as ROS 2 nodes, in one run: the
+    /// latency of each path is reported apart.
+    Mixed,
 }
 
 impl KeyLayout {
@@ -91,6 +97,54 @@ impl KeyLayout {
         match self {
             KeyLayout::PerVehicle => "per-vehicle",
             KeyLayout::Batch => "batch",
+            KeyLayout::Ros2 => "ros2",
+            KeyLayout::Mixed => "mixed",
+        }
+    }
+
+    /// How vehicle `index` of the fleet travels.
+    fn link(self, index: usize) -> LinkKind {
+        match self {
+            KeyLayout::PerVehicle => LinkKind::OwnKeys,
+            KeyLayout::Batch => LinkKind::Batch,
+            KeyLayout::Ros2 => LinkKind::Ros2,
+            KeyLayout::Mixed if index % 2 == 0 => LinkKind::OwnKeys,
+            KeyLayout::Mixed => LinkKind::Ros2,
+        }
+    }
+
+    fn uses(self, link: LinkKind) -> bool {
+        match self {
+            KeyLayout::Mixed => matches!(link, LinkKind::OwnKeys | LinkKind::Ros2),
+            layout => layout.link(0) == link,
+        }
+    }
+}
+
+/// One vehicle's path to the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LinkKind {
+    OwnKeys,
+    Batch,
+    Ros2,
+}
+
+impl LinkKind {
+    const ALL: [LinkKind; 3] = [LinkKind::OwnKeys, LinkKind::Batch, LinkKind::Ros2];
+
+    fn as_str(self) -> &'static str {
+        match self {
+            LinkKind::OwnKeys => "per-vehicle",
+            LinkKind::Batch => "batch",
+            LinkKind::Ros2 => "ros2",
+        }
+    }
+
+    fn index(self) -> usize {
+        match self {
+            LinkKind::OwnKeys => 0,
+            LinkKind::Batch => 1,
+            LinkKind::Ros2 => 2,
         }
     }
 }
@@ -148,6 +202,9 @@ pub struct LiveReport {
     /// the perception): which way the time goes. Meaningful when both processes read
     /// the same clock, as on one machine.
     pub legs_us: Legs,
+    /// The end-to-end latency of each path the fleet used (`per-vehicle`, `batch`,
+    /// `ros2`): in a mixed run, the two paths side by side.
+    pub latency_by_keys_us: std::collections::BTreeMap<&'static str, LatencyUs>,
     pub perceptions_sent: u64,
     pub commands_received: u64,
     /// Perceptions whose command arrived before the vehicle's next step.
@@ -209,6 +266,7 @@ fn log_event(
 /// The answer a vehicle is waiting for, shared with the subscriber callback.
 #[derive(Debug, Default)]
 struct Mailbox {
+    link: Option<LinkKind>,
     awaiting: u64,
     sent_at: Option<Instant>,
     sent_wall_ns: u64,
@@ -247,10 +305,12 @@ impl Inbox {
         mailbox.answer = Some((command.accel_mps2, mode));
         if let Some(sent_at) = mailbox.sent_at {
             let ns = arrived.saturating_duration_since(sent_at).as_nanos();
+            let ns = u64::try_from(ns).unwrap_or(u64::MAX);
             let mut latencies = lock(&self.latency);
-            let _ = latencies
-                .end_to_end
-                .record(u64::try_from(ns).unwrap_or(u64::MAX));
+            let _ = latencies.end_to_end.record(ns);
+            if let Some(link) = mailbox.link {
+                let _ = latencies.by_link[link.index()].record(ns);
+            }
             // Clocks apart, or stepped in between: no legs rather than wrong ones.
             if (mailbox.sent_wall_ns..=arrived_wall_ns).contains(&command.stamp_ns) {
                 let _ = latencies
@@ -268,6 +328,8 @@ struct Latencies {
     end_to_end: Histogram<u64>,
     to_controller: Histogram<u64>,
     from_controller: Histogram<u64>,
+    /// By [`LinkKind::index`].
+    by_link: [Histogram<u64>; 3],
 }
 
 impl Latencies {
@@ -276,7 +338,16 @@ impl Latencies {
             end_to_end: histogram(),
             to_controller: histogram(),
             from_controller: histogram(),
+            by_link: [histogram(), histogram(), histogram()],
         }
+    }
+
+    fn by_keys(&self) -> std::collections::BTreeMap<&'static str, LatencyUs> {
+        LinkKind::ALL
+            .iter()
+            .filter(|link| !self.by_link[link.index()].is_empty())
+            .map(|link| (link.as_str(), LatencyUs::of(&self.by_link[link.index()])))
+            .collect()
     }
 
     fn legs(&self) -> Legs {
@@ -325,10 +396,59 @@ impl BatchKeys {
     }
 }
 
+/// A vehicle's ROS 2 node, in [`KeyLayout::Ros2`]: its perception publisher on
+/// rmw_zenoh's key, and what rmw_zenoh attaches to every sample.
+struct Ros2Keys {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    gid: crosswalk_ros2::rmw::Gid,
+    sequence: i64,
+}
+
+impl Ros2Keys {
+    fn put(&mut self, message: &wire::Perception) -> Result<(), BusError> {
+        let payload =
+            crosswalk_ros2::cdr::encode(&crosswalk_ros2::convert::perception_from_wire(message))
+                .map_err(|e| BusError::Zenoh(e.to_string().into()))?;
+        self.sequence += 1;
+        let attachment = crosswalk_ros2::rmw::Attachment {
+            sequence_number: self.sequence,
+            source_timestamp_ns: i64::try_from(message.stamp_ns).unwrap_or(i64::MAX),
+            source_gid: self.gid,
+        };
+        self.publisher
+            .put(payload)
+            .attachment(attachment.to_bytes())
+            .wait()
+            .map_err(BusError::Zenoh)
+    }
+}
+
+/// The ROS 2 domain the simulated nodes are in.
+const ROS2_DOMAIN: u32 = 0;
+
+/// The rmw_zenoh key of a topic of vehicle `id` (its namespace), with Jazzy's hash.
+fn ros2_key(id: &str, topic: &str, ty: &str) -> Result<String, BusError> {
+    let hash =
+        crosswalk_ros2::msg::type_hash(ty).map_err(|e| BusError::Zenoh(e.to_string().into()))?;
+    Ok(crosswalk_ros2::rmw::topic_key(
+        ROS2_DOMAIN,
+        &crosswalk_ros2::topics::fully_qualified(Some(id), topic),
+        ty,
+        &hash,
+    ))
+}
+
+/// How one vehicle reaches the controller.
+enum Link {
+    OwnKeys(OwnKeys),
+    /// Through its id prefix's batch.
+    Batch,
+    Ros2(Ros2Keys),
+}
+
 struct Vehicle {
     id: String,
-    /// `None` in [`KeyLayout::Batch`].
-    keys: Option<OwnKeys>,
+    link: Link,
     /// Which id prefix (and so which batch) it belongs to.
     group: usize,
     rng: ChaCha8Rng,
@@ -401,42 +521,83 @@ pub fn run(
                 .strip_prefix(callback_start.as_str())
                 .and_then(|n| n.parse::<usize>().ok())
         };
-        let subscriber = match config.keys {
-            KeyLayout::PerVehicle => session
-                .declare_subscriber(command_keyexpr(keys, &format!("{id_prefix}{nonce}")))
-                .callback(move |sample: Sample| {
-                    let arrived = (Instant::now(), wall_ns());
-                    let Some(index) = callback_keys
-                        .vehicle_of(sample.key_expr().as_str())
-                        .and_then(&index_of)
-                    else {
-                        return;
-                    };
-                    if let Ok(command) =
-                        wire::AccelerationCommand::decode(&*sample.payload().to_bytes())
-                    {
-                        callback_inbox.deliver(index, &command, arrived);
-                    }
-                })
+        if config.keys.uses(LinkKind::OwnKeys) {
+            let callback_inbox = Arc::clone(&callback_inbox);
+            let index_of = index_of.clone();
+            subscribers.push(
+                session
+                    .declare_subscriber(command_keyexpr(keys, &format!("{id_prefix}{nonce}")))
+                    .callback(move |sample: Sample| {
+                        let arrived = (Instant::now(), wall_ns());
+                        let Some(index) = callback_keys
+                            .vehicle_of(sample.key_expr().as_str())
+                            .and_then(&index_of)
+                        else {
+                            return;
+                        };
+                        if let Ok(command) =
+                            wire::AccelerationCommand::decode(&*sample.payload().to_bytes())
+                        {
+                            callback_inbox.deliver(index, &command, arrived);
+                        }
+                    })
+                    .wait()
+                    .map_err(BusError::Zenoh)?,
+            );
+        }
+        if config.keys.uses(LinkKind::Ros2) {
+            let callback_inbox = Arc::clone(&callback_inbox);
+            let index_of = index_of.clone();
+            // Every vehicle of the prefix: its namespace is the key's second chunk.
+            let keyexpr = ros2_key(
+                &format!("{id_prefix}{nonce}$*"),
+                crosswalk_ros2::topics::COMMAND,
+                crosswalk_ros2::topics::COMMAND_TYPE,
+            )?;
+            subscribers.push(
+                session
+                    .declare_subscriber(keyexpr)
+                    .callback(move |sample: Sample| {
+                        let arrived = (Instant::now(), wall_ns());
+                        let key = sample.key_expr().as_str();
+                        let Some(vehicle_id) = key.split('/').nth(1) else {
+                            return;
+                        };
+                        let Some(index) = index_of(vehicle_id) else {
+                            return;
+                        };
+                        if let Ok(command) = crosswalk_ros2::cdr::decode::<
+                            crosswalk_ros2::types::AccelerationCommand,
+                        >(&sample.payload().to_bytes())
+                        {
+                            let command =
+                                crosswalk_ros2::convert::command_to_wire(vehicle_id, &command);
+                            callback_inbox.deliver(index, &command, arrived);
+                        }
+                    })
+                    .wait()
+                    .map_err(BusError::Zenoh)?,
+            );
+        }
+        if config.keys.uses(LinkKind::Batch) {
+            let source = format!("{id_prefix}{nonce}");
+            let command_key = session
+                .declare_keyexpr(keys.batch_command(&source))
                 .wait()
-                .map_err(BusError::Zenoh)?,
-            KeyLayout::Batch => {
-                let source = format!("{id_prefix}{nonce}");
-                let command_key = session
-                    .declare_keyexpr(keys.batch_command(&source))
-                    .wait()
-                    .map_err(BusError::Zenoh)?;
-                let perception_key = session
-                    .declare_keyexpr(keys.batch_perception(&source))
-                    .wait()
-                    .map_err(BusError::Zenoh)?;
-                let publisher = session
-                    .declare_publisher(perception_key)
-                    .priority(Priority::RealTime)
-                    .congestion_control(CongestionControl::Drop)
-                    .wait()
-                    .map_err(BusError::Zenoh)?;
-                let subscriber = session
+                .map_err(BusError::Zenoh)?;
+            let perception_key = session
+                .declare_keyexpr(keys.batch_perception(&source))
+                .wait()
+                .map_err(BusError::Zenoh)?;
+            let publisher = session
+                .declare_publisher(perception_key)
+                .priority(Priority::RealTime)
+                .congestion_control(CongestionControl::Drop)
+                .wait()
+                .map_err(BusError::Zenoh)?;
+            let callback_inbox = Arc::clone(&callback_inbox);
+            subscribers.push(
+                session
                     .declare_subscriber(command_key.clone())
                     .callback(move |sample: Sample| {
                         let arrived = (Instant::now(), wall_ns());
@@ -451,16 +612,14 @@ pub fn run(
                         }
                     })
                     .wait()
-                    .map_err(BusError::Zenoh)?;
-                batches.push(BatchKeys {
-                    publisher,
-                    _command_key: command_key,
-                    pending: Vec::new(),
-                });
-                subscriber
-            }
-        };
-        subscribers.push(subscriber);
+                    .map_err(BusError::Zenoh)?,
+            );
+            batches.push(BatchKeys {
+                publisher,
+                _command_key: command_key,
+                pending: Vec::new(),
+            });
+        }
     }
 
     let period = Duration::from_secs_f64(1.0 / config.rate_hz);
@@ -471,16 +630,37 @@ pub fn run(
         rng.set_stream(i as u64);
         let crossing = next_crossing(config, &mut rng);
         let id = id.clone();
-        let keys = match config.keys {
-            KeyLayout::PerVehicle => Some(OwnKeys {
+        let link_kind = config.keys.link(i);
+        lock(&inbox.mailboxes[i]).link = Some(link_kind);
+        let link = match link_kind {
+            LinkKind::OwnKeys => Link::OwnKeys(OwnKeys {
                 publisher: perception_publisher(session, keys, &id, CongestionControl::Drop)?,
                 _command_key: declare_command_key(session, keys, &id)?,
             }),
-            KeyLayout::Batch => None,
+            LinkKind::Batch => Link::Batch,
+            LinkKind::Ros2 => {
+                let key = ros2_key(
+                    &id,
+                    crosswalk_ros2::topics::PERCEPTION,
+                    crosswalk_ros2::topics::PERCEPTION_TYPE,
+                )?;
+                let mut gid = [0u8; 16];
+                gid[..8].copy_from_slice(&(i as u64).to_le_bytes());
+                Link::Ros2(Ros2Keys {
+                    publisher: session
+                        .declare_publisher(key)
+                        .priority(Priority::RealTime)
+                        .congestion_control(CongestionControl::Drop)
+                        .wait()
+                        .map_err(BusError::Zenoh)?,
+                    gid,
+                    sequence: 0,
+                })
+            }
         };
         fleet.push(Vehicle {
             id,
-            keys,
+            link,
             group: i % prefixes.len(),
             rng,
             crossing,
@@ -521,6 +701,7 @@ pub fn run(
         min_distance_m: f64::INFINITY,
         latency_us: LatencyUs::default(),
         legs_us: Legs::default(),
+        latency_by_keys_us: std::collections::BTreeMap::new(),
         perceptions_sent: 0,
         commands_received: 0,
         answered_in_time: 0,
@@ -644,19 +825,20 @@ pub fn run(
                 mailbox.sent_at = Some(Instant::now());
                 mailbox.sent_wall_ns = message.stamp_ns;
             }
-            match (&vehicle.keys, batches.get_mut(vehicle.group)) {
-                (Some(keys), _) => keys
+            match (&mut vehicle.link, batches.get_mut(vehicle.group)) {
+                (Link::OwnKeys(keys), _) => keys
                     .publisher
                     .put(message.encode_to_vec())
                     .wait()
                     .map_err(BusError::Zenoh)?,
-                (None, Some(batch)) => {
+                (Link::Ros2(node), _) => node.put(&message)?,
+                (Link::Batch, Some(batch)) => {
                     batch.pending.push(message);
                     if batch.pending.len() >= BATCH_PERCEPTIONS {
                         batch.flush()?;
                     }
                 }
-                (None, None) => {}
+                (Link::Batch, None) => {}
             }
             report.perceptions_sent += 1;
         }
@@ -690,9 +872,16 @@ pub fn run(
     }
     // Sign every vehicle off so the controller stops commanding them.
     for vehicle in fleet {
-        if let Some(keys) = vehicle.keys {
-            let _ = keys.publisher.delete().wait();
-            let _ = keys.publisher.undeclare().wait();
+        match vehicle.link {
+            Link::OwnKeys(keys) => {
+                let _ = keys.publisher.delete().wait();
+                let _ = keys.publisher.undeclare().wait();
+            }
+            // ROS 2 has no sign-off: the controller forgets a node that falls silent.
+            Link::Ros2(node) => {
+                let _ = node.publisher.undeclare().wait();
+            }
+            Link::Batch => {}
         }
     }
     for batch in batches {
@@ -708,6 +897,7 @@ pub fn run(
         let latencies = lock(&inbox.latency);
         report.latency_us = LatencyUs::of(&latencies.end_to_end);
         report.legs_us = latencies.legs();
+        report.latency_by_keys_us = latencies.by_keys();
     }
     report.commands_received = inbox.received.load(Ordering::Relaxed);
     report.late_commands = inbox.late.load(Ordering::Relaxed);

@@ -221,3 +221,67 @@ async fn live_fleet_on(keys: &str) {
     assert!(metrics.contains("crosswalk_vehicles 0"), "{metrics}");
     controller.stop().await;
 }
+
+/// Half the fleet as ROS 2 nodes on rmw_zenoh, half on its own protobuf keys, against one
+/// controller serving both: every vehicle is answered the way it spoke, and the run
+/// reports each path's latency apart.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_live_fleet_half_on_ros_2_is_served_on_both_paths() {
+    let controller = RunningController::start(&[
+        "--instance-id",
+        "live-mixed",
+        "--stale-after-ms",
+        "30000",
+        "--ros2",
+        "jazzy",
+    ])
+    .await;
+    let mut run = args(&[
+        "run",
+        "--vehicles",
+        "6",
+        "--rate-hz",
+        "50",
+        "--duration",
+        "8",
+        "--keys",
+        "mixed",
+        "--json",
+    ]);
+    run.extend(bus_args(&controller));
+    let (code, out) = sim(run).await;
+    assert_eq!(code, 0, "{out}");
+    let report: Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert_eq!(report["collisions"], 0, "{report}");
+    let sent = report["perceptions_sent"].as_f64().unwrap_or(0.0);
+    let received = report["commands_received"].as_f64().unwrap_or(0.0);
+    assert!(sent >= 6.0 * 50.0 * 6.0, "{report}");
+    assert!((0.0..=6.0).contains(&(sent - received)), "{report}");
+    for keys in ["per-vehicle", "ros2"] {
+        let path = &report["latency_by_keys_us"][keys];
+        let samples = path["samples"].as_f64().unwrap_or(0.0);
+        assert!(samples >= 3.0 * 50.0 * 6.0, "{keys}: {report}");
+        assert!(
+            path["p50"].as_f64().unwrap_or(0.0) > 0.0,
+            "{keys}: {report}"
+        );
+    }
+    assert!(
+        report["fleet_joined_after_s"].as_f64().is_some(),
+        "{report}"
+    );
+    // The protobuf half signed off; the ROS 2 half, which has no sign-off, is still
+    // known until it has been silent for the forget timeout.
+    let metrics = reqwest::get(format!("http://{}/metrics", controller.http))
+        .await
+        .unwrap_or_else(|e| panic!("GET: {e}"))
+        .text()
+        .await
+        .unwrap_or_else(|e| panic!("text: {e}"));
+    assert!(
+        metrics.contains("crosswalk_vehicles_signed_off_total 3"),
+        "{metrics}"
+    );
+    assert!(metrics.contains("crosswalk_vehicles 3"), "{metrics}");
+    controller.stop().await;
+}

@@ -49,9 +49,9 @@ fn dependency_closure(root: &str) -> BTreeSet<String> {
 fn the_law_and_the_simulator_do_not_depend_on_the_service() {
     let service_only = ["crosswalk-controller", "axum", "rusqlite", "libsqlite3-sys"];
     let simulator = dependency_closure("crosswalk-fleet-sim");
-    for name in service_only.iter().chain(&["zenoh-ext"]) {
+    for name in service_only {
         assert!(
-            !simulator.contains(*name),
+            !simulator.contains(name),
             "crosswalk-fleet-sim depends on {name}"
         );
     }

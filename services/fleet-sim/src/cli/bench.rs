@@ -79,8 +79,11 @@ struct BenchReport {
     controller: String,
     controller_rss_mb: Option<f64>,
     payload_bytes: usize,
-    /// How the perceptions and commands travelled: `per-vehicle` or `batch`.
+    /// How the perceptions and commands travelled: `per-vehicle`, `batch`, `ros2` or
+    /// `mixed`.
     keys: &'static str,
+    /// The end-to-end latency of each path, side by side in a mixed run.
+    latency_by_keys_us: std::collections::BTreeMap<&'static str, BenchLatency>,
 }
 
 pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
@@ -155,6 +158,11 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
             .map(|b| b as f64 / (1024.0 * 1024.0)),
         payload_bytes,
         keys: config.keys.as_str(),
+        latency_by_keys_us: report
+            .latency_by_keys_us
+            .iter()
+            .map(|(keys, latency)| (*keys, BenchLatency::from(*latency)))
+            .collect(),
     };
     if json {
         print_json(out, &bench)?;
@@ -185,6 +193,12 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
             bench.raw_rtt_us.p50, bench.raw_rtt_us.p99, payload_bytes, bench.raw_rtt_us.samples
         ),
         format!("overhead ratio {:.2}", bench.overhead_ratio),
+        bench
+            .latency_by_keys_us
+            .iter()
+            .map(|(keys, l)| format!("{keys}: p50 {:.0} µs  p99 {:.0} µs", l.p50, l.p99))
+            .collect::<Vec<_>>()
+            .join("; "),
         format!(
             "missing        {} ({} late; {} while the fleet joined, {})",
             bench.missing_commands,

@@ -22,21 +22,11 @@ mod ingress;
 
 pub(super) use endpoints::Ros2Routes;
 
-/// A vehicle's topics, relative to its namespace.
-pub(super) const PERCEPTION_TOPIC: &str = "crosswalk/perception";
-pub(super) const COMMAND_TOPIC: &str = "crosswalk/command";
-pub(super) const MODE_TOPIC: &str = "crosswalk/mode";
-pub(super) const LONGITUDINAL_TOPIC: &str = "crosswalk/longitudinal";
-pub(super) const VELOCITY_FACTORS_TOPIC: &str = "crosswalk/velocity_factors";
-
-pub(super) const PERCEPTION_TYPE: &str = "crosswalk_msgs/msg/Perception";
-pub(super) const COMMAND_TYPE: &str = "crosswalk_msgs/msg/AccelerationCommand";
-pub(super) const MODE_TYPE: &str = "crosswalk_msgs/msg/ModeChange";
-pub(super) const LONGITUDINAL_TYPE: &str = "autoware_control_msgs/msg/Longitudinal";
-pub(super) const VELOCITY_FACTORS_TYPE: &str = "autoware_adapi_v1_msgs/msg/VelocityFactorArray";
-
-/// The node every vehicle's endpoints belong to, in the vehicle's namespace.
-pub(super) const NODE_NAME: &str = "crosswalk_controller";
+pub(super) use crosswalk_ros2::topics::{
+    fully_qualified, COMMAND as COMMAND_TOPIC, COMMAND_TYPE, LONGITUDINAL as LONGITUDINAL_TOPIC,
+    LONGITUDINAL_TYPE, MODE as MODE_TOPIC, MODE_TYPE, NODE_NAME, PERCEPTION as PERCEPTION_TOPIC,
+    PERCEPTION_TYPE, VELOCITY_FACTORS as VELOCITY_FACTORS_TOPIC, VELOCITY_FACTORS_TYPE,
+};
 
 /// How a vehicle's ROS 2 samples travel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,14 +35,6 @@ pub(super) enum Transport {
     Rmw,
     /// zenoh-bridge-ros2dds: the topic as the key, CDR alone.
     Bridge,
-}
-
-/// `/car_1/crosswalk/command`, or `/crosswalk/command` for the root namespace.
-pub(super) fn fully_qualified(namespace: Option<&str>, topic: &str) -> String {
-    match namespace {
-        Some(namespace) => format!("/{namespace}/{topic}"),
-        None => format!("/{topic}"),
-    }
 }
 
 /// The key expressions a vehicle's ROS 2 perceptions arrive on, and their transport: on
