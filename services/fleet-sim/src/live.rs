@@ -400,6 +400,9 @@ impl BatchKeys {
 /// rmw_zenoh's key, and what rmw_zenoh attaches to every sample.
 struct Ros2Keys {
     publisher: zenoh::pubsub::Publisher<'static>,
+    /// Its command key, declared where the commands arrive (as a vehicle's own command
+    /// key is); held only to keep it declared.
+    _command_key: zenoh::key_expr::KeyExpr<'static>,
     gid: crosswalk_ros2::rmw::Gid,
     sequence: i64,
 }
@@ -646,7 +649,20 @@ pub fn run(
                 )?;
                 let mut gid = [0u8; 16];
                 gid[..8].copy_from_slice(&(i as u64).to_le_bytes());
+                let key = session
+                    .declare_keyexpr(key)
+                    .wait()
+                    .map_err(BusError::Zenoh)?;
+                let command_key = ros2_key(
+                    &id,
+                    crosswalk_ros2::topics::COMMAND,
+                    crosswalk_ros2::topics::COMMAND_TYPE,
+                )?;
                 Link::Ros2(Ros2Keys {
+                    _command_key: session
+                        .declare_keyexpr(command_key)
+                        .wait()
+                        .map_err(BusError::Zenoh)?,
                     publisher: session
                         .declare_publisher(key)
                         .priority(Priority::RealTime)

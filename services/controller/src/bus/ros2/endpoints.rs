@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use serde::Serialize;
 use sha2::{Digest, Sha256};
+use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
@@ -72,7 +73,16 @@ pub(in crate::bus) struct LastSeen {
     pub(super) distance_to_stop_m: f64,
     pub(super) speed_mps: f64,
     pub(super) reason: Option<wire::Reason>,
+    /// When the velocity factors were last published, wall ns, and what they said
+    /// (mode, status): they go out when that changes, and otherwise at
+    /// [`VELOCITY_FACTORS_PERIOD_NS`].
+    factors_sent: Option<(u64, i32, Option<u16>)>,
 }
+
+/// How often a vehicle's unchanged velocity factors are published again: Autoware's
+/// planning rate, 10 Hz. A status message at every 50 Hz command would be most of the
+/// controller's traffic for nothing new.
+pub(in crate::bus) const VELOCITY_FACTORS_PERIOD_NS: u64 = 100_000_000;
 
 /// One vehicle's declared ROS 2 endpoints.
 pub(in crate::bus) struct VehicleEndpoints {
@@ -83,6 +93,10 @@ pub(in crate::bus) struct VehicleEndpoints {
     mode: Endpoint<AdvancedPublisher<'static>>,
     /// Held only to keep the vehicle in the ROS 2 graph: dropping them withdraws it.
     _tokens: Vec<LivelinessToken>,
+    /// The key its perceptions arrive on, declared here where they are received: Zenoh
+    /// then routes each from a route computed once, where an undeclared key is matched
+    /// against every key the session knows, a cost that grows with the fleet.
+    _perception_key: Option<KeyExpr<'static>>,
     pub(in crate::bus) last: Mutex<LastSeen>,
 }
 
@@ -115,6 +129,9 @@ pub(crate) struct Ros2Routes {
     pub(in crate::bus) options: Ros2Options,
     /// The type hashes this instance's rmw_zenoh keys carry, by type.
     hashes: HashMap<&'static str, String>,
+    /// Jazzy's hash of a perception: accepted whichever distribution this instance
+    /// speaks, as is Humble's none.
+    jazzy_perception_hash: String,
     vehicles: Mutex<HashMap<String, Arc<VehicleEndpoints>>>,
     /// How many vehicles are routed here: while none are, a decision need not look.
     routed: AtomicUsize,
@@ -138,6 +155,7 @@ impl Ros2Routes {
         Ok(Ros2Routes {
             options,
             hashes,
+            jazzy_perception_hash: rmw::distro_type_hash(Distro::Jazzy, PERCEPTION_TYPE)?,
             vehicles: Mutex::new(HashMap::new()),
             routed: AtomicUsize::new(0),
             next_entity_id: AtomicU64::new(0),
@@ -150,8 +168,7 @@ impl Ros2Routes {
 
     /// Whether `hash` may come with a perception: this version's, or Humble's none.
     pub(in crate::bus) fn accepts_perception_hash(&self, hash: &str) -> bool {
-        hash == rmw::HUMBLE_TYPE_HASH
-            || hash == rmw::distro_type_hash(Distro::Jazzy, PERCEPTION_TYPE).unwrap_or_default()
+        hash == rmw::HUMBLE_TYPE_HASH || hash == self.jazzy_perception_hash
     }
 
     pub(in crate::bus) fn any(&self) -> bool {
@@ -179,11 +196,12 @@ impl Ros2Routes {
         vehicle_id: &str,
         namespace: Option<&str>,
         transport: Transport,
+        perception_key: &str,
     ) -> Result<(Arc<VehicleEndpoints>, bool), zenoh::Error> {
         if let Some(known) = self.get(vehicle_id).filter(|e| e.transport == transport) {
             return Ok((known, false));
         }
-        let declared = Arc::new(self.declare(session, namespace, transport)?);
+        let declared = Arc::new(self.declare(session, namespace, transport, perception_key)?);
         let mut vehicles = lock(&self.vehicles);
         let endpoints = vehicles
             .entry(vehicle_id.to_owned())
@@ -219,6 +237,7 @@ impl Ros2Routes {
         session: &Session,
         namespace: Option<&str>,
         transport: Transport,
+        perception_key: &str,
     ) -> Result<VehicleEndpoints, zenoh::Error> {
         let node = Node {
             domain: self.options.domain,
@@ -273,9 +292,15 @@ impl Ros2Routes {
             .iter()
             .map(|(entity, kind, topic, ty, qos)| token_of(*entity, *kind, topic, ty, qos))
             .collect();
+        // Publishers on declared keys: a put on a bare key resolves its route every time.
+        let declared_key = |topic: &str, ty: &'static str| {
+            session
+                .declare_keyexpr(self.key(transport, namespace, topic, ty))
+                .wait()
+        };
         let plain = |topic: &str, ty: &'static str, priority: Priority| {
             session
-                .declare_publisher(self.key(transport, namespace, topic, ty))
+                .declare_publisher(declared_key(topic, ty)?)
                 .priority(priority)
                 // Never blocking, as a vehicle's protobuf command: late is worse than lost.
                 .congestion_control(CongestionControl::Drop)
@@ -300,7 +325,7 @@ impl Ros2Routes {
         // Transient local, as rmw_zenoh does it: a cache of the last sample that a late
         // subscriber's history query reaches, and heartbeats so a missed one is asked for.
         let mode = session
-            .declare_publisher(self.key(transport, namespace, MODE_TOPIC, MODE_TYPE))
+            .declare_publisher(declared_key(MODE_TOPIC, MODE_TYPE)?)
             .cache(CacheConfig::default().max_samples(1))
             .sample_miss_detection(MissDetectionConfig::default().sporadic_heartbeat(HEARTBEAT))
             .publisher_detection()
@@ -321,6 +346,11 @@ impl Ros2Routes {
             velocity_factors,
             mode,
             _tokens: held,
+            // Only speed is at stake: without it the vehicle is still served.
+            _perception_key: session
+                .declare_keyexpr(perception_key.to_owned())
+                .wait()
+                .ok(),
             last: Mutex::new(LastSeen::default()),
         })
     }
@@ -337,16 +367,30 @@ impl Ros2Routes {
         metrics: &Metrics,
     ) {
         let command = &decision.command;
-        let (reason, distance, speed) = {
+        let factors = {
             let mut last = lock(&endpoints.last);
             if let Some(change) = &decision.mode_change {
                 last.reason = change.reason.clone();
             }
-            (
-                last.reason.clone().unwrap_or_default(),
+            let factors = convert::velocity_factors(
+                command,
+                last.reason.as_ref().unwrap_or(&wire::Reason::default()),
                 last.distance_to_stop_m,
                 last.speed_mps,
-            )
+            );
+            let status = factors.factors.first().map(|f| f.status);
+            let due = match last.factors_sent {
+                None => true,
+                Some((at, mode, said)) => {
+                    mode != command.mode
+                        || said != status
+                        || wall_ns.saturating_sub(at) >= VELOCITY_FACTORS_PERIOD_NS
+                }
+            };
+            if due {
+                last.factors_sent = Some((wall_ns, command.mode, status));
+            }
+            due.then_some(factors)
         };
         let mut sent = true;
         sent &= put(
@@ -371,12 +415,9 @@ impl Ros2Routes {
                 sent = false;
             }
         }
-        sent &= put(
-            endpoints,
-            &endpoints.velocity_factors,
-            &convert::velocity_factors(command, &reason, distance, speed),
-            wall_ns,
-        );
+        if let Some(factors) = factors {
+            sent &= put(endpoints, &endpoints.velocity_factors, &factors, wall_ns);
+        }
         if sent {
             metrics.count_published([command]);
         } else {

@@ -91,7 +91,13 @@ impl Shared {
                 return self.refuse_ros2(Ros2Fault::Cdr, key);
             }
         };
-        let (endpoints, new) = match ros2.route(&self.session, vehicle_id, namespace, transport) {
+        let (endpoints, new) = match ros2.route(
+            &self.session,
+            vehicle_id,
+            namespace,
+            transport,
+            key,
+        ) {
             Ok(routed) => routed,
             Err(err) => {
                 metrics.publish_errors.fetch_add(1, Ordering::Relaxed);
