@@ -265,7 +265,7 @@ async fn a_bridged_dds_topic_drives_a_vehicle_on_plain_keys() {
             "--ros2-bridge-namespace",
             "/robot_a",
             "--stale-after-ms",
-            "5000",
+            "300",
         ],
     )
     .await;
@@ -313,6 +313,21 @@ async fn a_bridged_dds_topic_drives_a_vehicle_on_plain_keys() {
     let command: types::AccelerationCommand = cdr::decode(&payload).expect("CDR command");
     assert_eq!(command.perception_sequence, 1);
     assert_eq!(command.mode.value, types::Mode::DRIVING);
+    // Silent past the stale timeout, the vehicle is put in FAIL_SAFE by the watchdog, and
+    // told so on the topic its perception came from.
+    let fail_safe = tokio::time::timeout(Duration::from_secs(5), async {
+        while let Some((_, payload)) = rx.recv().await {
+            let command: types::AccelerationCommand = cdr::decode(&payload).expect("CDR");
+            if command.mode.value == types::Mode::FAIL_SAFE {
+                return Some(command);
+            }
+        }
+        None
+    })
+    .await
+    .expect("FAIL_SAFE within 5 s")
+    .expect("a FAIL_SAFE command");
+    assert!(fail_safe.accel_mps2 <= 0.0, "{fail_safe:?}");
     bridge.close().await.ok();
     controller.stop().await;
 }
