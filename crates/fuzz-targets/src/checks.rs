@@ -2,7 +2,8 @@
 
 use std::sync::{Arc, OnceLock};
 
-use crosswalk_controller::fleet::{Decision, Fleet, PerceptionOutcome};
+use crosswalk_controller::fleet::{Decision, Fleet, FleetLimits, LawClock, Now, PerceptionOutcome};
+use crosswalk_controller::settings::Settings;
 use crosswalk_law::rule_table::{RuleTable, StateCode};
 use crosswalk_law::{ControllerParams, DecisionProfile, Params, RightOfWayRule};
 use crosswalk_proto as wire;
@@ -107,4 +108,39 @@ pub(crate) fn shipped_rule(code: &str) -> RightOfWayRule {
         .ok()
         .and_then(|code| shipped_table().get(code))
         .map_or(RightOfWayRule::CONSERVATIVE, |row| row.rule)
+}
+
+/// What the perception targets step: a fleet small enough that a fifth vehicle meets its
+/// capacity limit, its settings from a preset table, and the time.
+pub(crate) struct SmallFleet {
+    pub(crate) params: Params,
+    pub(crate) settings: Settings,
+    pub(crate) fleet: Fleet,
+    pub(crate) now: Now,
+}
+
+impl SmallFleet {
+    pub(crate) fn new(setup: u8, law_clock: LawClock) -> SmallFleet {
+        let params = preset_params(setup);
+        SmallFleet {
+            params,
+            settings: Settings::new(Arc::clone(shipped_table()), params),
+            fleet: Fleet::new(FleetLimits {
+                max_vehicles: 4,
+                law_clock,
+                ..FleetLimits::default()
+            }),
+            now: Now {
+                mono_ns: 1_000_000_000,
+                wall_ns: 1_800_000_000_000_000_000,
+            },
+        }
+    }
+
+    /// Both clocks on by `dt_ms`.
+    pub(crate) fn advance(&mut self, dt_ms: u16) {
+        let dt_ns = u64::from(dt_ms) * 1_000_000;
+        self.now.mono_ns += dt_ns;
+        self.now.wall_ns += dt_ns;
+    }
 }

@@ -1,9 +1,6 @@
 //! The `perception` target: messages as they come off the bus.
 
-use std::sync::Arc;
-
-use crosswalk_controller::fleet::{Fleet, FleetLimits, LawClock, Now};
-use crosswalk_controller::settings::Settings;
+use crosswalk_controller::fleet::LawClock;
 use crosswalk_proto as wire;
 
 use crate::checks::*;
@@ -21,31 +18,26 @@ use crate::input::Input;
 pub fn perception(data: &[u8]) {
     let mut input = Input::new(data);
     let setup = input.u8();
-    let params = preset_params(setup);
-    let settings = Settings::new(Arc::clone(shipped_table()), params);
-    let fleet = Fleet::new(FleetLimits {
-        // Small, so that a fifth vehicle meets the capacity limit.
-        max_vehicles: 4,
-        law_clock: if setup & 4 == 0 {
-            LawClock::Local
-        } else {
-            LawClock::Perception
-        },
-        ..FleetLimits::default()
-    });
-    let mut now = Now {
-        mono_ns: 1_000_000_000,
-        wall_ns: 1_800_000_000_000_000_000,
+    let law_clock = if setup & 4 == 0 {
+        LawClock::Local
+    } else {
+        LawClock::Perception
     };
+    let mut small = SmallFleet::new(setup, law_clock);
     let mut frames = 0;
     while !input.is_empty() && frames < 64 {
         frames += 1;
         let vehicle = input.u8();
-        let dt_ns = u64::from(input.u16()) * 1_000_000;
-        now.mono_ns += dt_ns;
-        now.wall_ns += dt_ns;
+        small.advance(input.u16());
+        let SmallFleet {
+            params,
+            settings,
+            fleet,
+            now,
+        } = &small;
+        let (params, now) = (*params, *now);
         if vehicle & 0x80 != 0 {
-            let (decisions, _forgotten) = fleet.on_tick(&settings, now);
+            let (decisions, _forgotten) = fleet.on_tick(settings, now);
             for decision in &decisions {
                 check_decision(decision, &params, false);
             }
@@ -64,13 +56,13 @@ pub fn perception(data: &[u8]) {
                 if !crosswalk_bus::keys::is_vehicle_id(id) || !FUZZ_VEHICLES.contains(&id) {
                     continue;
                 }
-                let outcome = fleet.on_batched_perception(perception, &settings, now);
-                check_outcome(&fleet, id, outcome, &params);
+                let outcome = fleet.on_batched_perception(perception, settings, now);
+                check_outcome(fleet, id, outcome, &params);
             }
         } else {
             let vehicle_id = FUZZ_VEHICLES[usize::from(vehicle) % FUZZ_VEHICLES.len()];
-            let outcome = fleet.on_perception(vehicle_id, payload, &settings, now);
-            check_outcome(&fleet, vehicle_id, outcome, &params);
+            let outcome = fleet.on_perception(vehicle_id, payload, settings, now);
+            check_outcome(fleet, vehicle_id, outcome, &params);
         }
         assert!(fleet.len() <= 4, "the fleet outgrew its limit");
     }

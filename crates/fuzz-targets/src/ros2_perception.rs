@@ -1,9 +1,6 @@
 //! The `ros2_perception` target: ROS 2 samples as they come off the bus.
 
-use std::sync::Arc;
-
-use crosswalk_controller::fleet::{Fleet, FleetLimits, Now};
-use crosswalk_controller::settings::Settings;
+use crosswalk_controller::fleet::LawClock;
 use crosswalk_ros2::rmw::Attachment;
 use crosswalk_ros2::types::Perception;
 use crosswalk_ros2::{cdr, convert};
@@ -22,23 +19,12 @@ use crate::input::Input;
 pub fn ros2_perception(data: &[u8]) {
     let mut input = Input::new(data);
     let setup = input.u8();
-    let params = preset_params(setup);
-    let settings = Settings::new(Arc::clone(shipped_table()), params);
-    let fleet = Fleet::new(FleetLimits {
-        max_vehicles: 4,
-        ..FleetLimits::default()
-    });
-    let mut now = Now {
-        mono_ns: 1_000_000_000,
-        wall_ns: 1_800_000_000_000_000_000,
-    };
+    let mut small = SmallFleet::new(setup, LawClock::Local);
     let mut frames = 0;
     while !input.is_empty() && frames < 64 {
         frames += 1;
         let vehicle = input.u8();
-        let dt_ns = u64::from(input.u16()) * 1_000_000;
-        now.mono_ns += dt_ns;
-        now.wall_ns += dt_ns;
+        small.advance(input.u16());
         let length = usize::from(input.u16());
         let payload = input.bytes(length);
         if vehicle & 0x80 != 0 {
@@ -71,8 +57,10 @@ pub fn ros2_perception(data: &[u8]) {
         }
         let vehicle_id = FUZZ_VEHICLES[usize::from(vehicle) % FUZZ_VEHICLES.len()];
         let perception = convert::perception_to_wire(vehicle_id, &message);
-        let outcome = fleet.on_batched_perception(&perception, &settings, now);
-        check_outcome(&fleet, vehicle_id, outcome, &params);
-        assert!(fleet.len() <= 4, "the fleet outgrew its limit");
+        let outcome = small
+            .fleet
+            .on_batched_perception(&perception, &small.settings, small.now);
+        check_outcome(&small.fleet, vehicle_id, outcome, &small.params);
+        assert!(small.fleet.len() <= 4, "the fleet outgrew its limit");
     }
 }

@@ -34,6 +34,16 @@ fn bus_args(controller: &RunningController) -> Vec<String> {
     ])
 }
 
+/// The controller's `/metrics`.
+async fn metrics_text(controller: &RunningController) -> String {
+    reqwest::get(format!("http://{}/metrics", controller.http))
+        .await
+        .unwrap_or_else(|e| panic!("GET: {e}"))
+        .text()
+        .await
+        .unwrap_or_else(|e| panic!("text: {e}"))
+}
+
 fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
@@ -208,12 +218,7 @@ async fn live_fleet_on(keys: &str) {
     }
 
     // The vehicles signed off at the end: the controller no longer commands them.
-    let metrics = reqwest::get(format!("http://{}/metrics", controller.http))
-        .await
-        .unwrap_or_else(|e| panic!("GET: {e}"))
-        .text()
-        .await
-        .unwrap_or_else(|e| panic!("text: {e}"));
+    let metrics = metrics_text(&controller).await;
     assert!(
         metrics.contains("crosswalk_vehicles_signed_off_total 6"),
         "{metrics}"
@@ -272,12 +277,7 @@ async fn a_live_fleet_half_on_ros_2_is_served_on_both_paths() {
     );
     // The protobuf half signed off; the ROS 2 half, which has no sign-off, is still
     // known until it has been silent for the forget timeout.
-    let metrics = reqwest::get(format!("http://{}/metrics", controller.http))
-        .await
-        .unwrap_or_else(|e| panic!("GET: {e}"))
-        .text()
-        .await
-        .unwrap_or_else(|e| panic!("text: {e}"));
+    let metrics = metrics_text(&controller).await;
     assert!(
         metrics.contains("crosswalk_vehicles_signed_off_total 3"),
         "{metrics}"

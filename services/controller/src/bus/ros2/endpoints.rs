@@ -427,32 +427,46 @@ impl Ros2Routes {
     }
 }
 
-fn put<T: Serialize>(
+/// A message's CDR and, on rmw_zenoh, the attachment its publisher owes it; `None` if it
+/// does not encode.
+fn sample<P>(
+    endpoints: &VehicleEndpoints,
+    endpoint: &Endpoint<P>,
+    message: &impl Serialize,
+    wall_ns: u64,
+) -> Option<(Vec<u8>, Option<zenoh::bytes::ZBytes>)> {
+    let payload = cdr::encode(message).ok()?;
+    let attachment = match endpoints.transport {
+        Transport::Rmw => Some(endpoint.attachment(wall_ns).to_bytes()),
+        Transport::Bridge => None,
+    };
+    Some((payload, attachment))
+}
+
+fn put(
     endpoints: &VehicleEndpoints,
     endpoint: &Endpoint<Publisher<'static>>,
-    message: &T,
+    message: &impl Serialize,
     wall_ns: u64,
 ) -> bool {
-    let Ok(payload) = cdr::encode(message) else {
-        return false;
-    };
-    let put = endpoint.publisher.put(payload);
-    let put = match endpoints.transport {
-        Transport::Rmw => put.attachment(endpoint.attachment(wall_ns).to_bytes()),
-        Transport::Bridge => put,
-    };
-    put.wait().is_ok()
+    sample(endpoints, endpoint, message, wall_ns).is_some_and(|(payload, attachment)| {
+        endpoint
+            .publisher
+            .put(payload)
+            .attachment(attachment)
+            .wait()
+            .is_ok()
+    })
 }
 
 fn put_latched(endpoints: &VehicleEndpoints, message: &impl Serialize, wall_ns: u64) -> bool {
-    let Ok(payload) = cdr::encode(message) else {
-        return false;
-    };
     let endpoint = &endpoints.mode;
-    let put = endpoint.publisher.put(payload);
-    let put = match endpoints.transport {
-        Transport::Rmw => put.attachment(endpoint.attachment(wall_ns).to_bytes()),
-        Transport::Bridge => put,
-    };
-    put.wait().is_ok()
+    sample(endpoints, endpoint, message, wall_ns).is_some_and(|(payload, attachment)| {
+        endpoint
+            .publisher
+            .put(payload)
+            .attachment(attachment)
+            .wait()
+            .is_ok()
+    })
 }
