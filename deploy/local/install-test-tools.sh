@@ -3,13 +3,15 @@
 #   - the Zenoh router, zenohd 1.10.2, for the deployment topology test
 #     (deploy/local/install-zenohd.sh);
 #   - from PyPI (tests/python/requirements.txt): rosbags, which checks the ROS 2 type
-#     hashes and CDR against an implementation written apart from this project, and
-#     eclipse-zenoh, which plays a ROS 2 node on the bus.
+#     hashes and CDR against an implementation written apart from this project;
+#     eclipse-zenoh, which plays a ROS 2 node on the bus; protobuf and grpcio-tools, which
+#     run the documented Python client.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
 command -v python3 > /dev/null || { echo "python3 is needed for the ROS 2 tests" >&2; exit 2; }
 python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore \
     -r "$root/tests/python/requirements.txt"
-python3 -c "import rosbags, zenoh" && echo "rosbags and eclipse-zenoh installed"
+python3 -c "import rosbags, zenoh, google.protobuf, grpc_tools" \
+    && echo "rosbags, eclipse-zenoh, protobuf and grpcio-tools installed"
 "$root/deploy/local/install-zenohd.sh"

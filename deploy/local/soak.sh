@@ -96,7 +96,7 @@ checks = [
      f"(peak {max(kb for _, kb in rss) / 1024:.1f} MB; allowed growth {allowed / 1024:.1f} MB)"),
     ("no missing commands once joined", joined_after is not None and steady == 0,
      f"{steady} of {run['perceptions_sent']} perceptions unanswered by the next step after the whole fleet "
-     f"had its first command ({run['late_commands']} late commands, {run['vehicle_fail_safe_entries']} vehicle FAIL_SAFE entries)"
+     f"had its first command ({run['late_commands']} late commands, {run['command_expiries']} command expiries, {run['vehicle_fail_safe_entries']} vehicle FAIL_SAFE entries)"
      + ("" if joined_after is not None else "; some vehicle never got a command")),
     ("no collision", run["collisions"] == 0,
      f"{run['collisions']} collisions in {run['crossings']} crossings, closest {run['min_distance_m']:.2f} m"),

@@ -48,8 +48,8 @@ pub mod v1 {
 
 pub use prost::{self, DecodeError, EncodeError, Message};
 pub use v1::{
-    AccelerationCommand, CommandBatch, Mode, ModeChange, PedestrianTrack, Perception,
-    PerceptionBatch, Reason, RoadGeometry, VehicleStatus,
+    AccelerationCommand, CommandBatch, Fallback, FallbackKind, Mode, ModeChange, PedestrianTrack,
+    Perception, PerceptionBatch, Reason, RoadGeometry, VehicleStatus,
 };
 
 /// Longest vehicle id the controller serves, bytes (UTF-8); a perception for a longer
@@ -98,6 +98,12 @@ mod tests {
             perception_sequence: 8_999,
             accel_mps2: -2.0,
             mode: Mode::Yielding as i32,
+            valid_until_ns: 1_767_225_600_400_000_000,
+            fallback: Some(Fallback {
+                kind: FallbackKind::Stop as i32,
+                accel_mps2: -1.5,
+                until_ns: 1_767_225_603_400_000_000,
+            }),
         }
     }
 
@@ -272,11 +278,28 @@ mod tests {
             perception_sequence: 3,
             accel_mps2: 1.0,
             mode: Mode::FailSafe as i32,
+            valid_until_ns: 0,
+            fallback: None,
         };
         let mut expected = vec![0x0a, 0x01, b'v', 0x10, 0x01, 0x18, 0x02, 0x20, 0x03, 0x29];
         expected.extend_from_slice(&1.0f64.to_le_bytes());
         expected.extend_from_slice(&[0x30, 0x05]);
         assert_eq!(c.encode_to_vec(), expected);
+        // The contract's fields: 7 and 8, after everything a decoder without them knows,
+        // so that decoder skips them and reads the rest unchanged.
+        let with_contract = AccelerationCommand {
+            valid_until_ns: 4,
+            fallback: Some(Fallback {
+                kind: FallbackKind::Clear as i32,
+                accel_mps2: 2.0,
+                until_ns: 5,
+            }),
+            ..c.clone()
+        };
+        expected.extend_from_slice(&[0x38, 0x04, 0x42, 13, 0x08, 0x02, 0x11]);
+        expected.extend_from_slice(&2.0f64.to_le_bytes());
+        expected.extend_from_slice(&[0x18, 0x05]);
+        assert_eq!(with_contract.encode_to_vec(), expected);
 
         let p = Perception {
             vehicle_id: "v".into(),

@@ -6,9 +6,10 @@
 //! rogue) reach the router over one more veth from the test's namespace.
 //!
 //! It checks what a deployment promises: every vehicle is answered by exactly one
-//! shard; the ACL denies a rogue's commands; a killed controller's vehicles enter their
-//! own FAIL_SAFE within the stale timeout and a restarted controller takes them back; a
-//! restarted router carries traffic again within 2 s.
+//! shard; the ACL denies a rogue's commands; a killed controller's vehicles find their
+//! commands expired within the command horizon (and go on to the commands' fallbacks, then
+//! their own FAIL_SAFE) and a restarted controller takes them back; a restarted router
+//! carries traffic again within 2 s.
 //!
 //! Needs root (network namespaces) and `zenohd` 1.10.2 (`deploy/local/install-zenohd.sh`).
 //! Where namespaces cannot be made it says so and passes without running.
@@ -22,6 +23,8 @@ use zenoh::sample::Sample;
 use zenoh::{Config, Session, Wait};
 
 const STALE_MS: u64 = 200;
+/// How long each command holds on the vehicle (the controllers' `--command-horizon-ms`).
+const HORIZON_MS: u64 = 200;
 const RATE_HZ: f64 = 20.0;
 const VEHICLES: usize = 8;
 
@@ -715,6 +718,8 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
             format!("shard-{shard}"),
             s("--stale-after-ms"),
             STALE_MS.to_string(),
+            s("--command-horizon-ms"),
+            HORIZON_MS.to_string(),
             s("--http"),
             s("127.0.0.1:8080"),
             s("--data-dir"),
@@ -864,20 +869,20 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
             .map(|e| e.wall_ns)
             .min()
     };
-    // "Within the stale timeout": the timeout itself, one perception period for the
+    // "Within the command horizon": the horizon itself, one perception period for the
     // vehicle's next step to notice, and scheduling slack.
-    let fail_safe_bound_ms = STALE_MS as f64 + 1e3 / RATE_HZ + 150.0;
-    let mut fail_safe_after_ms = Vec::new();
+    let expired_bound_ms = HORIZON_MS as f64 + 1e3 / RATE_HZ + 150.0;
+    let mut expired_after_ms = Vec::new();
     let mut taken_back_after_ms = Vec::new();
     let mut resumed_after_ms = Vec::new();
     for id in &shard_a {
-        let entered = first("fail_safe", id, killed_a)
-            .unwrap_or_else(|| panic!("{id} never entered FAIL_SAFE after shard a was killed"));
+        let entered = first("expired", id, killed_a)
+            .unwrap_or_else(|| panic!("{id}'s commands never expired after shard a was killed"));
         let after = ms_after(entered, killed_a);
-        fail_safe_after_ms.push(after);
+        expired_after_ms.push(after);
         assert!(
-            after <= fail_safe_bound_ms,
-            "{id} entered FAIL_SAFE {after:.0} ms after shard a was killed (bound {fail_safe_bound_ms:.0} ms)"
+            after <= expired_bound_ms,
+            "{id}'s commands expired {after:.0} ms after shard a was killed (bound {expired_bound_ms:.0} ms)"
         );
         let back = first("commanded", id, restarted_a)
             .unwrap_or_else(|| panic!("{id} was never commanded again after shard a restarted"));
@@ -890,16 +895,16 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     for id in &shard_b {
         assert!(
             events.iter().all(|e| e.vehicle_id != *id
-                || e.kind != "fail_safe"
+                || e.kind != "expired"
                 || e.wall_ns < killed_a
                 || e.wall_ns > killed_router),
-            "{id}, of shard b, failed safe while only shard a was down"
+            "{id}, of shard b, went without commands while only shard a was down"
         );
     }
     for id in &ids {
         assert!(
-            first("fail_safe", id, killed_router).is_some(),
-            "{id} did not fail safe while the router was down"
+            first("expired", id, killed_router).is_some(),
+            "{id}'s commands did not expire while the router was down"
         );
         let back = first("commanded", id, killed_router)
             .unwrap_or_else(|| panic!("{id} was never commanded again after the router restart"));
@@ -916,8 +921,8 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
         eprintln!("{name}: {min:.0} to {max:.0} ms");
     };
     span(
-        "shard a killed -> its vehicles in FAIL_SAFE",
-        &fail_safe_after_ms,
+        "shard a killed -> its vehicles' commands expired",
+        &expired_after_ms,
     );
     span(
         "shard a restarted -> its vehicles commanded again",
@@ -935,8 +940,8 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
         "collisions in the guarded profile: {report}"
     );
     assert!(
-        report["vehicle_fail_safe_entries"].as_u64().unwrap_or(0) >= (VEHICLES / 2) as u64,
-        "the report counts the shard-a vehicles' own FAIL_SAFE: {report}"
+        report["command_expiries"].as_u64().unwrap_or(0) >= (VEHICLES / 2) as u64,
+        "the report counts the shard-a vehicles' expired commands: {report}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -5,14 +5,14 @@
 //! [`state_code`] and [`perceived`] turn a `Perception` into what the law's
 //! [`crosswalk_law::Inputs`] are made of, naming the [`InputField`] that does not fit.
 //! Out of it: [`mode_to_wire`], [`reason_to_wire`] and [`mode_change`] for what the
-//! controller publishes, [`perception`] and [`mode_from_wire`] for what a vehicle (or a
-//! simulated one) sends and reads back. The numbers' validity (finite, in range) is the
+//! controller publishes, [`perception`], [`mode_from_wire`] and [`received_command`]
+//! for what a vehicle (or a simulated one) sends and reads back. The numbers' validity (finite, in range) is the
 //! law's own check ([`crosswalk_law::input_fault`]), not this module's.
 
 use crosswalk_law::rule_table::StateCode;
 use crosswalk_law::{
-    Cause, Command, InputField, Mode, Obligation, PedestrianTrack, Reason, RoadGeometry, Zone,
-    MAX_PEDESTRIANS,
+    Cause, Command, FallbackKind, InputField, Mode, Obligation, PedestrianTrack, Reason,
+    ReceivedCommand, RoadGeometry, Zone, MAX_PEDESTRIANS,
 };
 use crosswalk_proto::{self as wire, Message};
 
@@ -175,6 +175,51 @@ pub fn mode_from_wire(mode: wire::Mode) -> Option<Mode> {
         wire::Mode::FailSafe => Some(Mode::FailSafe),
         wire::Mode::Unspecified => None,
     }
+}
+
+pub fn fallback_kind_to_wire(kind: FallbackKind) -> wire::FallbackKind {
+    match kind {
+        FallbackKind::Stop => wire::FallbackKind::Stop,
+        FallbackKind::Clear => wire::FallbackKind::Clear,
+    }
+}
+
+/// A command as a vehicle's [`crosswalk_law::CommandFollower`] takes it, or `None` when
+/// its acceleration is not a number a vehicle could apply. An unknown mode reads as
+/// FAIL_SAFE; a fallback with an unknown kind or a non-finite acceleration, or a
+/// command without `valid_until_ns` (a controller without the contract), brings none.
+pub fn received_command(command: &wire::AccelerationCommand) -> Option<ReceivedCommand> {
+    if !command.accel_mps2.is_finite() {
+        return None;
+    }
+    let valid_until_ns = (command.valid_until_ns != 0).then_some(command.valid_until_ns);
+    let fallback = command
+        .fallback
+        .as_ref()
+        .filter(|_| valid_until_ns.is_some())
+        .and_then(|f| {
+            let kind = match f.kind() {
+                wire::FallbackKind::Stop => FallbackKind::Stop,
+                wire::FallbackKind::Clear => FallbackKind::Clear,
+                wire::FallbackKind::Unspecified => return None,
+            };
+            let duration_ns = f.until_ns.saturating_sub(command.valid_until_ns);
+            f.accel_mps2.is_finite().then_some((
+                crosswalk_law::Fallback {
+                    kind,
+                    accel_mps2: f.accel_mps2,
+                    duration_ns,
+                },
+                f.until_ns,
+            ))
+        });
+    Some(ReceivedCommand {
+        sequence: command.sequence,
+        accel_mps2: command.accel_mps2,
+        mode: mode_from_wire(command.mode()).unwrap_or(Mode::FailSafe),
+        valid_until_ns,
+        fallback,
+    })
 }
 
 /// The zone as the reason names it: `full_roadway`, `half_roadway+lane+3.048m`,
@@ -353,6 +398,70 @@ mod tests {
             assert_eq!(state_code(&message), Err(InputField::StateCode), "{bad:?}");
         }
         assert_eq!(decode_perception(&[0xff; 8]), None);
+    }
+
+    #[test]
+    fn a_vehicle_reads_the_contract_of_a_command_and_refuses_what_it_cannot_apply() {
+        let command = wire::AccelerationCommand {
+            sequence: 4,
+            accel_mps2: -1.0,
+            mode: wire::Mode::Yielding as i32,
+            valid_until_ns: 1_000,
+            fallback: Some(wire::Fallback {
+                kind: wire::FallbackKind::Clear as i32,
+                accel_mps2: 2.0,
+                until_ns: 3_500,
+            }),
+            ..wire::AccelerationCommand::default()
+        };
+        let received = received_command(&command).unwrap();
+        assert_eq!((received.sequence, received.mode), (4, Mode::Yielding));
+        assert_eq!(received.valid_until_ns, Some(1_000));
+        let (fallback, until_ns) = received.fallback.unwrap();
+        assert_eq!(
+            (fallback.kind, fallback.accel_mps2),
+            (FallbackKind::Clear, 2.0)
+        );
+        assert_eq!((fallback.duration_ns, until_ns), (2_500, 3_500));
+
+        // No contract: no validity, and a fallback without one is not taken.
+        let legacy = wire::AccelerationCommand {
+            valid_until_ns: 0,
+            ..command.clone()
+        };
+        let received = received_command(&legacy).unwrap();
+        assert_eq!((received.valid_until_ns, received.fallback), (None, None));
+        // A fallback of a kind this version does not know, or not a number: none.
+        for bad in [
+            wire::Fallback {
+                kind: 99,
+                ..command.fallback.unwrap()
+            },
+            wire::Fallback {
+                accel_mps2: f64::NAN,
+                ..command.fallback.unwrap()
+            },
+        ] {
+            let odd = wire::AccelerationCommand {
+                fallback: Some(bad),
+                ..command.clone()
+            };
+            assert_eq!(received_command(&odd).unwrap().fallback, None);
+        }
+        // An acceleration that is not a number is no command; an unknown mode is
+        // FAIL_SAFE.
+        for accel in [f64::NAN, f64::INFINITY] {
+            let bad = wire::AccelerationCommand {
+                accel_mps2: accel,
+                ..command.clone()
+            };
+            assert_eq!(received_command(&bad), None);
+        }
+        let unknown = wire::AccelerationCommand {
+            mode: 42,
+            ..command.clone()
+        };
+        assert_eq!(received_command(&unknown).unwrap().mode, Mode::FailSafe);
     }
 
     #[test]

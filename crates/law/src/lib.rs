@@ -37,6 +37,7 @@
 //! # Ok::<(), ParamsError>(())
 //! ```
 
+mod contract;
 mod escape;
 mod geometry;
 mod history;
@@ -50,6 +51,9 @@ mod tracks;
 pub mod policy;
 pub mod rule_table;
 
+pub use contract::{
+    Applied, CommandFollower, Fallback, FallbackKind, Receipt, ReceivedCommand, Source,
+};
 pub use geometry::{
     Footprint, PedestrianTrack, RoadGeometry, MAX_LANES, MAX_LATERAL_POSITION_M,
     MAX_PEDESTRIAN_SPEED_MPS,

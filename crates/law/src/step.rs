@@ -4,6 +4,7 @@
 //! vehicle will be when this tick's command acts, take the transitions of SPEC section 3.2 for
 //! the current mode, then compute the new mode's command (SPEC section 3.3).
 
+use super::contract::{clear_distance_m, fallback_at, Fallback};
 use super::escape::clearance_m;
 use super::geometry::{PedestrianTrack, RoadGeometry};
 use super::history::{CommandHistory, Kinematics};
@@ -22,7 +23,7 @@ pub const MAX_SPEED_MPS: f64 = 100.0;
 /// When braking into the buffer, aim for this fraction of `a_max`.
 const BUFFER_BRAKE_FRACTION: f64 = 0.8;
 /// When braking into the buffer, stop at least this far before the crosswalk, m.
-const BUFFER_EDGE_MARGIN_M: f64 = 0.3;
+pub(crate) const BUFFER_EDGE_MARGIN_M: f64 = 0.3;
 /// Relevant pedestrians a tick gathers without taking the full-size buffer.
 const FEW_PEDESTRIANS: usize = 4;
 
@@ -168,6 +169,33 @@ impl ControllerState {
 
     pub fn reason(&self) -> &Reason {
         &self.reason
+    }
+
+    /// The fallback of the command the last tick issued, for a command that holds for
+    /// `horizon_ns` (SPEC section 5.5): the vehicle's state when the fallback would start
+    /// to act (at the expiry plus the brake delay) is predicted from the last estimate
+    /// through the commands issued, this one held to the end.
+    pub fn fallback(&self, horizon_ns: u64, road: &RoadGeometry, params: &Params) -> Fallback {
+        let (Some(estimate), Some(now_ns)) = (self.estimate, self.last_stamp_ns) else {
+            return Fallback::NONE;
+        };
+        let delay_ns = seconds_to_ns(params.brake_delay_s);
+        let onset_ns = now_ns.saturating_add(horizon_ns).saturating_add(delay_ns);
+        let onset = self.history.predict(
+            estimate.kinematics,
+            estimate.stamp_ns,
+            onset_ns,
+            delay_ns,
+            params.max_accel_mps2,
+        );
+        fallback_at(
+            onset,
+            self.mode,
+            self.manoeuvre.speed_up_accel_mps2,
+            self.manoeuvre.target_beyond_stop_m,
+            clear_distance_m(road.crosswalk_width_m, params),
+            params,
+        )
     }
 
     fn enter(&mut self, mode: Mode, reason: Reason) {

@@ -1,8 +1,8 @@
 //! Properties of the law over generated inputs (proptest).
 
 use crosswalk_law::{
-    step, step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, Kinematics,
-    Mode, Obligation, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Zone,
+    step, step_in_place, ControllerParams, ControllerState, DecisionProfile, FallbackKind, Inputs,
+    Kinematics, Mode, Obligation, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Zone,
 };
 use proptest::prelude::*;
 
@@ -146,6 +146,53 @@ proptest! {
             prop_assert_eq!(format!("{again:?}"), format!("{next_a:?}"));
             a = next_a;
             b = next_b;
+        }
+    }
+
+    #[test]
+    fn a_vehicle_that_loses_its_commands_and_follows_the_contract_stops_short_or_clears(
+        p in params(), r in rule(), lane in 0u8..2, seq in ticks(20), horizon_ms in 20u64..1000
+    ) {
+        // No brake delay, so the plant acts on a command as it is issued and the last
+        // tick's measurement is the whole state.
+        let p = ControllerParams { brake_delay_s: 0.0, ..*p.get() }.validate().unwrap();
+        let mut state = ControllerState::new();
+        let mut stamp = 0u64;
+        let mut last = None;
+        for tick in &seq {
+            stamp += tick.dt_ms * 1_000_000;
+            let c = step_in_place(&mut state, &inputs(stamp, tick, lane), &p, &r);
+            last = (!tick.stale).then_some((c, tick.distance_to_stop_m, tick.speed_mps));
+        }
+        let Some((command, d, v)) = last else { return Ok(()) };
+        let horizon_ns = horizon_ms * 1_000_000;
+        let fallback = state.fallback(horizon_ns, &RoadGeometry::FOUR_LANES, &p);
+        prop_assert!(fallback.accel_mps2.is_finite());
+        prop_assert!(fallback.accel_mps2.abs() <= p.max_accel_mps2 + 1e-12, "{fallback:?}");
+        let onset = Kinematics { distance_to_stop_m: d, speed_mps: v }
+            .advance(command.accel_mps2, horizon_ms as f64 * 1e-3);
+        let end = onset.advance(fallback.accel_mps2, fallback.duration_ns as f64 * 1e-9);
+        match fallback.kind {
+            FallbackKind::Stop if fallback.duration_ns > 0 => {
+                prop_assert!(end.speed_mps <= 1e-9, "still moving: {onset:?} -> {end:?}, {fallback:?}");
+                let stoppable_within = |room_m: f64| {
+                    room_m > 0.0 && onset.speed_mps.powi(2) / (2.0 * room_m) <= p.max_accel_mps2
+                };
+                let d = onset.distance_to_stop_m;
+                let buffer_m = p.stop_offset_m - 0.3f64.min(p.stop_offset_m / 2.0);
+                if command.mode == Mode::HardBraking || command.mode == Mode::FailSafe {
+                    // It aims into the buffer, or brakes as hard as it can.
+                } else if stoppable_within(d) {
+                    prop_assert!(end.distance_to_stop_m >= -1e-6, "past the stopping point: {onset:?} -> {end:?}, {fallback:?}");
+                } else if stoppable_within(d + buffer_m) {
+                    prop_assert!(end.distance_to_stop_m >= -buffer_m - 1e-6, "into the crosswalk: {onset:?} -> {end:?}, {fallback:?}");
+                }
+            }
+            FallbackKind::Stop => prop_assert!(onset.speed_mps <= 0.0, "{onset:?} {fallback:?}"),
+            FallbackKind::Clear => {
+                let clear_m = p.stop_offset_m + RoadGeometry::FOUR_LANES.crosswalk_width_m + p.vehicle_length_m;
+                prop_assert!(end.distance_to_stop_m <= -clear_m + 1e-6, "not clear: {onset:?} -> {end:?}, {fallback:?}");
+            }
         }
     }
 

@@ -5,8 +5,8 @@
 use crosswalk_proto as wire;
 
 use crate::types::{
-    AccelerationCommand, Header, Longitudinal, Mode, ModeChange, PedestrianTrack, Perception,
-    Reason, RoadGeometry, Time, VelocityFactor, VelocityFactorArray,
+    AccelerationCommand, Fallback, Header, Longitudinal, Mode, ModeChange, PedestrianTrack,
+    Perception, Reason, RoadGeometry, Time, VelocityFactor, VelocityFactorArray,
 };
 
 /// The frame the controller's messages are stamped in: it knows distances along the
@@ -93,6 +93,18 @@ pub fn command_from_wire(c: &wire::AccelerationCommand) -> AccelerationCommand {
         perception_sequence: c.perception_sequence,
         accel_mps2: c.accel_mps2,
         mode: mode(c.mode),
+        valid_until: Time::from_ns(c.valid_until_ns),
+        fallback: c
+            .fallback
+            .as_ref()
+            .map_or(Fallback::default(), |f| Fallback {
+                kind: u8::try_from(f.kind)
+                    .ok()
+                    .filter(|k| *k <= Fallback::CLEAR)
+                    .unwrap_or(Fallback::UNSPECIFIED),
+                accel_mps2: f.accel_mps2,
+                until: Time::from_ns(f.until_ns),
+            }),
     }
 }
 
@@ -106,6 +118,13 @@ pub fn command_to_wire(vehicle_id: &str, c: &AccelerationCommand) -> wire::Accel
         perception_sequence: c.perception_sequence,
         accel_mps2: c.accel_mps2,
         mode: i32::from(c.mode.value),
+        valid_until_ns: c.valid_until.to_ns(),
+        // A zero `valid_until` carries no contract, and so no fallback.
+        fallback: (c.valid_until != Time::default()).then(|| wire::Fallback {
+            kind: i32::from(c.fallback.kind),
+            accel_mps2: c.fallback.accel_mps2,
+            until_ns: c.fallback.until.to_ns(),
+        }),
     }
 }
 
@@ -277,10 +296,27 @@ mod tests {
             perception_sequence: 9,
             accel_mps2: -2.0,
             mode: wire::Mode::Yielding as i32,
+            valid_until_ns: 1_767_225_600_700_000_000,
+            fallback: Some(wire::Fallback {
+                kind: wire::FallbackKind::Stop as i32,
+                accel_mps2: -1.25,
+                until_ns: 1_767_225_604_300_000_001,
+            }),
         };
         let ros = command_from_wire(&command);
         assert_eq!(ros.mode.value, Mode::YIELDING);
+        assert_eq!(ros.fallback.kind, Fallback::STOP);
         assert_eq!(command_to_wire("car_1", &ros), command);
+        // Without a contract, none comes back.
+        let legacy = wire::AccelerationCommand {
+            valid_until_ns: 0,
+            fallback: None,
+            ..command
+        };
+        assert_eq!(
+            command_to_wire("car_1", &command_from_wire(&legacy)),
+            legacy
+        );
         assert_eq!(mode(wire::Mode::FailSafe as i32).value, Mode::FAIL_SAFE);
         assert_eq!(mode(99).value, Mode::UNSPECIFIED);
         assert_eq!(mode(-1).value, Mode::UNSPECIFIED);

@@ -32,6 +32,7 @@ macro_rules! definitions {
 /// publishes (vendored from upstream, `proto/ros2/vendor/`).
 pub const DEFINITIONS: &[Definition] = definitions![
     "crosswalk_msgs/msg/AccelerationCommand" => "../../../proto/ros2/crosswalk_msgs/msg/AccelerationCommand.msg",
+    "crosswalk_msgs/msg/Fallback" => "../../../proto/ros2/crosswalk_msgs/msg/Fallback.msg",
     "crosswalk_msgs/msg/Mode" => "../../../proto/ros2/crosswalk_msgs/msg/Mode.msg",
     "crosswalk_msgs/msg/ModeChange" => "../../../proto/ros2/crosswalk_msgs/msg/ModeChange.msg",
     "crosswalk_msgs/msg/PedestrianTrack" => "../../../proto/ros2/crosswalk_msgs/msg/PedestrianTrack.msg",

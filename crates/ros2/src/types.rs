@@ -85,6 +85,22 @@ pub struct AccelerationCommand {
     pub perception_sequence: u64,
     pub accel_mps2: f64,
     pub mode: Mode,
+    pub valid_until: Time,
+    pub fallback: Fallback,
+}
+
+/// `crosswalk_msgs/msg/Fallback`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Fallback {
+    pub kind: u8,
+    pub accel_mps2: f64,
+    pub until: Time,
+}
+
+impl Fallback {
+    pub const UNSPECIFIED: u8 = 0;
+    pub const STOP: u8 = 1;
+    pub const CLEAR: u8 = 2;
 }
 
 /// `crosswalk_msgs/msg/Reason`.

@@ -127,6 +127,18 @@ fn samples() -> Vec<Sample> {
                 mode: Mode {
                     value: Mode::YIELDING,
                 },
+                valid_until: Time {
+                    sec: 1_700_000_000,
+                    nanosec: 200_000_000,
+                },
+                fallback: Fallback {
+                    kind: Fallback::CLEAR,
+                    accel_mps2: 2.0,
+                    until: Time {
+                        sec: 1_700_000_003,
+                        nanosec: 999_999_999,
+                    },
+                },
             },
         ),
         sample(

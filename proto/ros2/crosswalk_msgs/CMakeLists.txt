@@ -3,17 +3,19 @@ project(crosswalk_msgs)
 
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AccelerationCommand.msg"
+  "msg/Fallback.msg"
   "msg/Mode.msg"
   "msg/ModeChange.msg"
   "msg/PedestrianTrack.msg"
   "msg/Perception.msg"
   "msg/Reason.msg"
   "msg/RoadGeometry.msg"
-  DEPENDENCIES std_msgs
+  DEPENDENCIES builtin_interfaces std_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

@@ -22,6 +22,10 @@ pub struct ServeArgs {
     /// Without a fresh valid perception for this long a vehicle is in FAIL_SAFE, ms.
     #[arg(long, default_value_t = 200)]
     pub stale_after_ms: u64,
+    /// How long a vehicle may apply a command before its fallback takes over, ms: each
+    /// command's `valid_until_ns` is this far ahead on the vehicle's clock.
+    #[arg(long, default_value_t = 200)]
+    pub command_horizon_ms: u64,
     /// Rate at which the watchdog runs and fail-safe commands flow, Hz.
     #[arg(long, default_value_t = 50.0)]
     pub control_rate_hz: f64,
@@ -180,6 +184,7 @@ pub struct ServiceConfig {
     pub vehicles: String,
     pub zenoh: ZenohOptions,
     pub stale_after: Duration,
+    pub command_horizon: Duration,
     pub control_period: Duration,
     pub max_vehicles: usize,
     pub forget_after: Duration,
@@ -205,6 +210,9 @@ impl ServeArgs {
         }
         if !(self.stale_after_ms >= 10 && self.stale_after_ms <= 60_000) {
             return Err(error("stale-after-ms", "must be between 10 and 60000"));
+        }
+        if !(20..=10_000).contains(&self.command_horizon_ms) {
+            return Err(error("command-horizon-ms", "must be between 20 and 10000"));
         }
         if !(self.control_rate_hz.is_finite() && (1.0..=1000.0).contains(&self.control_rate_hz)) {
             return Err(error("control-rate-hz", "must be between 1 and 1000"));
@@ -249,6 +257,7 @@ impl ServeArgs {
             vehicles: self.vehicles,
             zenoh,
             stale_after,
+            command_horizon: Duration::from_millis(self.command_horizon_ms),
             control_period: Duration::from_secs_f64(1.0 / self.control_rate_hz),
             max_vehicles: self.max_vehicles,
             forget_after,

@@ -66,6 +66,9 @@ pub struct FleetLimits {
     pub forget_after_ns: u64,
     /// Rejections are logged at most once per vehicle per this interval, ns.
     pub log_interval_ns: u64,
+    /// How long a command may be applied (its `valid_until_ns` is this far ahead on the
+    /// vehicle's clock), ns.
+    pub command_horizon_ns: u64,
     pub law_clock: LawClock,
 }
 
@@ -76,6 +79,7 @@ impl Default for FleetLimits {
             stale_after_ns: 200_000_000,
             forget_after_ns: 60_000_000_000,
             log_interval_ns: 1_000_000_000,
+            command_horizon_ns: 200_000_000,
             law_clock: LawClock::Local,
         }
     }
@@ -123,6 +127,9 @@ struct Vehicle {
     /// The law's time on its last tick, ns: what a tick without a perception reuses
     /// under [`LawClock::Perception`].
     last_law_stamp_ns: u64,
+    /// The vehicle's clock against the service's: the `stamp_ns` of its last perception
+    /// that decoded in order, and the service's monotonic time when it came.
+    clock_anchor: Option<(u64, u64)>,
 }
 
 /// The last command sent to a vehicle, without the id its map key already holds: kept
@@ -134,6 +141,10 @@ struct SentCommand {
     perception_sequence: u64,
     accel_mps2: f64,
     mode: i32,
+    /// 0 without a clock anchor.
+    valid_until_ns: u64,
+    /// Kind, acceleration and end of the fallback, when there is a contract.
+    fallback: Option<(i32, f64, u64)>,
 }
 
 impl SentCommand {
@@ -145,6 +156,14 @@ impl SentCommand {
             perception_sequence: self.perception_sequence,
             accel_mps2: self.accel_mps2,
             mode: self.mode,
+            valid_until_ns: self.valid_until_ns,
+            fallback: self
+                .fallback
+                .map(|(kind, accel_mps2, until_ns)| wire::Fallback {
+                    kind,
+                    accel_mps2,
+                    until_ns,
+                }),
         }
     }
 }
@@ -161,6 +180,7 @@ impl Vehicle {
             last_command: None,
             last_rejection_log_mono_ns: None,
             last_law_stamp_ns: 0,
+            clock_anchor: None,
         }
     }
 
@@ -320,6 +340,7 @@ impl Fleet {
             }
         }
         vehicle.last_sequence = Some(perception.sequence);
+        vehicle.clock_anchor = Some((perception.stamp_ns, now.mono_ns));
         let Some((code, rule)) = translate::state_code(perception)
             .ok()
             .and_then(|code| settings.rule_only(code).map(|rule| (code, rule)))
@@ -357,7 +378,7 @@ impl Fleet {
             input_stale: false,
             rejected: None,
         };
-        let (decision, cause) = Self::decide(
+        let (decision, cause) = self.decide(
             vehicle_id,
             vehicle,
             &inputs,
@@ -393,7 +414,7 @@ impl Fleet {
         code: Option<StateCode>,
     ) -> PerceptionOutcome {
         let stamp = Self::stamp_for(self.limits.law_clock, vehicle, now);
-        let (decision, _) = Self::decide_without_numbers(
+        let (decision, _) = self.decide_without_numbers(
             vehicle_id,
             vehicle,
             settings,
@@ -434,6 +455,7 @@ impl Fleet {
     /// geometry and jurisdiction of the last valid perception stand in for them.
     #[allow(clippy::too_many_arguments)]
     fn decide_without_numbers(
+        &self,
         vehicle_id: &str,
         vehicle: &mut Vehicle,
         settings: &Settings,
@@ -462,10 +484,12 @@ impl Fleet {
             input_stale,
             rejected,
         };
-        Self::decide(vehicle_id, vehicle, &inputs, settings, &rule, code, now)
+        self.decide(vehicle_id, vehicle, &inputs, settings, &rule, code, now)
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn decide(
+        &self,
         vehicle_id: &str,
         vehicle: &mut Vehicle,
         inputs: &Inputs<'_>,
@@ -479,12 +503,32 @@ impl Fleet {
             .step(&mut vehicle.law, inputs, settings.params(), rule);
         vehicle.last_law_stamp_ns = inputs.stamp_ns;
         vehicle.command_sequence += 1;
+        let horizon_ns = self.limits.command_horizon_ns;
+        // The vehicle's clock now, as the last perception's stamp carried on by the
+        // service's own clock: the transit time is left out, so it errs early.
+        let valid_until_ns = vehicle.clock_anchor.map(|(stamp_ns, at_mono_ns)| {
+            stamp_ns
+                .saturating_add(now.mono_ns.saturating_sub(at_mono_ns))
+                .saturating_add(horizon_ns)
+        });
+        let fallback = valid_until_ns.map(|until_ns| {
+            let fallback = vehicle
+                .law
+                .fallback(horizon_ns, &inputs.road, settings.params());
+            (
+                translate::fallback_kind_to_wire(fallback.kind) as i32,
+                fallback.accel_mps2,
+                until_ns.saturating_add(fallback.duration_ns),
+            )
+        });
         let sent = SentCommand {
             sequence: vehicle.command_sequence,
             stamp_ns: now.wall_ns,
             perception_sequence: vehicle.last_sequence.unwrap_or(0),
             accel_mps2: command.accel_mps2,
             mode: mode_to_wire(command.mode) as i32,
+            valid_until_ns: valid_until_ns.unwrap_or(0),
+            fallback,
         };
         vehicle.last_command = Some(sent);
         let wire_command = sent.to_wire(vehicle_id);
@@ -521,7 +565,7 @@ impl Fleet {
                     continue;
                 }
                 let stamp = Self::stamp_for(self.limits.law_clock, vehicle, now);
-                let (decision, _) = Self::decide_without_numbers(
+                let (decision, _) = self.decide_without_numbers(
                     vehicle_id, vehicle, settings, None, stamp, now, true, None,
                 );
                 decisions.push(decision);

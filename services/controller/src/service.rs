@@ -100,6 +100,7 @@ pub fn open(
         fleet: Arc::new(Fleet::new(FleetLimits {
             max_vehicles: config.max_vehicles,
             stale_after_ns: duration_ns(config.stale_after),
+            command_horizon_ns: duration_ns(config.command_horizon),
             forget_after_ns: duration_ns(config.forget_after),
             law_clock: config.law_clock,
             ..FleetLimits::default()

@@ -1,16 +1,17 @@
 //! The live closed loop: a fleet of simulated vehicles, each driving an endless series
 //! of crossings in real time, publishing perception at a fixed rate to whatever
 //! controller serves them and applying the commands that come back through the plant.
-//! A command that has not arrived by the vehicle's next step is missing: the last one
-//! is held, and counted.
+//! A command that has not arrived by the vehicle's next step is missing, and counted.
+//!
+//! Each vehicle follows the command contract (SPEC section 5.5) with the law crate's
+//! [`CommandFollower`], on its own clock (the wall clock it stamps its perceptions
+//! with): the freshest command by sequence, never past its validity, then its fallback,
+//! then its own FAIL_SAFE brake. So a vehicle whose controller (or router) dies does what
+//! a real one must. Each expiry and recovery can be logged as a JSON line, which is how a
+//! deployment test times them.
 //!
 //! Vehicles are spread evenly over the period, as a real fleet's unsynchronised
 //! clocks are, so the controller sees a steady stream rather than one burst per period.
-//!
-//! A vehicle that has heard no command for the command timeout (its controller dead,
-//! or the router) does what a real one must: it enters its own FAIL_SAFE and brakes
-//! with the law's fail-safe brake until commands come back. Each entry and recovery
-//! can be logged as a JSON line, which is how a deployment test times them.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -26,10 +27,12 @@ use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use crosswalk_law::rule_table::StateCode;
-use crosswalk_law::{fail_safe_accel, DecisionProfile, Kinematics, Mode, Params, RightOfWayRule};
+use crosswalk_law::{
+    CommandFollower, DecisionProfile, Kinematics, Params, Receipt, RightOfWayRule, Source,
+};
 use crosswalk_proto as wire;
 
-use crosswalk_bus::wire::mode_from_wire;
+use crosswalk_bus::wire::received_command;
 use crosswalk_bus::KeySpace;
 
 use crate::bus::{
@@ -68,7 +71,8 @@ pub struct LiveConfig {
     /// Vehicle ids start with these, in turn (`a-`, `b-`: one per controller shard);
     /// `[""]` for plain ids.
     pub id_prefixes: Vec<String>,
-    /// A vehicle without a command for this long enters its own FAIL_SAFE.
+    /// How long a vehicle applies a command that carries no contract (from a controller
+    /// without it) before it brakes on its own.
     pub command_timeout: Duration,
     pub keys: KeyLayout,
 }
@@ -218,12 +222,21 @@ pub struct LiveReport {
     /// When the last vehicle got its first command, s after the start; `None` if some
     /// vehicle never got one.
     pub fleet_joined_after_s: Option<f64>,
-    /// Commands that answered an older perception than the last one sent.
+    /// Commands that answered an older perception than the last one sent. The vehicle
+    /// still follows one when it is the freshest it has.
     pub late_commands: u64,
+    /// Commands the vehicles ignored: duplicates, or older by sequence than the one held.
+    pub ignored_commands: u64,
     pub messages_per_s: f64,
-    /// Times a vehicle entered its own FAIL_SAFE for want of commands.
+    /// Times a vehicle's command expired with no fresher one come: it went on to the
+    /// command's fallback (or, without one, its own brake).
+    pub command_expiries: u64,
+    /// Steps driven on a fallback.
+    pub fallback_steps: u64,
+    /// Times a vehicle that had been commanded came to its own FAIL_SAFE brake: its
+    /// last command and that command's fallback were spent.
     pub vehicle_fail_safe_entries: u64,
-    /// Steps driven in that FAIL_SAFE.
+    /// Steps driven on its own FAIL_SAFE brake, before the first command included.
     pub vehicle_fail_safe_steps: u64,
 }
 
@@ -236,17 +249,26 @@ enum Event<'a> {
         vehicles: usize,
         vehicle_ids: &'a [String],
     },
-    /// No command for the command timeout: the vehicle brakes on its own.
+    /// Its command expired with no fresher one: `then` is `fallback` or `fail_safe`.
+    Expired {
+        wall_ns: u64,
+        vehicle_id: &'a str,
+        /// Since the command it held was received.
+        silent_ms: f64,
+        then: Source,
+    },
+    /// It came to its own FAIL_SAFE brake: the fallback, too, is spent.
     FailSafe {
         wall_ns: u64,
         vehicle_id: &'a str,
         silent_ms: f64,
     },
-    /// Commands again after a FAIL_SAFE of its own.
+    /// A valid command again after an expiry.
     Commanded {
         wall_ns: u64,
         vehicle_id: &'a str,
-        fail_safe_ms: f64,
+        /// How long it went without a valid command.
+        expired_ms: f64,
     },
 }
 
@@ -263,14 +285,36 @@ fn log_event(
         .map_err(BusError::Events)
 }
 
-/// The answer a vehicle is waiting for, shared with the subscriber callback.
-#[derive(Debug, Default)]
+/// What a vehicle hears, shared with the subscriber callback: its command follower,
+/// and whether the perception it awaits has been answered.
+#[derive(Debug)]
 struct Mailbox {
     link: Option<LinkKind>,
     awaiting: u64,
     sent_at: Option<Instant>,
     sent_wall_ns: u64,
-    answer: Option<(f64, Mode)>,
+    answered: bool,
+    follower: CommandFollower,
+    /// The vehicle's clock when the follower last took a command, ns.
+    taken_wall_ns: Option<u64>,
+}
+
+impl Mailbox {
+    fn new(link: Option<LinkKind>, legacy_hold: Duration) -> Mailbox {
+        Mailbox {
+            link,
+            awaiting: 0,
+            sent_at: None,
+            sent_wall_ns: 0,
+            answered: false,
+            follower: CommandFollower::new(duration_ns(legacy_hold)),
+            taken_wall_ns: None,
+        }
+    }
+}
+
+fn duration_ns(duration: Duration) -> u64 {
+    u64::try_from(duration.as_nanos()).unwrap_or(u64::MAX)
 }
 
 fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -286,6 +330,7 @@ struct Inbox {
     latency: Mutex<Latencies>,
     received: AtomicU64,
     late: AtomicU64,
+    ignored: AtomicU64,
 }
 
 impl Inbox {
@@ -296,13 +341,24 @@ impl Inbox {
             return;
         };
         self.received.fetch_add(1, Ordering::Relaxed);
-        let mode = mode_from_wire(command.mode()).unwrap_or(Mode::FailSafe);
         let mut mailbox = lock(mailbox);
-        if command.perception_sequence != mailbox.awaiting || mailbox.answer.is_some() {
+        // A command whose acceleration is not a number is no command: the vehicle keeps
+        // to what it held.
+        if let Some(received) = received_command(command) {
+            match mailbox.follower.receive(received, arrived_wall_ns) {
+                Receipt::Taken => mailbox.taken_wall_ns = Some(arrived_wall_ns),
+                Receipt::Duplicate | Receipt::Older => {
+                    self.ignored.fetch_add(1, Ordering::Relaxed);
+                }
+            }
+        } else {
+            self.ignored.fetch_add(1, Ordering::Relaxed);
+        }
+        if command.perception_sequence != mailbox.awaiting || mailbox.answered {
             self.late.fetch_add(1, Ordering::Relaxed);
             return;
         }
-        mailbox.answer = Some((command.accel_mps2, mode));
+        mailbox.answered = true;
         if let Some(sent_at) = mailbox.sent_at {
             let ns = arrived.saturating_duration_since(sent_at).as_nanos();
             let ns = u64::try_from(ns).unwrap_or(u64::MAX);
@@ -457,15 +513,14 @@ struct Vehicle {
     rng: ChaCha8Rng,
     crossing: Crossing,
     sequence: u64,
-    held: (f64, Mode),
     next_due: Instant,
-    /// When a command last answered one of its perceptions.
-    last_answer: Instant,
     /// Whether any command has answered it yet.
     answered_once: bool,
-    /// Since when it has been braking on its own, if it is.
-    own_fail_safe_since: Option<Instant>,
-    /// What it last reported of itself: the fail-safe brake is computed from it.
+    /// Where its last step's acceleration came from.
+    source: Source,
+    /// Since when (its clock, ns) it has been without a valid command, if it is.
+    expired_since_ns: Option<u64>,
+    /// What it last reported of itself: its own fail-safe brake is computed from it.
     last_seen: Kinematics,
 }
 
@@ -507,11 +562,12 @@ pub fn run(
         .collect();
     let inbox = Arc::new(Inbox {
         mailboxes: (0..config.vehicles)
-            .map(|_| Mutex::new(Mailbox::default()))
+            .map(|_| Mutex::new(Mailbox::new(None, config.command_timeout)))
             .collect(),
         latency: Mutex::new(Latencies::new()),
         received: AtomicU64::new(0),
         late: AtomicU64::new(0),
+        ignored: AtomicU64::new(0),
     });
     let mut subscribers = Vec::with_capacity(prefixes.len());
     let mut batches = Vec::new();
@@ -681,11 +737,10 @@ pub fn run(
             rng,
             crossing,
             sequence: 0,
-            held: (0.0, Mode::Driving),
             next_due: started + period.mul_f64(i as f64 / config.vehicles.max(1) as f64),
-            last_answer: started,
             answered_once: false,
-            own_fail_safe_since: None,
+            source: Source::FailSafe,
+            expired_since_ns: None,
             last_seen: Kinematics {
                 distance_to_stop_m: f64::INFINITY,
                 speed_mps: 0.0,
@@ -697,7 +752,6 @@ pub fn run(
     let spread = config.vehicles.max(1) as f64;
     for (i, vehicle) in fleet.iter_mut().enumerate() {
         vehicle.next_due = started + period.mul_f64(i as f64 / spread);
-        vehicle.last_answer = started;
     }
     log_event(
         &mut events,
@@ -725,7 +779,10 @@ pub fn run(
         missing_while_fleet_joins: 0,
         fleet_joined_after_s: None,
         late_commands: 0,
+        ignored_commands: 0,
         messages_per_s: 0.0,
+        command_expiries: 0,
+        fallback_steps: 0,
         vehicle_fail_safe_entries: 0,
         vehicle_fail_safe_steps: 0,
     };
@@ -752,60 +809,80 @@ pub fn run(
             cursor = (cursor + 1) % fleet_size;
             vehicle.next_due += period;
             if vehicle.sequence > 0 {
-                let answer = lock(&inbox.mailboxes[index]).answer.take();
-                match answer {
-                    Some(answer) => {
-                        vehicle.held = answer;
-                        vehicle.last_answer = now;
-                        if !vehicle.answered_once {
-                            vehicle.answered_once = true;
-                            joined += 1;
-                            if joined == fleet_size {
-                                report.fleet_joined_after_s = Some((now - started).as_secs_f64());
-                            }
+                let now_wall_ns = wall_ns();
+                let (answered, applied, taken_wall_ns) = {
+                    let mut mailbox = lock(&inbox.mailboxes[index]);
+                    let answered = std::mem::take(&mut mailbox.answered);
+                    let applied = mailbox.follower.apply(
+                        now_wall_ns,
+                        Some(vehicle.last_seen),
+                        &config.params,
+                    );
+                    (answered, applied, mailbox.taken_wall_ns)
+                };
+                if answered {
+                    if !vehicle.answered_once {
+                        vehicle.answered_once = true;
+                        joined += 1;
+                        if joined == fleet_size {
+                            report.fleet_joined_after_s = Some((now - started).as_secs_f64());
                         }
-                        report.answered_in_time += 1;
-                        if let Some(since) = vehicle.own_fail_safe_since.take() {
+                    }
+                    report.answered_in_time += 1;
+                } else {
+                    report.missing_commands += 1;
+                    if report.fleet_joined_after_s.is_none() {
+                        report.missing_while_fleet_joins += 1;
+                    }
+                }
+                let silent_ms = |taken: Option<u64>| {
+                    taken.map_or(0.0, |at| now_wall_ns.saturating_sub(at) as f64 * 1e-6)
+                };
+                match applied.source {
+                    Source::Command => {
+                        if let Some(since) = vehicle.expired_since_ns.take() {
                             log_event(
                                 &mut events,
                                 &Event::Commanded {
-                                    wall_ns: wall_ns(),
+                                    wall_ns: now_wall_ns,
                                     vehicle_id: &vehicle.id,
-                                    fail_safe_ms: ms(now - since),
+                                    expired_ms: now_wall_ns.saturating_sub(since) as f64 * 1e-6,
                                 },
                             )?;
                         }
                     }
-                    None => {
-                        report.missing_commands += 1;
-                        if report.fleet_joined_after_s.is_none() {
-                            report.missing_while_fleet_joins += 1;
-                        }
-                        let silent = now.saturating_duration_since(vehicle.last_answer);
-                        if vehicle.own_fail_safe_since.is_none() && silent >= config.command_timeout
-                        {
-                            vehicle.own_fail_safe_since = Some(now);
-                            report.vehicle_fail_safe_entries += 1;
-                            log_event(
-                                &mut events,
-                                &Event::FailSafe {
-                                    wall_ns: wall_ns(),
-                                    vehicle_id: &vehicle.id,
-                                    silent_ms: ms(silent),
-                                },
-                            )?;
-                        }
-                    }
+                    Source::Fallback => report.fallback_steps += 1,
+                    Source::FailSafe => report.vehicle_fail_safe_steps += 1,
                 }
-                let (accel, mode) = if vehicle.own_fail_safe_since.is_some() {
-                    report.vehicle_fail_safe_steps += 1;
-                    (
-                        fail_safe_accel(Some(vehicle.last_seen), &config.params),
-                        Mode::FailSafe,
-                    )
-                } else {
-                    vehicle.held
-                };
+                if vehicle.source == Source::Command && applied.source != Source::Command {
+                    vehicle.expired_since_ns = Some(now_wall_ns);
+                    report.command_expiries += 1;
+                    log_event(
+                        &mut events,
+                        &Event::Expired {
+                            wall_ns: now_wall_ns,
+                            vehicle_id: &vehicle.id,
+                            silent_ms: silent_ms(taken_wall_ns),
+                            then: applied.source,
+                        },
+                    )?;
+                }
+                if vehicle.source != Source::FailSafe
+                    && applied.source == Source::FailSafe
+                    && taken_wall_ns.is_some()
+                {
+                    report.vehicle_fail_safe_entries += 1;
+                    log_event(
+                        &mut events,
+                        &Event::FailSafe {
+                            wall_ns: now_wall_ns,
+                            vehicle_id: &vehicle.id,
+                            silent_ms: silent_ms(taken_wall_ns),
+                        },
+                    )?;
+                }
+                vehicle.source = applied.source;
+                let (accel, mode) = (applied.accel_mps2, applied.mode);
                 if !vehicle.crossing.apply(accel, mode) {
                     let finished = std::mem::replace(
                         &mut vehicle.crossing,
@@ -837,7 +914,7 @@ pub fn run(
             {
                 let mut mailbox = lock(&inbox.mailboxes[index]);
                 mailbox.awaiting = vehicle.sequence;
-                mailbox.answer = None;
+                mailbox.answered = false;
                 mailbox.sent_at = Some(Instant::now());
                 mailbox.sent_wall_ns = message.stamp_ns;
             }
@@ -917,6 +994,7 @@ pub fn run(
     }
     report.commands_received = inbox.received.load(Ordering::Relaxed);
     report.late_commands = inbox.late.load(Ordering::Relaxed);
+    report.ignored_commands = inbox.ignored.load(Ordering::Relaxed);
     report.messages_per_s =
         (report.perceptions_sent + report.commands_received) as f64 / report.duration_s.max(1e-9);
     Ok(report)
@@ -928,10 +1006,6 @@ pub fn vehicle_params(method: DecisionProfile) -> Result<Params, BusError> {
         instance: "-".to_owned(),
         message: e.to_string(),
     })
-}
-
-fn ms(duration: Duration) -> f64 {
-    duration.as_secs_f64() * 1e3
 }
 
 fn wall_ns() -> u64 {

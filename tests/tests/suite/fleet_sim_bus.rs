@@ -285,3 +285,92 @@ async fn a_live_fleet_half_on_ros_2_is_served_on_both_paths() {
     assert!(metrics.contains("crosswalk_vehicles 3"), "{metrics}");
     controller.stop().await;
 }
+
+/// The command contract on a real bus: when the controller goes away, every vehicle's
+/// command expires about a horizon after its last one, and the vehicle goes on to the
+/// command's fallback rather than guess.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fleet_whose_controller_stops_follows_the_fallbacks_it_was_given() {
+    const HORIZON_MS: u64 = 300;
+    let controller = RunningController::start(&[
+        "--instance-id",
+        "live-contract",
+        "--stale-after-ms",
+        "30000",
+        "--command-horizon-ms",
+        &HORIZON_MS.to_string(),
+    ])
+    .await;
+    let dir = temp_dir("contract-events");
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let events = dir.join("events.jsonl");
+    let mut run = args(&[
+        "run",
+        "--vehicles",
+        "6",
+        "--rate-hz",
+        "50",
+        "--duration",
+        "9",
+        "--events",
+        &events.display().to_string(),
+        "--json",
+    ]);
+    run.extend(bus_args(&controller));
+    let simulator = tokio::spawn(sim(run));
+    // Long enough for six vehicles to join even on a loaded machine.
+    tokio::time::sleep(std::time::Duration::from_secs(5)).await;
+    let stopped_wall_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    controller.stop().await;
+    let (code, out) = simulator
+        .await
+        .unwrap_or_else(|e| panic!("simulator task: {e}"));
+    assert_eq!(code, 0, "{out}");
+    let report: Value = serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"));
+    assert!(
+        report["fleet_joined_after_s"].as_f64().is_some(),
+        "the fleet never joined: {report}"
+    );
+    assert!(
+        report["fallback_steps"].as_u64().unwrap_or(0) > 0,
+        "{report}"
+    );
+
+    let lines: Vec<Value> = read(&events)
+        .lines()
+        .map(|line| serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}")))
+        .collect();
+    let started = lines
+        .iter()
+        .find(|e| e["event"] == "started")
+        .unwrap_or_else(|| panic!("no started event"));
+    let ids: Vec<&str> = started["vehicle_ids"]
+        .as_array()
+        .map(|ids| ids.iter().filter_map(Value::as_str).collect())
+        .unwrap_or_default();
+    assert_eq!(ids.len(), 6);
+    for id in ids {
+        let expired = lines
+            .iter()
+            .filter(|e| e["event"] == "expired" && e["vehicle_id"] == id)
+            .find(|e| e["wall_ns"].as_u64().unwrap_or(0) > stopped_wall_ns)
+            .unwrap_or_else(|| {
+                panic!("{id}'s commands never expired after the controller stopped")
+            });
+        assert_eq!(expired["then"], "fallback", "{expired}");
+        // Its last command was valid for the horizon from its perception; the vehicle
+        // notices at its next step. Slack for a loaded machine.
+        let silent_ms = expired["silent_ms"].as_f64().unwrap_or(f64::NAN);
+        assert!(
+            (0.0..=HORIZON_MS as f64 + 1000.0).contains(&silent_ms),
+            "{id}: {expired}"
+        );
+        let after_ms = (expired["wall_ns"].as_u64().unwrap_or(0) - stopped_wall_ns) as f64 * 1e-6;
+        assert!(
+            after_ms <= HORIZON_MS as f64 + 1000.0,
+            "{id}: {after_ms} ms, {expired}"
+        );
+    }
+}

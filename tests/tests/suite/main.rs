@@ -20,6 +20,7 @@ mod fleet_sim_bus;
 mod paper_claims;
 mod paper_trials;
 mod pomdp;
+mod python_client;
 mod ros2;
 mod study;
 mod workspace;

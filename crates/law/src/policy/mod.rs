@@ -142,6 +142,20 @@ impl AnyMemory {
         }
     }
 
+    /// The fallback of the command the last tick issued, for a command that holds for
+    /// `horizon_ns` on `road` (SPEC section 5.5).
+    pub fn fallback(
+        &self,
+        horizon_ns: u64,
+        road: &crate::RoadGeometry,
+        params: &Params,
+    ) -> crate::Fallback {
+        match self {
+            AnyMemory::Hybrid(state) => state.fallback(horizon_ns, road, params),
+            AnyMemory::Pomdp(state) => state.fallback(horizon_ns, road, params),
+        }
+    }
+
     /// The hybrid law's state, when the hybrid law drives the vehicle.
     pub fn hybrid(&self) -> Option<&ControllerState> {
         match self {

@@ -397,3 +397,62 @@ fn status_and_summaries_report_mode_age_and_last_command() {
     assert_eq!(all[1].last_accel_mps2, Some(sent_to_b.accel_mps2));
     assert!(fleet.status("nobody", now(50)).is_none());
 }
+
+#[test]
+fn every_command_says_until_when_it_holds_on_the_vehicles_clock_and_what_comes_after() {
+    let fleet = Fleet::new(FleetLimits {
+        command_horizon_ns: 300 * MS,
+        ..FleetLimits::default()
+    });
+    let s = settings();
+    // The vehicle's clock is its perceptions' stamps, far from the service's clocks.
+    let sent = perception("v", 1, 20.0, 4.5, &[(-1.0, 1.2)]);
+    let stamp = sent.stamp_ns;
+    let decision = applied(fleet.on_perception("v", &sent.encode_to_vec(), &s, now(1000)));
+    assert_eq!(mode(&decision), wire::Mode::Yielding);
+    let command = &decision.command;
+    assert_eq!(command.valid_until_ns, stamp + 300 * MS);
+    let fallback = command.fallback.as_ref().expect("a fallback");
+    assert_eq!(fallback.kind(), wire::FallbackKind::Stop);
+    // Yielding at 20 m, holding 4.5 m/s for 300 ms: it stops at the stopping point.
+    let d = 20.0 - 4.5 * 0.3;
+    let decel = 4.5 * 4.5 / (2.0 * d);
+    assert!((fallback.accel_mps2 + decel).abs() < 1e-9, "{fallback:?}");
+    let stop_ns = (4.5 / decel * 1e9).ceil() as u64;
+    assert_eq!(fallback.until_ns, command.valid_until_ns + stop_ns);
+
+    // Too close to stop, a far-side pedestrian: the committed speed-up clears it.
+    let sent = perception("w", 1, 1.0, 4.5, &[(7.0, -1.2)]);
+    let decision = applied(fleet.on_perception("w", &sent.encode_to_vec(), &s, now(1000)));
+    assert_eq!(mode(&decision), wire::Mode::SpeedUp);
+    let fallback = decision.command.fallback.unwrap();
+    assert_eq!(fallback.kind(), wire::FallbackKind::Clear);
+    assert_eq!(fallback.accel_mps2, decision.command.accel_mps2);
+
+    // The watchdog's fail-safe commands carry the vehicle's clock on by the service's.
+    let (decisions, _) = fleet.on_tick(&s, now(1250));
+    let command = &decisions
+        .iter()
+        .find(|d| d.vehicle_id == "v")
+        .unwrap()
+        .command;
+    assert_eq!(command.mode(), wire::Mode::FailSafe);
+    assert_eq!(command.valid_until_ns, stamp + 250 * MS + 300 * MS);
+    let fallback = command.fallback.as_ref().unwrap();
+    assert_eq!(fallback.kind(), wire::FallbackKind::Stop);
+    assert!(fallback.accel_mps2 <= -2.0, "{fallback:?}");
+}
+
+#[test]
+fn a_vehicle_never_heard_in_a_readable_perception_gets_commands_without_a_contract() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    let (decision, _, _) = rejected(fleet.on_perception("v", b"\x08", &s, now(0)));
+    assert_eq!(decision.command.valid_until_ns, 0);
+    assert_eq!(decision.command.fallback, None);
+    // A perception that decodes anchors the clock even when its numbers are refused.
+    let mut bad = perception("v", 1, f64::NAN, 4.5, &[]);
+    bad.stamp_ns = 5_000 * MS;
+    let (decision, _, _) = rejected(fleet.on_perception("v", &bad.encode_to_vec(), &s, now(10)));
+    assert_eq!(decision.command.valid_until_ns, 5_200 * MS);
+}

@@ -75,6 +75,12 @@ struct BenchReport {
     missing_while_fleet_joins: u64,
     fleet_joined_after_s: Option<f64>,
     late_commands: u64,
+    /// Times a vehicle's command expired with no fresher one, and the steps driven on
+    /// fallbacks and on the vehicles' own brake (SPEC section 5.5).
+    command_expiries: u64,
+    fallback_steps: u64,
+    vehicle_fail_safe_steps: u64,
+    collisions: u64,
     messages_per_s: f64,
     controller: String,
     controller_rss_mb: Option<f64>,
@@ -151,6 +157,10 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
         missing_while_fleet_joins: report.missing_while_fleet_joins,
         fleet_joined_after_s: report.fleet_joined_after_s,
         late_commands: report.late_commands,
+        command_expiries: report.command_expiries,
+        fallback_steps: report.fallback_steps,
+        vehicle_fail_safe_steps: report.vehicle_fail_safe_steps,
+        collisions: report.collisions,
         messages_per_s: report.messages_per_s,
         controller: info.instance_id,
         controller_rss_mb: after
@@ -209,6 +219,13 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
                 .map_or("some vehicle never answered".to_owned(), |s| format!(
                     "joined after {s:.2} s"
                 ))
+        ),
+        format!(
+            "contract       {} expiries, {} steps on a fallback, {} on the own brake; {} collisions",
+            bench.command_expiries,
+            bench.fallback_steps,
+            bench.vehicle_fail_safe_steps,
+            bench.collisions
         ),
         format!("messages       {:.0} /s", bench.messages_per_s),
         format!("controller RSS {rss}"),

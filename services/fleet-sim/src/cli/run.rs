@@ -45,10 +45,12 @@ pub(super) struct LiveArgs {
     /// controllers started with `--vehicles 'a-$*'`, `--vehicles 'b-$*'` share the fleet.
     #[arg(long = "id-prefix")]
     id_prefixes: Vec<String>,
-    /// A vehicle without a command this long enters its own FAIL_SAFE and brakes, ms.
+    /// How long a vehicle applies a command without a contract (from a controller that
+    /// predates it) before it brakes on its own, ms. Commands with one say themselves.
     #[arg(long, default_value_t = 200)]
     command_timeout_ms: u64,
-    /// Log each vehicle's own FAIL_SAFE entry and recovery here, as JSON lines.
+    /// Log each vehicle's command expiries, own FAIL_SAFE entries and recoveries here,
+    /// as JSON lines.
     #[arg(long)]
     pub(super) events: Option<std::path::PathBuf>,
     /// `per-vehicle`: each vehicle on its own keys; `batch`: what falls due together
@@ -213,6 +215,10 @@ pub(crate) fn run(args: RunArgs, out: &mut dyn Write) -> Result<(), CliError> {
             report.late_commands
         ),
         format!("messages             {:.0} /s", report.messages_per_s),
+        format!(
+            "command contract     {} expiries, {} steps on a fallback, {} commands ignored",
+            report.command_expiries, report.fallback_steps, report.ignored_commands
+        ),
         format!(
             "own fail-safe        {} entries, {} steps",
             report.vehicle_fail_safe_entries, report.vehicle_fail_safe_steps

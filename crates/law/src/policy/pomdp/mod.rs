@@ -265,6 +265,37 @@ impl QmdpMemory {
     pub fn reason(&self) -> &Reason {
         &self.reason
     }
+
+    /// The fallback of the command the last tick issued, for a command that holds for
+    /// `horizon_ns` (SPEC section 5.5). The policy keeps no command history, so the state
+    /// at the fallback's onset is its estimate carried on at the last acceleration.
+    pub fn fallback(
+        &self,
+        horizon_ns: u64,
+        road: &crate::RoadGeometry,
+        params: &Params,
+    ) -> crate::Fallback {
+        let (Some(estimate), Some(now_ns)) = (self.estimate, self.last_stamp_ns) else {
+            return crate::Fallback::NONE;
+        };
+        let ahead_ns = now_ns
+            .saturating_sub(estimate.stamp_ns)
+            .saturating_add(horizon_ns)
+            .saturating_add(seconds_to_ns(params.brake_delay_s));
+        let onset = crate::Kinematics {
+            distance_to_stop_m: estimate.distance_to_stop_m,
+            speed_mps: estimate.speed_mps,
+        }
+        .advance(self.last_accel_mps2, ahead_ns as f64 * 1e-9);
+        crate::contract::fallback_at(
+            onset,
+            self.mode,
+            self.last_accel_mps2,
+            0.0,
+            crate::contract::clear_distance_m(road.crosswalk_width_m, params),
+            params,
+        )
+    }
 }
 
 fn seconds_to_ns(seconds: f64) -> u64 {
