@@ -49,7 +49,7 @@ pub mod v1 {
 pub use prost::{self, DecodeError, EncodeError, Message};
 pub use v1::{
     AccelerationCommand, CommandBatch, Fallback, FallbackKind, Mode, ModeChange, PedestrianTrack,
-    Perception, PerceptionBatch, Reason, RoadGeometry, VehicleStatus,
+    Perception, PerceptionBatch, Reason, Refusal, RoadGeometry, VehicleStatus,
 };
 
 /// Longest vehicle id the controller serves, bytes (UTF-8); a perception for a longer
@@ -104,6 +104,7 @@ mod tests {
                 accel_mps2: -1.5,
                 until_ns: 1_767_225_603_400_000_000,
             }),
+            refusal: Refusal::Overload as i32,
         }
     }
 
@@ -280,6 +281,7 @@ mod tests {
             mode: Mode::FailSafe as i32,
             valid_until_ns: 0,
             fallback: None,
+            refusal: Refusal::None as i32,
         };
         let mut expected = vec![0x0a, 0x01, b'v', 0x10, 0x01, 0x18, 0x02, 0x20, 0x03, 0x29];
         expected.extend_from_slice(&1.0f64.to_le_bytes());
@@ -300,6 +302,12 @@ mod tests {
         expected.extend_from_slice(&2.0f64.to_le_bytes());
         expected.extend_from_slice(&[0x18, 0x05]);
         assert_eq!(with_contract.encode_to_vec(), expected);
+        let refused = AccelerationCommand {
+            refusal: Refusal::Overload as i32,
+            ..with_contract
+        };
+        expected.extend_from_slice(&[0x48, 0x01]); // refusal = 9
+        assert_eq!(refused.encode_to_vec(), expected);
 
         let p = Perception {
             vehicle_id: "v".into(),

@@ -125,6 +125,8 @@ pub fn command_to_wire(vehicle_id: &str, c: &AccelerationCommand) -> wire::Accel
             accel_mps2: c.fallback.accel_mps2,
             until_ns: c.fallback.until.to_ns(),
         }),
+        // Vehicles on the ROS 2 path are decided as they come and never refused.
+        refusal: wire::Refusal::None as i32,
     }
 }
 
@@ -302,6 +304,7 @@ mod tests {
                 accel_mps2: -1.25,
                 until_ns: 1_767_225_604_300_000_001,
             }),
+            refusal: wire::Refusal::None as i32,
         };
         let ros = command_from_wire(&command);
         assert_eq!(ros.mode.value, Mode::YIELDING);

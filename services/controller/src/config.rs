@@ -26,6 +26,11 @@ pub struct ServeArgs {
     /// command's `valid_until_ns` is this far ahead on the vehicle's clock.
     #[arg(long, default_value_t = 200)]
     pub command_horizon_ms: u64,
+    /// A perception on a vehicle's own key that waited this long to be decided puts the
+    /// controller in overload: vehicles it does not serve yet are refused until the
+    /// wait is back under half of it, ms.
+    #[arg(long, default_value_t = 25)]
+    pub decision_lag_budget_ms: u64,
     /// Rate at which the watchdog runs and fail-safe commands flow, Hz.
     #[arg(long, default_value_t = 50.0)]
     pub control_rate_hz: f64,
@@ -185,6 +190,7 @@ pub struct ServiceConfig {
     pub zenoh: ZenohOptions,
     pub stale_after: Duration,
     pub command_horizon: Duration,
+    pub decision_lag_budget: Duration,
     pub control_period: Duration,
     pub max_vehicles: usize,
     pub forget_after: Duration,
@@ -213,6 +219,12 @@ impl ServeArgs {
         }
         if !(20..=10_000).contains(&self.command_horizon_ms) {
             return Err(error("command-horizon-ms", "must be between 20 and 10000"));
+        }
+        if !(1..=self.stale_after_ms).contains(&self.decision_lag_budget_ms) {
+            return Err(error(
+                "decision-lag-budget-ms",
+                "must be between 1 and --stale-after-ms",
+            ));
         }
         if !(self.control_rate_hz.is_finite() && (1.0..=1000.0).contains(&self.control_rate_hz)) {
             return Err(error("control-rate-hz", "must be between 1 and 1000"));
@@ -258,6 +270,7 @@ impl ServeArgs {
             zenoh,
             stale_after,
             command_horizon: Duration::from_millis(self.command_horizon_ms),
+            decision_lag_budget: Duration::from_millis(self.decision_lag_budget_ms),
             control_period: Duration::from_secs_f64(1.0 / self.control_rate_hz),
             max_vehicles: self.max_vehicles,
             forget_after,
@@ -333,6 +346,7 @@ mod tests {
         assert_eq!(config.liveliness_key(), "crosswalk/v1/controller/c1");
         assert_eq!(config.stale_after, Duration::from_millis(200));
         assert_eq!(config.control_period, Duration::from_millis(20));
+        assert_eq!(config.decision_lag_budget, Duration::from_millis(25));
         assert!(config.zenoh.multicast_scouting);
     }
 
@@ -344,6 +358,14 @@ mod tests {
             (&["--vehicles", "a/b"][..], "vehicles"),
             (&["--vehicles", "**"][..], "vehicles"),
             (&["--stale-after-ms", "1"][..], "stale-after-ms"),
+            (
+                &["--decision-lag-budget-ms", "0"][..],
+                "decision-lag-budget-ms",
+            ),
+            (
+                &["--decision-lag-budget-ms", "300"][..],
+                "decision-lag-budget-ms",
+            ),
             (&["--control-rate-hz", "0"][..], "control-rate-hz"),
             (&["--control-rate-hz", "NaN"][..], "control-rate-hz"),
             (&["--connect", "nowhere"][..], "connect"),

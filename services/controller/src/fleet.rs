@@ -164,6 +164,7 @@ impl SentCommand {
                     accel_mps2,
                     until_ns,
                 }),
+            refusal: wire::Refusal::None as i32,
         }
     }
 }
@@ -271,7 +272,60 @@ impl Fleet {
         now: Now,
     ) -> PerceptionOutcome {
         let decoded = translate::decode_perception(payload);
-        self.on_message(vehicle_id, decoded.as_ref(), settings, now)
+        self.on_message(vehicle_id, decoded.as_ref(), settings, now, now.mono_ns)
+    }
+
+    /// Handles one perception received on `vehicle_id`'s key at `received_mono_ns` and
+    /// decided now, after waiting in the intake queue; `None` when its payload did not
+    /// decode.
+    pub fn on_queued_perception(
+        &self,
+        vehicle_id: &str,
+        perception: Option<&wire::Perception>,
+        settings: &Settings,
+        now: Now,
+        received_mono_ns: u64,
+    ) -> PerceptionOutcome {
+        self.on_message(vehicle_id, perception, settings, now, received_mono_ns)
+    }
+
+    /// Whether the fleet serves `vehicle_id` (has state for it).
+    pub fn contains(&self, vehicle_id: &str) -> bool {
+        lock(self.shard(vehicle_id)).contains_key(vehicle_id)
+    }
+
+    /// The command that refuses a vehicle this instance will not serve now (overload),
+    /// answering `perception`, received at `received_mono_ns`: FAIL_SAFE, already
+    /// expired, no fallback. No state is created for it.
+    pub fn refusal(
+        &self,
+        vehicle_id: &str,
+        perception: Option<&wire::Perception>,
+        settings: &Settings,
+        now: Now,
+        received_mono_ns: u64,
+    ) -> wire::AccelerationCommand {
+        let kinematics = perception
+            .filter(|p| p.distance_to_stop_m.is_finite() && p.speed_mps.is_finite())
+            .map(|p| crosswalk_law::Kinematics {
+                distance_to_stop_m: p.distance_to_stop_m,
+                speed_mps: p.speed_mps.max(0.0),
+            });
+        wire::AccelerationCommand {
+            vehicle_id: vehicle_id.to_owned(),
+            sequence: 0,
+            stamp_ns: now.wall_ns,
+            perception_sequence: perception.map_or(0, |p| p.sequence),
+            accel_mps2: crosswalk_law::fail_safe_accel(kinematics, settings.params()),
+            mode: wire::Mode::FailSafe as i32,
+            // The vehicle's clock now: expired on arrival.
+            valid_until_ns: perception.map_or(0, |p| {
+                p.stamp_ns
+                    .saturating_add(now.mono_ns.saturating_sub(received_mono_ns))
+            }),
+            fallback: None,
+            refusal: wire::Refusal::Overload as i32,
+        }
     }
 
     /// Handles one perception that came decoded in a batch: checked and stepped as if
@@ -283,16 +337,24 @@ impl Fleet {
         settings: &Settings,
         now: Now,
     ) -> PerceptionOutcome {
-        self.on_message(&perception.vehicle_id, Some(perception), settings, now)
+        self.on_message(
+            &perception.vehicle_id,
+            Some(perception),
+            settings,
+            now,
+            now.mono_ns,
+        )
     }
 
-    /// `perception` is `None` when the payload did not decode.
+    /// `perception` is `None` when the payload did not decode; `received_mono_ns` is
+    /// when it came, which anchors the vehicle's clock.
     fn on_message(
         &self,
         vehicle_id: &str,
         perception: Option<&wire::Perception>,
         settings: &Settings,
         now: Now,
+        received_mono_ns: u64,
     ) -> PerceptionOutcome {
         let mut shard = lock(self.shard(vehicle_id));
         if !shard.contains_key(vehicle_id) {
@@ -340,7 +402,7 @@ impl Fleet {
             }
         }
         vehicle.last_sequence = Some(perception.sequence);
-        vehicle.clock_anchor = Some((perception.stamp_ns, now.mono_ns));
+        vehicle.clock_anchor = Some((perception.stamp_ns, received_mono_ns));
         let Some((code, rule)) = translate::state_code(perception)
             .ok()
             .and_then(|code| settings.rule_only(code).map(|rule| (code, rule)))

@@ -9,6 +9,7 @@ pub mod clock;
 pub mod config;
 pub mod fleet;
 pub mod http;
+pub mod intake;
 pub mod metrics;
 pub mod pomdp_tables;
 pub mod service;

@@ -1,7 +1,7 @@
 //! Counters the service exposes (Prometheus text on `/metrics`, and in logs).
 
 use std::fmt::Write;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use crosswalk_bus::wire::BatchFault;
 use crosswalk_law::InputField;
@@ -84,6 +84,86 @@ const REJECTION_LABELS: [&str; 22] = [
     "other",
 ];
 
+/// Upper bounds of the perception-age histogram's buckets, ns (Prometheus `le`, in
+/// seconds when rendered): from a tenth of a millisecond, an idle controller's wait, to
+/// the default stale limit.
+const AGE_BUCKETS_NS: [u64; 11] = [
+    100_000,
+    250_000,
+    500_000,
+    1_000_000,
+    2_500_000,
+    5_000_000,
+    10_000_000,
+    25_000_000,
+    50_000_000,
+    100_000_000,
+    200_000_000,
+];
+
+/// How long perceptions waited to be decided: a Prometheus histogram kept in atomics,
+/// because it is observed on the decision path for every perception and a lock there
+/// would be the one point every decision waits on.
+#[derive(Debug, Default)]
+pub struct AgeHistogram {
+    /// Per bucket, not cumulative; the last one is `+Inf`.
+    buckets: [AtomicU64; AGE_BUCKETS_NS.len() + 1],
+    sum_ns: AtomicU64,
+    count: AtomicU64,
+}
+
+impl AgeHistogram {
+    pub fn observe(&self, age_ns: u64) {
+        let index = AGE_BUCKETS_NS.partition_point(|&le| le < age_ns);
+        self.buckets[index].fetch_add(1, Ordering::Relaxed);
+        self.sum_ns.fetch_add(age_ns, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+    }
+
+    pub fn count(&self) -> u64 {
+        self.count.load(Ordering::Relaxed)
+    }
+
+    /// The smallest bucket bound at or above the `q` quantile, ns (`None` when empty or
+    /// past the last bound).
+    pub fn quantile_bound_ns(&self, q: f64) -> Option<u64> {
+        let count = self.count();
+        if count == 0 {
+            return None;
+        }
+        let rank = ((q.clamp(0.0, 1.0) * count as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (i, bucket) in self.buckets.iter().enumerate() {
+            seen += bucket.load(Ordering::Relaxed);
+            if seen >= rank {
+                return AGE_BUCKETS_NS.get(i).copied();
+            }
+        }
+        None
+    }
+
+    fn render(&self, out: &mut String, name: &str, help: &str) {
+        let _ = writeln!(out, "# HELP crosswalk_{name} {help}");
+        let _ = writeln!(out, "# TYPE crosswalk_{name} histogram");
+        let mut cumulative = 0;
+        for (i, bucket) in self.buckets.iter().enumerate() {
+            cumulative += bucket.load(Ordering::Relaxed);
+            match AGE_BUCKETS_NS.get(i) {
+                Some(le) => {
+                    let le = *le as f64 * 1e-9;
+                    let _ = writeln!(out, "crosswalk_{name}_bucket{{le=\"{le}\"}} {cumulative}");
+                }
+                None => {
+                    let _ = writeln!(out, "crosswalk_{name}_bucket{{le=\"+Inf\"}} {cumulative}");
+                }
+            }
+        }
+        let sum = self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9;
+        let _ = writeln!(out, "crosswalk_{name}_sum {sum}");
+        let _ = writeln!(out, "crosswalk_{name}_count {cumulative}");
+    }
+}
+
 #[derive(Debug, Default)]
 pub struct Metrics {
     pub perceptions_received: AtomicU64,
@@ -97,6 +177,20 @@ pub struct Metrics {
     pub publish_errors: AtomicU64,
     pub vehicles_forgotten: AtomicU64,
     pub vehicles_signed_off: AtomicU64,
+    /// Perceptions replaced in the intake queue by a newer one of the same vehicle.
+    pub perceptions_coalesced: AtomicU64,
+    /// Perceptions that went stale waiting in the intake queue: not decided.
+    pub perceptions_stale: AtomicU64,
+    /// Perceptions of refused vehicles dropped between two refusals.
+    pub perceptions_shed: AtomicU64,
+    /// Refusal commands sent to vehicles the controller would not take on in overload.
+    pub vehicles_refused: AtomicU64,
+    /// Whether decisions are behind the lag budget (refusing new vehicles).
+    pub overloaded: AtomicBool,
+    /// Perceptions waiting in the intake queue.
+    pub queued: AtomicU64,
+    /// How long each perception on a vehicle's own key waited to be decided.
+    pub perception_age: AgeHistogram,
 }
 
 impl Metrics {
@@ -218,6 +312,52 @@ impl Metrics {
             "Vehicles forgotten because they deleted their perception key.",
             load(&self.vehicles_signed_off),
         );
+        counter(
+            &mut out,
+            "perceptions_coalesced_total",
+            "Perceptions replaced by a newer one of the same vehicle before they were decided.",
+            load(&self.perceptions_coalesced),
+        );
+        counter(
+            &mut out,
+            "perceptions_stale_total",
+            "Perceptions that went stale waiting to be decided, dropped.",
+            load(&self.perceptions_stale),
+        );
+        counter(
+            &mut out,
+            "perceptions_shed_total",
+            "Perceptions of refused vehicles dropped between two refusals.",
+            load(&self.perceptions_shed),
+        );
+        counter(
+            &mut out,
+            "vehicles_refused_total",
+            "Refusal commands sent in overload to vehicles not yet served.",
+            load(&self.vehicles_refused),
+        );
+        self.perception_age.render(
+            &mut out,
+            "perception_age_seconds",
+            "Time from a perception's arrival to its decision (own-key perceptions).",
+        );
+        let gauge = |out: &mut String, name: &str, help: &str, value: u64| {
+            let _ = writeln!(out, "# HELP crosswalk_{name} {help}");
+            let _ = writeln!(out, "# TYPE crosswalk_{name} gauge");
+            let _ = writeln!(out, "crosswalk_{name} {value}");
+        };
+        gauge(
+            &mut out,
+            "overloaded",
+            "1 while decisions are behind the lag budget and new vehicles are refused.",
+            u64::from(self.overloaded.load(Ordering::Relaxed)),
+        );
+        gauge(
+            &mut out,
+            "perceptions_queued",
+            "Perceptions waiting to be decided.",
+            load(&self.queued),
+        );
         let _ = writeln!(
             out,
             "# HELP crosswalk_vehicles Vehicles this instance controls."
@@ -264,6 +404,28 @@ mod tests {
         let text = m.render(4);
         assert!(text.contains("crosswalk_perceptions_rejected_total{field=\"speed_mps\"} 2"));
         assert!(text.contains("crosswalk_vehicles 4"));
+    }
+
+    #[test]
+    fn perception_ages_are_a_prometheus_histogram() {
+        let m = Metrics::default();
+        for age_ns in [50_000, 100_000, 300_000, 30_000_000, 900_000_000] {
+            m.perception_age.observe(age_ns);
+        }
+        let text = m.render(0);
+        assert!(text.contains("# TYPE crosswalk_perception_age_seconds histogram"));
+        // Cumulative, `le` inclusive.
+        assert!(text.contains("crosswalk_perception_age_seconds_bucket{le=\"0.0001\"} 2"));
+        assert!(text.contains("crosswalk_perception_age_seconds_bucket{le=\"0.0005\"} 3"));
+        assert!(text.contains("crosswalk_perception_age_seconds_bucket{le=\"0.05\"} 4"));
+        assert!(text.contains("crosswalk_perception_age_seconds_bucket{le=\"0.2\"} 4"));
+        assert!(text.contains("crosswalk_perception_age_seconds_bucket{le=\"+Inf\"} 5"));
+        assert!(text.contains("crosswalk_perception_age_seconds_count 5"));
+        assert!(text.contains("crosswalk_perception_age_seconds_sum 0.93045"));
+        assert_eq!(m.perception_age.quantile_bound_ns(0.5), Some(500_000));
+        assert_eq!(m.perception_age.quantile_bound_ns(0.8), Some(50_000_000));
+        assert_eq!(m.perception_age.quantile_bound_ns(1.0), None);
+        assert!(text.contains("crosswalk_overloaded 0"));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use clap::Args;
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use zenoh::{Session, Wait};
 
 use crosswalk_bus::keys::DEFAULT_PREFIX;
@@ -104,6 +104,23 @@ pub struct ControllerInfo {
     pub params_revision: u64,
     pub params: ControllerParams,
     pub overridden_states: Vec<String>,
+    /// Absent from a controller without the intake queue.
+    #[serde(default)]
+    pub decisions: Option<DecisionInfo>,
+}
+
+/// The controller's own-key perceptions since it started: how long they waited to be
+/// decided (bucket bounds of its histogram), and what overload did to them.
+#[derive(Debug, Clone, Copy, Default, Deserialize, Serialize, PartialEq)]
+pub struct DecisionInfo {
+    pub decided: u64,
+    pub age_p50_le_us: Option<u64>,
+    pub age_p99_le_us: Option<u64>,
+    pub coalesced: u64,
+    pub stale: u64,
+    pub refused: u64,
+    pub shed: u64,
+    pub overloaded: bool,
 }
 
 /// The controllers alive on the bus (their liveliness tokens), waiting up to

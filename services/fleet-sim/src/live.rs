@@ -227,6 +227,9 @@ pub struct LiveReport {
     pub late_commands: u64,
     /// Commands the vehicles ignored: duplicates, or older by sequence than the one held.
     pub ignored_commands: u64,
+    /// Refusals received: an overloaded controller would not take the vehicle on (it
+    /// brakes on its own). Not counted as answers.
+    pub refusals: u64,
     pub messages_per_s: f64,
     /// Times a vehicle's command expired with no fresher one come: it went on to the
     /// command's fallback (or, without one, its own brake).
@@ -331,6 +334,7 @@ struct Inbox {
     received: AtomicU64,
     late: AtomicU64,
     ignored: AtomicU64,
+    refused: AtomicU64,
 }
 
 impl Inbox {
@@ -353,6 +357,10 @@ impl Inbox {
             }
         } else {
             self.ignored.fetch_add(1, Ordering::Relaxed);
+        }
+        if command.refusal() != wire::Refusal::None {
+            self.refused.fetch_add(1, Ordering::Relaxed);
+            return;
         }
         if command.perception_sequence != mailbox.awaiting || mailbox.answered {
             self.late.fetch_add(1, Ordering::Relaxed);
@@ -568,6 +576,7 @@ pub fn run(
         received: AtomicU64::new(0),
         late: AtomicU64::new(0),
         ignored: AtomicU64::new(0),
+        refused: AtomicU64::new(0),
     });
     let mut subscribers = Vec::with_capacity(prefixes.len());
     let mut batches = Vec::new();
@@ -780,6 +789,7 @@ pub fn run(
         fleet_joined_after_s: None,
         late_commands: 0,
         ignored_commands: 0,
+        refusals: 0,
         messages_per_s: 0.0,
         command_expiries: 0,
         fallback_steps: 0,
@@ -995,6 +1005,7 @@ pub fn run(
     report.commands_received = inbox.received.load(Ordering::Relaxed);
     report.late_commands = inbox.late.load(Ordering::Relaxed);
     report.ignored_commands = inbox.ignored.load(Ordering::Relaxed);
+    report.refusals = inbox.refused.load(Ordering::Relaxed);
     report.messages_per_s =
         (report.perceptions_sent + report.commands_received) as f64 / report.duration_s.max(1e-9);
     Ok(report)

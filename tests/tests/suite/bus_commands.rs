@@ -70,7 +70,7 @@ async fn two_vehicles_each_get_their_own_answers_and_old_sequences_are_dropped()
 
     let mut left = Vec::new();
     let mut right = Vec::new();
-    while left.last() != Some(&6) || right.len() < 5 {
+    while left.last() != Some(&6) || right.last() != Some(&5) {
         let (key, payload) = tokio::time::timeout(WAIT, commands.recv())
             .await
             .ok()
@@ -90,11 +90,28 @@ async fn two_vehicles_each_get_their_own_answers_and_old_sequences_are_dropped()
             other => panic!("command for {other}"),
         }
     }
-    assert_eq!(left, vec![1, 2, 3, 4, 5, 6], "the repeated 3 got no answer");
-    assert_eq!(right, vec![1, 2, 3, 4, 5]);
+    // Perceptions that came faster than they were decided gave way to their vehicle's
+    // newer one (coalesced): each vehicle's answers only go forward, the repeated 3 is
+    // never answered twice, and every perception is accounted for.
+    for answers in [&left, &right] {
+        assert!(
+            answers.windows(2).all(|w| w[1] > w[0]),
+            "{left:?} {right:?}"
+        );
+    }
+    assert!(left.iter().filter(|&&s| s == 3).count() <= 1, "{left:?}");
     let metrics = &controller.controller.metrics;
-    assert_eq!(metrics.perceptions_out_of_order.load(Ordering::Relaxed), 1);
-    assert_eq!(metrics.perceptions_applied.load(Ordering::Relaxed), 11);
+    let load = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
+    assert_eq!(
+        load(&metrics.perceptions_applied)
+            + load(&metrics.perceptions_out_of_order)
+            + load(&metrics.perceptions_coalesced),
+        12
+    );
+    assert_eq!(
+        load(&metrics.perceptions_applied),
+        (left.len() + right.len()) as u64
+    );
     vehicle.close().await.ok();
     controller.stop().await;
 }

@@ -15,6 +15,18 @@ use zenoh::qos::CongestionControl;
 
 const WAIT: Duration = Duration::from_secs(10);
 
+/// The command that answers perception `seq`.
+async fn answer_to(
+    rx: &mut tokio::sync::mpsc::UnboundedReceiver<(String, Vec<u8>)>,
+    seq: u64,
+) -> wire::AccelerationCommand {
+    next_matching(rx, WAIT, |_, p| {
+        let c = decode_command(p);
+        (c.perception_sequence == seq).then_some(c)
+    })
+    .await
+}
+
 /// Every command received within `quiet` of the previous one, decoded.
 async fn drain(
     rx: &mut tokio::sync::mpsc::UnboundedReceiver<(String, Vec<u8>)>,
@@ -51,16 +63,27 @@ async fn duplicated_and_late_perceptions_get_no_second_answer() {
             .iter()
             .map(|c| c.perception_sequence),
     );
-    assert_eq!(answered, vec![1, 2, 3, 5, 6], "one answer per new sequence");
+    // At most one answer per new sequence, never backwards; 4 after 5 is never answered.
+    // A repeat or a late one is dropped as out of order, or, if a newer perception came
+    // while it waited, gave way to it (coalesced), as did perceptions that came faster
+    // than they were decided: every one of the nine is accounted for.
+    assert!(answered.windows(2).all(|w| w[1] > w[0]), "{answered:?}");
+    assert!(!answered.contains(&4), "{answered:?}");
     let metrics = &controller.controller.metrics;
-    assert_eq!(metrics.perceptions_out_of_order.load(Ordering::Relaxed), 4);
-    assert_eq!(metrics.perceptions_applied.load(Ordering::Relaxed), 5);
+    let load = |c: &std::sync::atomic::AtomicU64| c.load(Ordering::Relaxed);
+    assert_eq!(load(&metrics.perceptions_applied), answered.len() as u64);
+    assert_eq!(
+        load(&metrics.perceptions_applied)
+            + load(&metrics.perceptions_out_of_order)
+            + load(&metrics.perceptions_coalesced),
+        9
+    );
     vehicle.close().await.ok();
     controller.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_burst_is_applied_whole_and_answered_never_backwards() {
+async fn a_burst_is_answered_with_its_newest_and_never_backwards() {
     let controller =
         RunningController::start(&["--instance-id", "burst", "--stale-after-ms", "30000"]).await;
     let vehicle = peer(&[&controller.endpoint]).await;
@@ -79,14 +102,18 @@ async fn a_burst_is_applied_whole_and_answered_never_backwards() {
             .await
             .unwrap_or_else(|e| panic!("put: {e}"));
     }
+    // Each perception is decided or gives way, while it waits, to a newer one of the
+    // same vehicle (coalesced): the law never works through the backlog.
     let metrics = &controller.controller.metrics;
+    let taken = || {
+        metrics.perceptions_applied.load(Ordering::Relaxed)
+            + metrics.perceptions_coalesced.load(Ordering::Relaxed)
+    };
     let deadline = tokio::time::Instant::now() + WAIT;
-    while metrics.perceptions_applied.load(Ordering::Relaxed) < BURST
-        && tokio::time::Instant::now() < deadline
-    {
+    while taken() < BURST && tokio::time::Instant::now() < deadline {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    assert_eq!(metrics.perceptions_applied.load(Ordering::Relaxed), BURST);
+    assert_eq!(taken(), BURST);
     // Commands are sent latest-wins (a full queue drops the older), so some answers of
     // a burst may be skipped, but never one older than an answer already sent.
     let answered: Vec<u64> = drain(&mut commands, Duration::from_millis(500))
@@ -138,8 +165,12 @@ async fn a_sender_clock_that_jumps_back_fails_safe_then_recovers() {
         p.stamp_ns = (stamp_s * 1e9) as u64;
         p
     };
+    // Each perception answered before the next goes, as at a sensor's rate: sent
+    // together, the controller would decide only the newest of them.
     send(&vehicle, &at(1, 100.0)).await;
+    answer_to(&mut commands, 1).await;
     send(&vehicle, &at(2, 100.02)).await;
+    answer_to(&mut commands, 2).await;
     // The clock steps back an hour.
     send(&vehicle, &at(3, 100.02 - 3600.0)).await;
     let change = next_matching(&mut modes, WAIT, |_, payload| {
@@ -159,6 +190,7 @@ async fn a_sender_clock_that_jumps_back_fails_safe_then_recovers() {
     // From the new clock on, fresh input drives again; a jump forward by a day is
     // just a long tick.
     send(&vehicle, &at(4, 100.04 - 3600.0)).await;
+    answer_to(&mut commands, 4).await;
     send(&vehicle, &at(5, 100.04 + 86_400.0)).await;
     let c = next_matching(&mut commands, WAIT, |_, p| {
         let c = decode_command(p);
@@ -229,7 +261,7 @@ async fn a_vehicle_silent_mid_yield_brakes_to_stop_before_the_line() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn ten_thousand_vehicles_at_once_beyond_capacity_are_refused_and_counted() {
+async fn ten_thousand_vehicles_at_once_are_served_or_refused_and_counted() {
     // Admitting a vehicle declares its keys, and zenoh matches each declaration against
     // every key already declared: the admissions cost the square of the capacity, so it
     // is kept to what a slow, busy CI machine gets through well inside the stale timeout.
@@ -258,42 +290,60 @@ async fn ten_thousand_vehicles_at_once_beyond_capacity_are_refused_and_counted()
         )
         .await;
     }
+    // Each vehicle is served (up to the capacity), refused because the controller fell
+    // behind its lag budget taking the crowd on (a refusal command: the vehicle brakes on
+    // its own), or refused for capacity (no command): every one counted, none lost.
     let metrics = &controller.controller.metrics;
-    let mut answered = BTreeSet::new();
+    let settled = || {
+        metrics.perceptions_applied.load(Ordering::Relaxed)
+            + metrics.vehicles_refused.load(Ordering::Relaxed)
+            + metrics.rejections("capacity")
+    };
+    let mut served = BTreeSet::new();
+    let mut refused = BTreeSet::new();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(120);
-    while answered.len() < CAPACITY && tokio::time::Instant::now() < deadline {
+    while settled() < ARRIVING as u64 && tokio::time::Instant::now() < deadline {
         if let Ok(Some((_, payload))) =
-            tokio::time::timeout(Duration::from_secs(5), commands.recv()).await
+            tokio::time::timeout(Duration::from_millis(500), commands.recv()).await
         {
             let c = decode_command(&payload);
-            assert_eq!(c.mode(), wire::Mode::Driving, "{c:?}");
-            answered.insert(c.vehicle_id);
+            if c.refusal() == wire::Refusal::Overload {
+                assert_eq!((c.mode(), c.sequence), (wire::Mode::FailSafe, 0), "{c:?}");
+                refused.insert(c.vehicle_id);
+            } else {
+                assert_eq!(c.mode(), wire::Mode::Driving, "{c:?}");
+                served.insert(c.vehicle_id);
+            }
         }
     }
-    assert_eq!(answered.len(), CAPACITY, "the first {CAPACITY} are served");
-    // Every vehicle beyond capacity is refused and counted (poll: the count may trail
-    // the last command by a moment).
-    let refused = (ARRIVING - CAPACITY) as u64;
-    while metrics.rejections("capacity") < refused && tokio::time::Instant::now() < deadline {
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-    assert_eq!(metrics.rejections("capacity"), refused);
-    assert_eq!(controller.controller.fleet.len(), CAPACITY);
+    assert_eq!(settled(), ARRIVING as u64);
+    let fleet = controller.controller.fleet.len();
+    assert!((1..=CAPACITY).contains(&fleet), "{fleet} served");
+    assert_eq!(
+        metrics.perceptions_applied.load(Ordering::Relaxed),
+        fleet as u64
+    );
+    // Commands are dropped rather than queued when the link is congested, so some
+    // answers may not arrive; none went to a vehicle both served and refused.
+    assert!(served.len() <= fleet && !served.is_empty());
+    assert!(refused.len() as u64 <= metrics.vehicles_refused.load(Ordering::Relaxed));
+    assert!(served.is_disjoint(&refused));
+    let known = served.iter().next().cloned().unwrap_or_default();
     // Still serving: a vehicle it knows gets answered again. Like a real vehicle, it
     // keeps sending: one best-effort perception may be dropped while the controller is
     // still working through the crowd it refused, and the point is that it answers.
-    // Only crowd-0's commands are listened to now: should the crowd have gone stale on a
-    // slow machine, its fail-safe commands (the capacity's worth every control period)
-    // would bury the answer in the wildcard's queue.
+    // Only its commands are listened to now: should the crowd have gone stale on a slow
+    // machine, its fail-safe commands (the fleet's worth every control period) would
+    // bury the answer in the wildcard's queue.
     drop(sub);
     drop(commands);
-    let (_crowd_0, mut crowd_0_commands) =
-        listen(&vehicle, "crosswalk/v1/vehicle/crowd-0/command").await;
+    let (_known, mut known_commands) =
+        listen(&vehicle, &format!("crosswalk/v1/vehicle/{known}/command")).await;
     let mut answered_again = false;
     for sequence in 2..32u64 {
-        send(&vehicle, &perception("crowd-0", sequence, 29.0, 4.5, &[])).await;
+        send(&vehicle, &perception(&known, sequence, 29.0, 4.5, &[])).await;
         let answer = tokio::time::timeout(Duration::from_secs(1), async {
-            while let Some((_, payload)) = crowd_0_commands.recv().await {
+            while let Some((_, payload)) = known_commands.recv().await {
                 if decode_command(&payload).perception_sequence >= 2 {
                     return true;
                 }
@@ -308,7 +358,7 @@ async fn ten_thousand_vehicles_at_once_beyond_capacity_are_refused_and_counted()
     }
     assert!(
         answered_again,
-        "crowd-0 got no answer to 30 perceptions, one a second, after the crowd"
+        "{known} got no answer to 30 perceptions, one a second, after the crowd"
     );
     vehicle.close().await.ok();
     controller.stop().await;

@@ -44,6 +44,14 @@ async fn metrics_text(controller: &RunningController) -> String {
         .unwrap_or_else(|e| panic!("text: {e}"))
 }
 
+/// One sample's value in a `/metrics` text (`name` with its labels, as rendered).
+fn metric(text: &str, name: &str) -> f64 {
+    text.lines()
+        .find_map(|line| line.strip_prefix(name)?.strip_prefix(' '))
+        .and_then(|value| value.parse().ok())
+        .unwrap_or_else(|| panic!("{name} in {text}"))
+}
+
 fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
@@ -224,6 +232,26 @@ async fn live_fleet_on(keys: &str) {
         "{metrics}"
     );
     assert!(metrics.contains("crosswalk_vehicles 0"), "{metrics}");
+    // Every perception on a vehicle's own key was decided, or replaced by a newer one
+    // (or the sign-off) before its turn, or went stale waiting: none is lost uncounted.
+    // A light load refuses nobody.
+    let decided = metric(&metrics, "crosswalk_perception_age_seconds_count");
+    let accounted = decided
+        + metric(&metrics, "crosswalk_perceptions_coalesced_total")
+        + metric(&metrics, "crosswalk_perceptions_stale_total")
+        + if keys == "per-vehicle" { 6.0 } else { 0.0 };
+    if keys == "per-vehicle" {
+        assert_eq!(
+            accounted,
+            metric(&metrics, "crosswalk_perceptions_received_total"),
+            "{metrics}"
+        );
+        assert!(decided >= number("perceptions_sent") * 0.9, "{metrics}");
+    } else {
+        assert_eq!(accounted, 0.0, "a batch is decided as it comes: {metrics}");
+    }
+    assert_eq!(metric(&metrics, "crosswalk_vehicles_refused_total"), 0.0);
+    assert_eq!(metric(&metrics, "crosswalk_overloaded"), 0.0);
     controller.stop().await;
 }
 

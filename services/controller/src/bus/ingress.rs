@@ -58,6 +58,23 @@ pub(super) fn counted_decision(
 }
 
 impl Shared {
+    /// The vehicle signs off (parked, or a simulated crossing over): no fail-safe commands
+    /// for it until the forget timeout.
+    pub(super) fn sign_off(&self, vehicle_id: &str) {
+        let controller = &self.controller;
+        if controller.fleet.forget(vehicle_id) {
+            self.commands.forget(vehicle_id);
+            controller
+                .metrics
+                .vehicles_signed_off
+                .fetch_add(1, Ordering::Relaxed);
+            tracing::debug!(vehicle = %vehicle_id, "vehicle signed off");
+            let _ = self.modes.send(ModeEvent::Forgotten {
+                vehicle_id: vehicle_id.to_owned(),
+            });
+        }
+    }
+
     pub(super) fn on_sample(&self, sample: &Sample) {
         let controller = &self.controller;
         controller
@@ -82,30 +99,11 @@ impl Shared {
             ros2.forget(vehicle_id);
         }
         if sample.kind() == SampleKind::Delete {
-            // The vehicle signs off (parked, or a simulated crossing over): no fail-safe
-            // commands for it until the forget timeout.
-            if controller.fleet.forget(vehicle_id) {
-                self.commands.forget(vehicle_id);
-                controller
-                    .metrics
-                    .vehicles_signed_off
-                    .fetch_add(1, Ordering::Relaxed);
-                tracing::debug!(vehicle = %vehicle_id, "vehicle signed off");
-                let _ = self.modes.send(ModeEvent::Forgotten {
-                    vehicle_id: vehicle_id.to_owned(),
-                });
-            }
+            // Through the queue, so it comes after the perceptions before it.
+            self.file_sign_off(vehicle_id);
             return;
         }
-        let payload = sample.payload().to_bytes();
-        let settings = controller.settings.snapshot();
-        let now = controller.clock.now();
-        let outcome = controller
-            .fleet
-            .on_perception(vehicle_id, &payload, &settings, now);
-        if let Some(decision) = counted_decision(controller, vehicle_id, outcome) {
-            self.publish(&decision);
-        }
+        self.file_perception(vehicle_id, &sample.payload().to_bytes());
     }
 
     fn refuse_batch(&self, source: &str, rejection: Rejection, detail: &str) {

@@ -2,9 +2,13 @@
 //! a liveliness token, the status and info queryables and the stale-input watchdog.
 //!
 //! A perception's path, by file:
-//! - [`ingress`]: the subscriber callback takes a vehicle's perception (or a batch of
-//!   them), hands it to [`Fleet`], and publishes what it returns straight from the
-//!   callback;
+//! - [`ingress`]: the subscriber callback takes a vehicle's perception and files it
+//!   in the intake queue, or takes a batch of them, hands it to [`Fleet`], and
+//!   publishes what it returns straight from the callback;
+//! - [`decisions`]: the decision thread, which takes the perceptions filed on
+//!   vehicles' own keys out of the queue ([`crate::intake`]: the newest of each
+//!   vehicle, the nearest its stopping point first, new vehicles refused in overload),
+//!   hands them to [`Fleet`] and publishes the answers;
 //! - [`egress`]: a vehicle's command on its own key, at real-time priority and dropped
 //!   on congestion (a late command is worse than none), or its source's
 //!   `CommandBatch`; mode changes go to the mode task;
@@ -44,10 +48,12 @@ use zenoh::Session;
 use crate::clock::Clock;
 use crate::config::ServiceConfig;
 use crate::fleet::Fleet;
+use crate::intake::IntakeLimits;
 use crate::metrics::Metrics;
 use crate::settings::LiveSettings;
 
 mod batch_routes;
+mod decisions;
 mod egress;
 mod ingress;
 mod modes;
@@ -77,6 +83,12 @@ pub enum BusError {
     Zenoh(#[source] zenoh::Error),
     #[error("the ROS 2 messages: {0}")]
     Ros2(#[from] crosswalk_ros2::msg::MsgError),
+    #[error("the decision thread: {0}")]
+    Thread(#[source] std::io::Error),
+}
+
+fn duration_ns(duration: std::time::Duration) -> u64 {
+    u64::try_from(duration.as_nanos()).unwrap_or(u64::MAX)
 }
 
 /// The state the bus shares with the HTTP API.
@@ -105,6 +117,8 @@ struct Shared {
     last_batch_warning_ns: AtomicU64,
     /// The ROS 2 interface, when `serve` was asked for one.
     ros2: Option<ros2::Ros2Routes>,
+    /// Own-key perceptions waiting for the decision thread.
+    queue: decisions::Queue,
 }
 
 /// The running bus; [`BusHandle::shutdown`] stops it cleanly.
@@ -120,6 +134,7 @@ pub struct BusHandle {
     stop: watch::Sender<bool>,
     watchdog: JoinHandle<()>,
     mode_task: JoinHandle<()>,
+    decider: std::thread::JoinHandle<()>,
 }
 
 impl std::fmt::Debug for BusHandle {
@@ -156,7 +171,20 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         } else {
             None
         },
+        queue: decisions::Queue::new(IntakeLimits {
+            lag_budget_ns: duration_ns(config.decision_lag_budget),
+            stale_after_ns: duration_ns(config.stale_after),
+            refusal_interval_ns: decisions::REFUSAL_INTERVAL_NS,
+            max_vehicles: config.max_vehicles,
+        }),
     });
+    let decider = {
+        let shared = Arc::clone(&shared);
+        std::thread::Builder::new()
+            .name("crosswalk-decide".into())
+            .spawn(move || decisions::run(shared))
+            .map_err(BusError::Thread)?
+    };
 
     let mode_task = tokio::spawn(modes::publish_modes(
         session.clone(),
@@ -231,6 +259,7 @@ pub async fn start(config: &ServiceConfig, controller: Controller) -> Result<Bus
         stop,
         watchdog,
         mode_task,
+        decider,
     })
 }
 
@@ -254,10 +283,14 @@ impl BusHandle {
             stop,
             watchdog,
             mode_task,
+            decider,
         } = self;
         let _ = stop.send(true);
         let _ = watchdog.await;
         subscriber.undeclare().await.map_err(BusError::Zenoh)?;
+        // Nothing more is filed: what waits is decided no more.
+        shared.queue.stop();
+        let _ = tokio::task::spawn_blocking(move || decider.join()).await;
         batch_subscriber
             .undeclare()
             .await

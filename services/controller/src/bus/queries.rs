@@ -29,12 +29,31 @@ impl Shared {
 
     pub(super) fn on_info(&self, query: &Query) {
         let settings = self.controller.settings.snapshot();
+        let metrics = &self.controller.metrics;
+        let load = |c: &std::sync::atomic::AtomicU64| c.load(std::sync::atomic::Ordering::Relaxed);
+        let age_us = |q: f64| {
+            metrics
+                .perception_age
+                .quantile_bound_ns(q)
+                .map(|ns| ns / 1_000)
+        };
         let info = serde_json::json!({
             "instance_id": self.config.instance_id,
             "version": env!("CARGO_PKG_VERSION"),
             "law_clock": self.config.law_clock.as_str(),
             "vehicles": self.controller.fleet.len(),
             "rss_bytes": resident_set_bytes(),
+            // Own-key perceptions since the start; ages as the histogram's bucket bounds.
+            "decisions": {
+                "decided": metrics.perception_age.count(),
+                "age_p50_le_us": age_us(0.5),
+                "age_p99_le_us": age_us(0.99),
+                "coalesced": load(&metrics.perceptions_coalesced),
+                "stale": load(&metrics.perceptions_stale),
+                "refused": load(&metrics.vehicles_refused),
+                "shed": load(&metrics.perceptions_shed),
+                "overloaded": metrics.overloaded.load(std::sync::atomic::Ordering::Relaxed),
+            },
             "params_revision": settings.params_revision(),
             "params": settings.params().get(),
             "overridden_states": settings

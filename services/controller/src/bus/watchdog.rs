@@ -29,6 +29,7 @@ pub(super) async fn run(shared: Arc<Shared>, mut stopped: watch::Receiver<bool>)
                 .fetch_add(1, Ordering::Relaxed);
             tracing::info!(vehicle = %vehicle_id, "vehicle silent too long: forgotten");
             shared.commands.forget(&vehicle_id);
+            shared.queue.forget(&vehicle_id);
             if let Some(ros2) = &shared.ros2 {
                 ros2.forget(&vehicle_id);
             }

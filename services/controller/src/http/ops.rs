@@ -40,8 +40,9 @@ pub async fn healthz() -> Json<Status> {
     Json(Status { status: "ok" })
 }
 
-/// Readiness: 200 once the service has loaded its configuration and joined Zenoh, 503
-/// before that and while it shuts down.
+/// Readiness: 200 once the service has loaded its configuration and joined Zenoh; 503
+/// before that, while it shuts down, and while it is overloaded (its decisions behind
+/// `--decision-lag-budget-ms`, refusing new vehicles: the signal to add a shard).
 #[utoipa::path(
     get,
     path = "/readyz",
@@ -49,19 +50,26 @@ pub async fn healthz() -> Json<Status> {
     tag = "operations",
     responses(
         (status = 200, description = "Ready to control vehicles", body = Status),
-        (status = 503, description = "Not ready (starting or stopping)", body = super::ErrorBody),
+        (status = 503, description = "Not ready: starting or stopping (`not_ready`), or overloaded and refusing new vehicles (`overloaded`)", body = super::ErrorBody),
     )
 )]
 pub async fn readyz(State(state): State<ApiState>) -> Response {
-    if state.ready.load(Ordering::Acquire) {
-        Json(Status { status: "ready" }).into_response()
-    } else {
+    if !state.ready.load(Ordering::Acquire) {
         ApiError::new(
             StatusCode::SERVICE_UNAVAILABLE,
             "not_ready",
             "the controller is starting or stopping",
         )
         .into_response()
+    } else if state.metrics.overloaded.load(Ordering::Relaxed) {
+        ApiError::new(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "overloaded",
+            "decisions are behind the lag budget: vehicles not yet served are refused",
+        )
+        .into_response()
+    } else {
+        Json(Status { status: "ready" }).into_response()
     }
 }
 

@@ -456,3 +456,56 @@ fn a_vehicle_never_heard_in_a_readable_perception_gets_commands_without_a_contra
     let (decision, _, _) = rejected(fleet.on_perception("v", &bad.encode_to_vec(), &s, now(10)));
     assert_eq!(decision.command.valid_until_ns, 5_200 * MS);
 }
+
+#[test]
+fn a_perception_that_waited_in_the_queue_is_valid_from_its_arrival_not_its_decision() {
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    let sent = perception("v", 1, 20.0, 4.5, &[]);
+    // Received at 1,000 ms, decided at 1,030 ms: the vehicle's clock has run 30 ms since
+    // its stamp, and the command holds 200 ms from there, not from the decision.
+    let decision = applied(fleet.on_queued_perception("v", Some(&sent), &s, now(1030), 1000 * MS));
+    assert_eq!(
+        decision.command.valid_until_ns,
+        sent.stamp_ns + 30 * MS + 200 * MS
+    );
+}
+
+#[test]
+fn a_refused_vehicle_is_told_so_and_brakes_on_its_own_at_once() {
+    use crosswalk_law::{CommandFollower, Kinematics, Mode, Source};
+    let fleet = Fleet::new(FleetLimits::default());
+    let s = settings();
+    let sent = perception("new", 4, 12.0, 6.0, &[(-1.0, 1.2)]);
+    let refusal = fleet.refusal("new", Some(&sent), &s, now(1030), 1000 * MS);
+    assert_eq!(refusal.refusal(), wire::Refusal::Overload);
+    assert_eq!(refusal.mode(), wire::Mode::FailSafe);
+    assert_eq!((refusal.sequence, refusal.perception_sequence), (0, 4));
+    assert_eq!(refusal.valid_until_ns, sent.stamp_ns + 30 * MS);
+    assert_eq!(refusal.fallback, None);
+    // What the vehicle's own brake would do: a_cmf, since stopping at the stopping point
+    // needs only 6²/(2·12) = 1.5 m/s².
+    assert_eq!(refusal.accel_mps2, -s.params().comfort_accel_mps2);
+    assert!(fleet.is_empty(), "a refused vehicle gets no state");
+
+    // The vehicle's follower, on its own clock, goes to its fail-safe brake at once.
+    let mut follower = CommandFollower::new(200 * MS);
+    let received = crosswalk_bus::wire::received_command(&refusal).unwrap();
+    follower.receive(received, sent.stamp_ns + 35 * MS);
+    let own = Some(Kinematics {
+        distance_to_stop_m: 11.8,
+        speed_mps: 6.0,
+    });
+    let now_applied = follower.apply(sent.stamp_ns + 35 * MS, own, s.params());
+    assert_eq!(
+        (now_applied.source, now_applied.mode),
+        (Source::FailSafe, Mode::FailSafe)
+    );
+    // Once served, the controller's first command supersedes the refusal.
+    let decision = applied(fleet.on_perception("new", &sent.encode_to_vec(), &s, now(1500)));
+    let taken = follower.receive(
+        crosswalk_bus::wire::received_command(&decision.command).unwrap(),
+        sent.stamp_ns + 40 * MS,
+    );
+    assert_eq!(taken, crosswalk_law::Receipt::Taken);
+}

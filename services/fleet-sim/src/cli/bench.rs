@@ -80,10 +80,15 @@ struct BenchReport {
     command_expiries: u64,
     fallback_steps: u64,
     vehicle_fail_safe_steps: u64,
+    /// Refusals from an overloaded controller (the vehicle brakes on its own).
+    refusals: u64,
     collisions: u64,
     messages_per_s: f64,
     controller: String,
     controller_rss_mb: Option<f64>,
+    /// What the controller said after the run of the own-key perceptions it decided
+    /// since it started: their wait (bucket bounds), coalesced, stale and refused.
+    controller_decisions: Option<crate::bus::DecisionInfo>,
     payload_bytes: usize,
     /// How the perceptions and commands travelled: `per-vehicle`, `batch`, `ros2` or
     /// `mixed`.
@@ -160,9 +165,11 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
         command_expiries: report.command_expiries,
         fallback_steps: report.fallback_steps,
         vehicle_fail_safe_steps: report.vehicle_fail_safe_steps,
+        refusals: report.refusals,
         collisions: report.collisions,
         messages_per_s: report.messages_per_s,
         controller: info.instance_id,
+        controller_decisions: after.as_ref().and_then(|a| a.decisions),
         controller_rss_mb: after
             .and_then(|a| a.rss_bytes)
             .map(|b| b as f64 / (1024.0 * 1024.0)),
@@ -221,14 +228,28 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
                 ))
         ),
         format!(
-            "contract       {} expiries, {} steps on a fallback, {} on the own brake; {} collisions",
+            "contract       {} expiries, {} steps on a fallback, {} on the own brake, {} refusals; {} collisions",
             bench.command_expiries,
             bench.fallback_steps,
             bench.vehicle_fail_safe_steps,
+            bench.refusals,
             bench.collisions
         ),
         format!("messages       {:.0} /s", bench.messages_per_s),
         format!("controller RSS {rss}"),
+        match &bench.controller_decisions {
+            Some(d) => format!(
+                "controller     {} decided, waited p50 <= {} p99 <= {}; {} coalesced, {} stale, {} refused{}",
+                d.decided,
+                d.age_p50_le_us.map_or("-".to_owned(), |us| format!("{us} us")),
+                d.age_p99_le_us.map_or("-".to_owned(), |us| format!("{us} us")),
+                d.coalesced,
+                d.stale,
+                d.refused,
+                if d.overloaded { ", overloaded" } else { "" }
+            ),
+            None => "controller     no decision figures".to_owned(),
+        },
     ];
     for line in lines {
         writeln!(out, "{line}")?;

@@ -216,8 +216,8 @@ pub(crate) fn run(args: RunArgs, out: &mut dyn Write) -> Result<(), CliError> {
         ),
         format!("messages             {:.0} /s", report.messages_per_s),
         format!(
-            "command contract     {} expiries, {} steps on a fallback, {} commands ignored",
-            report.command_expiries, report.fallback_steps, report.ignored_commands
+            "command contract     {} expiries, {} steps on a fallback, {} commands ignored, {} refusals",
+            report.command_expiries, report.fallback_steps, report.ignored_commands, report.refusals
         ),
         format!(
             "own fail-safe        {} entries, {} steps",
