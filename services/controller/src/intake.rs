@@ -6,9 +6,9 @@
 //! - one entry per vehicle: a newer perception replaces the one still waiting (the
 //!   newest by sequence wins), so the law never works through a vehicle's backlog;
 //! - earliest deadline first, a perception's deadline being its arrival plus its
-//!   vehicle's time to the stopping point (at most [`MAX_URGENCY_NS`]): of the vehicles
-//!   waiting together, the nearest to its stopping point is decided first, and none
-//!   waits for ever behind nearer ones;
+//!   vehicle's time to the stopping point scaled down to at most [`MAX_URGENCY_NS`]: of
+//!   the vehicles waiting together, the nearest to its stopping point is decided first,
+//!   and none waits longer than that behind nearer ones that came after it;
 //! - a perception older than the stale limit when its turn comes is not decided (the
 //!   watchdog's FAIL_SAFE covers its vehicle);
 //! - past the decision-lag budget the queue is overloaded, and a vehicle not yet served
@@ -19,16 +19,23 @@
 use std::collections::{BTreeSet, HashMap};
 
 /// The most a vehicle's distance from its stopping point counts for, ns: a vehicle at
-/// rest or far away waits no longer than this behind vehicles arriving after it.
-pub const MAX_URGENCY_NS: u64 = 1_000_000_000;
+/// rest or far away waits no longer than this behind vehicles arriving after it. Short,
+/// because a fleet joining makes every decision slow for a while (each new vehicle's
+/// keys are declared), and a new vehicle far from its stopping point must still join.
+pub const MAX_URGENCY_NS: u64 = 50_000_000;
+
+/// Times to the stopping point up to this are told apart; they map linearly onto
+/// `0..=MAX_URGENCY_NS`.
+const URGENCY_HORIZON_S: f64 = 5.0;
 
 /// Below this speed a vehicle is taken to be at rest: it has no time to its stopping
 /// point.
 const AT_REST_MPS: f64 = 0.1;
 
-/// How soon a vehicle reaches its stopping point, ns, capped at [`MAX_URGENCY_NS`]:
-/// zero when past it while moving, or when the numbers are not numbers (an invalid
-/// perception is refused quickly, and its FAIL_SAFE should go out soon).
+/// How soon a vehicle reaches its stopping point, as a deadline offset, ns: the time to
+/// it, up to 5 s, scaled onto `0..=MAX_URGENCY_NS`; zero when past it while moving, or
+/// when the numbers are not numbers (an invalid perception is refused quickly, and its
+/// FAIL_SAFE should go out soon).
 pub fn urgency_ns(distance_to_stop_m: f64, speed_mps: f64) -> u64 {
     if !(distance_to_stop_m.is_finite() && speed_mps.is_finite()) {
         return 0;
@@ -36,8 +43,8 @@ pub fn urgency_ns(distance_to_stop_m: f64, speed_mps: f64) -> u64 {
     if speed_mps < AT_REST_MPS {
         return MAX_URGENCY_NS;
     }
-    let seconds = distance_to_stop_m.max(0.0) / speed_mps;
-    ((seconds * 1e9) as u64).min(MAX_URGENCY_NS)
+    let seconds = (distance_to_stop_m.max(0.0) / speed_mps).min(URGENCY_HORIZON_S);
+    ((seconds / URGENCY_HORIZON_S * MAX_URGENCY_NS as f64) as u64).min(MAX_URGENCY_NS)
 }
 
 /// The queue's bounds.
@@ -311,11 +318,13 @@ mod tests {
 
     #[test]
     fn urgency_is_the_time_to_the_stopping_point_capped() {
-        assert_eq!(urgency_ns(10.0, 10.0), MAX_URGENCY_NS);
-        assert_eq!(urgency_ns(5.0, 10.0), 500 * MS);
+        // 1 s of the 5 s told apart: a fifth of the span.
+        assert_eq!(urgency_ns(10.0, 10.0), MAX_URGENCY_NS / 5);
+        assert_eq!(urgency_ns(5.0, 10.0), MAX_URGENCY_NS / 10);
         assert_eq!(urgency_ns(-3.0, 10.0), 0, "past it while moving");
         assert_eq!(urgency_ns(5.0, 0.0), MAX_URGENCY_NS, "at rest");
         assert_eq!(urgency_ns(500.0, 10.0), MAX_URGENCY_NS);
+        assert_eq!(urgency_ns(50.0, 10.0), MAX_URGENCY_NS);
         assert_eq!(urgency_ns(f64::NAN, 10.0), 0);
         assert_eq!(urgency_ns(5.0, f64::INFINITY), 0);
     }

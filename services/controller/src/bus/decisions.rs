@@ -13,7 +13,10 @@ use zenoh::Wait;
 use crate::intake::{urgency_ns, Intake, IntakeLimits, Next, Offer};
 use crate::metrics::Rejection;
 
+use crate::fleet::PerceptionOutcome;
+
 use super::ingress::counted_decision;
+use super::modes::ModeEvent;
 use super::Shared;
 
 /// A refused vehicle is refused again at most this often while it keeps sending.
@@ -110,6 +113,9 @@ impl Shared {
                 if wake {
                     self.queue.ready.notify_one();
                 }
+                if offer == Offer::Queued && !served {
+                    self.declare_new_vehicle(vehicle_id);
+                }
             }
             Offer::Refused => self.refuse(
                 vehicle_id,
@@ -128,6 +134,40 @@ impl Shared {
                 metrics.perceptions_shed.fetch_add(1, Ordering::Relaxed);
             }
             Offer::Full => metrics.count_rejection(Rejection::Capacity),
+        }
+    }
+
+    /// A vehicle taken on: its keys are declared here, on the subscriber's thread, before
+    /// its first command. While the subscriber declares it reads nothing from the bus,
+    /// which holds a joining fleet's senders back; and each perception on a key without
+    /// a declared resource costs the router a match against every key there is, so the
+    /// sooner they exist the cheaper the join.
+    fn declare_new_vehicle(&self, vehicle_id: &str) {
+        let fleet = &self.controller.fleet;
+        if fleet.len() >= fleet.limits().max_vehicles || self.commands.contains(vehicle_id) {
+            return;
+        }
+        match self
+            .commands
+            .declare(&self.session, &self.config, vehicle_id)
+        {
+            Ok(true) => {
+                let _ = self.modes.send(ModeEvent::Joined {
+                    vehicle_id: vehicle_id.to_owned(),
+                });
+            }
+            Ok(false) => {}
+            Err(err) => {
+                tracing::debug!(vehicle = %vehicle_id, error = %err, "keys not declared");
+            }
+        }
+    }
+
+    /// Keys declared for a vehicle that did not join after all (refused, over capacity,
+    /// or stale before its turn) are undeclared.
+    fn undeclare_unserved(&self, vehicle_id: &str) {
+        if !self.controller.fleet.contains(vehicle_id) {
+            self.commands.forget(vehicle_id);
         }
     }
 
@@ -252,8 +292,12 @@ pub(super) fn run(shared: Arc<Shared>) {
                     now,
                     received_ns,
                 );
+                let over_capacity = outcome == PerceptionOutcome::OverCapacity;
                 if let Some(decision) = counted_decision(controller, &vehicle_id, outcome) {
                     shared.publish(&decision);
+                }
+                if over_capacity {
+                    shared.undeclare_unserved(&vehicle_id);
                 }
             }
             Next::Refuse {
@@ -261,11 +305,15 @@ pub(super) fn run(shared: Arc<Shared>) {
                 item: Item::Perception(perception),
                 received_ns,
                 ..
-            } => shared.refuse(&vehicle_id, perception.as_ref(), received_ns),
+            } => {
+                shared.refuse(&vehicle_id, perception.as_ref(), received_ns);
+                shared.undeclare_unserved(&vehicle_id);
+            }
             Next::Stale {
                 vehicle_id, age_ns, ..
             } => {
                 metrics.perceptions_stale.fetch_add(1, Ordering::Relaxed);
+                shared.undeclare_unserved(&vehicle_id);
                 tracing::debug!(vehicle = %vehicle_id, age_ns, "perception went stale in the queue");
             }
         }

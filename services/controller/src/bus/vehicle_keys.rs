@@ -57,6 +57,24 @@ impl CommandPublishers {
         }
     }
 
+    /// Declares `vehicle_id`'s keys if they are not yet; returns whether it did.
+    pub(super) fn declare(
+        &self,
+        session: &Session,
+        config: &ServiceConfig,
+        vehicle_id: &str,
+    ) -> Result<bool, zenoh::Error> {
+        let mut shard = self.shard(vehicle_id);
+        if shard.contains_key(vehicle_id) {
+            return Ok(false);
+        }
+        shard.insert(
+            vehicle_id.to_owned(),
+            declare_keys(session, config, vehicle_id)?,
+        );
+        Ok(true)
+    }
+
     /// Puts `payload` on `vehicle_id`'s command key, declaring its keys the first
     /// time; returns whether it did.
     pub(super) fn put(
@@ -69,29 +87,9 @@ impl CommandPublishers {
         let mut shard = self.shard(vehicle_id);
         let mut declared = false;
         if !shard.contains_key(vehicle_id) {
-            let key = session
-                .declare_keyexpr(config.keys.command(vehicle_id))
-                .wait()?;
-            let command = session
-                .declare_publisher(key)
-                .priority(Priority::RealTime)
-                .congestion_control(CongestionControl::Drop)
-                .wait()?;
-            // Only speed is at stake: a vehicle whose perception key cannot be
-            // declared is still served, through the subscriber's wildcard.
-            let perception = session
-                .declare_keyexpr(config.keys.perception(vehicle_id))
-                .wait()
-                .map_err(|err| {
-                    tracing::debug!(vehicle = %vehicle_id, error = %err, "perception key not declared");
-                })
-                .ok();
             shard.insert(
                 vehicle_id.to_owned(),
-                VehicleKeys {
-                    command,
-                    _perception: perception,
-                },
+                declare_keys(session, config, vehicle_id)?,
             );
             declared = true;
         }
@@ -101,8 +99,40 @@ impl CommandPublishers {
         }
     }
 
+    pub(super) fn contains(&self, vehicle_id: &str) -> bool {
+        self.shard(vehicle_id).contains_key(vehicle_id)
+    }
+
     pub(super) fn forget(&self, vehicle_id: &str) {
         // Dropping a publisher or a declared key expression undeclares it.
         self.shard(vehicle_id).remove(vehicle_id);
     }
+}
+
+fn declare_keys(
+    session: &Session,
+    config: &ServiceConfig,
+    vehicle_id: &str,
+) -> Result<VehicleKeys, zenoh::Error> {
+    let key = session
+        .declare_keyexpr(config.keys.command(vehicle_id))
+        .wait()?;
+    let command = session
+        .declare_publisher(key)
+        .priority(Priority::RealTime)
+        .congestion_control(CongestionControl::Drop)
+        .wait()?;
+    // Only speed is at stake: a vehicle whose perception key cannot be declared is
+    // still served, through the subscriber's wildcard.
+    let perception = session
+        .declare_keyexpr(config.keys.perception(vehicle_id))
+        .wait()
+        .map_err(|err| {
+            tracing::debug!(vehicle = %vehicle_id, error = %err, "perception key not declared");
+        })
+        .ok();
+    Ok(VehicleKeys {
+        command,
+        _perception: perception,
+    })
 }
