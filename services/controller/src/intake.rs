@@ -14,7 +14,8 @@
 //! - past the decision-lag budget the queue is overloaded, and a vehicle not yet served
 //!   is refused rather than queued, so the vehicles already served keep their latency.
 //!
-//! Pure: the caller gives every instant, so a saturated queue is tested without timing.
+//! The rules are SPEC section 5.6. Pure: the caller gives every instant, so a saturated
+//! queue is tested without timing.
 
 use std::collections::{BTreeSet, HashMap};
 
