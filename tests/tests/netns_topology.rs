@@ -11,7 +11,14 @@
 //! their own FAIL_SAFE) and a restarted controller takes them back; a restarted router
 //! carries traffic again within 2 s.
 //!
-//! Needs root (network namespaces) and `zenohd` 1.10.2 (`deploy/local/install-zenohd.sh`).
+//! A second test puts faults from the kernel on one shard's link: random drops by
+//! netfilter (`iptables -m statistic`) of 5 % and then 20 %, a `tbf` bandwidth cap below
+//! the commands' traffic, and the link down for 500 ms. The fleet keeps crossing without
+//! contact, and every vehicle whose commands lapsed is commanded again within 3 s of
+//! each fault's end.
+//!
+//! Needs root (network namespaces), `zenohd` 1.10.2 and iptables
+//! (`deploy/local/install-test-tools.sh` installs both).
 //! Where namespaces cannot be made it says so and passes without running.
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -99,11 +106,16 @@ const TEST_LINK: u8 = 4;
 const SIM_LINK: u8 = 3;
 const TLS_PORT: u16 = 7443;
 
+/// The tests here run one after the other: each is a closed loop with timing bounds, and
+/// two at once on a small machine would share its cores.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 impl Network {
-    /// `None` where this process may not create network namespaces.
-    fn create() -> Option<Network> {
+    /// `None` where this process may not create network namespaces. `name` tells this
+    /// process's networks apart: their namespaces, links and addresses.
+    fn create(name: char) -> Option<Network> {
         let pid = std::process::id();
-        let tag = format!("cw{}", pid % 1_000_000);
+        let tag = format!("cw{}{name}", pid % 100_000);
         let probe = format!("{tag}probe");
         if let Err(err) = run(&["ip", "netns", "add", &probe]) {
             eprintln!(
@@ -115,7 +127,7 @@ impl Network {
         let mut net = Network {
             tag: tag.clone(),
             namespaces: Vec::new(),
-            octet: 200 + (pid % 50) as u8,
+            octet: if name == 't' { 200 } else { 150 } + (pid % 50) as u8,
             children: Vec::new(),
         };
         let router = net.ns(ROUTER);
@@ -627,87 +639,118 @@ fn ms_after(t: u64, since: u64) -> f64 {
     (t as f64 - since as f64) / 1e6
 }
 
-#[test]
-fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
-    let Some(mut net) = Network::create() else {
-        return;
-    };
-    let zenohd = crosswalk_tests::zenohd();
-    let controller_bin = workspace_bin("crosswalk-controller");
-    let sim_bin = workspace_bin("crosswalk-fleet-sim");
-    let root = repo_root();
-    let router_config = root.join("deploy/zenoh/router.json5");
-    let client_config = root.join("deploy/zenoh/client.json5");
-    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+/// The deployment's router configuration with credentials made for this run only (no
+/// password or key is ever committed): the users file, one password file per user, the
+/// router's TLS certificate, and the router's arguments.
+struct Deployment {
+    passwords: BTreeMap<&'static str, String>,
+    certificates: TestCertificates,
+    router_args: Vec<String>,
+    client_config: PathBuf,
+}
 
-    // Fresh credentials for this run only.
-    let passwords: BTreeMap<&str, String> = ["controller", "simulator", "vehicle"]
-        .into_iter()
-        .map(|user| (user, random_password()))
-        .collect();
-    let dictionary: String = passwords
-        .iter()
-        .map(|(u, p)| format!("{u}:{p}\n"))
-        .collect();
-    std::fs::write(dir.join("users"), dictionary).unwrap_or_else(|e| panic!("{e}"));
-    for (user, password) in &passwords {
-        std::fs::write(
-            dir.join(format!("{user}.password")),
-            format!("{password}\n"),
-        )
-        .unwrap_or_else(|e| panic!("{e}"));
+impl Deployment {
+    fn prepare(net: &Network, dir: &Path) -> Deployment {
+        let root = repo_root();
+        let router_config = root.join("deploy/zenoh/router.json5");
+        // Fresh credentials for this run only.
+        let passwords: BTreeMap<&str, String> = ["controller", "simulator", "vehicle"]
+            .into_iter()
+            .map(|user| (user, random_password()))
+            .collect();
+        let dictionary: String = passwords
+            .iter()
+            .map(|(u, p)| format!("{u}:{p}\n"))
+            .collect();
+        std::fs::write(dir.join("users"), dictionary).unwrap_or_else(|e| panic!("{e}"));
+        for (user, password) in &passwords {
+            std::fs::write(
+                dir.join(format!("{user}.password")),
+                format!("{password}\n"),
+            )
+            .unwrap_or_else(|e| panic!("{e}"));
+        }
+        let certificates =
+            make_certificates(dir, &[net.router_ip(SIM_LINK), net.router_ip(TEST_LINK)]);
+        let s = |text: &str| text.to_owned();
+        let quoted = |path: &Path| format!("{:?}", path.display().to_string());
+        let router_args = vec![
+            s("-c"),
+            router_config.display().to_string(),
+            format!(
+                "--cfg=transport/auth/usrpwd/dictionary_file:{}",
+                quoted(&dir.join("users"))
+            ),
+            // The deployment's TCP listener, and TLS beside it with the test's certificate.
+            format!("--cfg=listen/endpoints:[\"tcp/[::]:7447\",\"tls/[::]:{TLS_PORT}\"]"),
+            format!(
+                "--cfg=transport/link/tls/listen_certificate:{}",
+                quoted(&certificates.router_certificate)
+            ),
+            format!(
+                "--cfg=transport/link/tls/listen_private_key:{}",
+                quoted(&certificates.router_key)
+            ),
+        ];
+        Deployment {
+            passwords,
+            certificates,
+            router_args,
+            client_config: root.join("deploy/zenoh/client.json5"),
+        }
     }
-    let certificates =
-        make_certificates(&dir, &[net.router_ip(SIM_LINK), net.router_ip(TEST_LINK)]);
-    let s = |text: &str| text.to_owned();
-    let quoted = |path: &Path| format!("{:?}", path.display().to_string());
-    let router_args = vec![
-        s("-c"),
-        router_config.display().to_string(),
-        format!(
-            "--cfg=transport/auth/usrpwd/dictionary_file:{}",
-            quoted(&dir.join("users"))
-        ),
-        // The deployment's TCP listener, and TLS beside it with the test's certificate.
-        format!("--cfg=listen/endpoints:[\"tcp/[::]:7447\",\"tls/[::]:{TLS_PORT}\"]"),
-        format!(
-            "--cfg=transport/link/tls/listen_certificate:{}",
-            quoted(&certificates.router_certificate)
-        ),
-        format!(
-            "--cfg=transport/link/tls/listen_private_key:{}",
-            quoted(&certificates.router_key)
-        ),
-    ];
-    let start_router = |net: &mut Network, generation: u32| {
-        net.spawn(
-            ROUTER,
-            &zenohd,
-            &router_args,
-            &dir.join(format!("router-{generation}.log")),
-        )
-    };
-    let router = start_router(&mut net, 0);
-    let test_endpoint = net.router_endpoint(TEST_LINK);
-    check_access_control(&test_endpoint, &passwords);
-    check_tls(
-        &net.router_tls_endpoint(TEST_LINK),
-        &certificates,
-        &passwords,
-    );
-    let observer = session_when_up(&test_endpoint, "vehicle", &passwords["vehicle"]);
 
-    let octet = net.octet;
-    let net_endpoint = move |link: u8| format!("tcp/10.{octet}.{link}.1:7447");
-    let controller_args = |shard: &str, link: u8| -> Vec<String> {
+    /// `run` for `VEHICLES` vehicles split among the id prefixes `<shard>-`, for
+    /// `duration_s`, with its events log at `events` and its JSON report on stdout.
+    fn sim_args(
+        &self,
+        dir: &Path,
+        endpoint: &str,
+        shards: &[&str],
+        duration_s: u32,
+        events: &Path,
+    ) -> Vec<String> {
+        let s = |text: &str| text.to_owned();
+        let mut args = vec![
+            s("run"),
+            s("--zenoh-config"),
+            self.client_config.display().to_string(),
+            s("--connect"),
+            s(endpoint),
+            s("--zenoh-user"),
+            s("simulator"),
+            s("--zenoh-password-file"),
+            dir.join("simulator.password").display().to_string(),
+            s("--vehicles"),
+            VEHICLES.to_string(),
+            s("--rate-hz"),
+            RATE_HZ.to_string(),
+            s("--duration"),
+            duration_s.to_string(),
+        ];
+        for shard in shards {
+            args.extend([s("--id-prefix"), format!("{shard}-")]);
+        }
+        args.extend([
+            s("--command-timeout-ms"),
+            STALE_MS.to_string(),
+            s("--events"),
+            events.display().to_string(),
+            s("--json"),
+        ]);
+        args
+    }
+
+    /// `serve` for the shard serving the ids `<shard>-...`, joined to the router at
+    /// `endpoint`.
+    fn controller_args(&self, dir: &Path, endpoint: &str, shard: &str) -> Vec<String> {
+        let s = |text: &str| text.to_owned();
         vec![
             s("serve"),
             s("--zenoh-config"),
-            client_config.display().to_string(),
+            self.client_config.display().to_string(),
             s("--connect"),
-            net_endpoint(link),
+            s(endpoint),
             s("--zenoh-user"),
             s("controller"),
             s("--zenoh-password-file"),
@@ -725,9 +768,46 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
             s("--data-dir"),
             dir.join(format!("data-{shard}")).display().to_string(),
         ]
+    }
+}
+
+#[test]
+fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
+    let _alone = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    let Some(mut net) = Network::create('t') else {
+        return;
     };
-    let a_args = controller_args("a", 1);
-    let b_args = controller_args("b", 2);
+    let zenohd = crosswalk_tests::zenohd();
+    let controller_bin = workspace_bin("crosswalk-controller");
+    let sim_bin = workspace_bin("crosswalk-fleet-sim");
+    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}-t", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+
+    let deployment = Deployment::prepare(&net, &dir);
+    let passwords = &deployment.passwords;
+    let certificates = &deployment.certificates;
+    let router_args = deployment.router_args.clone();
+    let start_router = |net: &mut Network, generation: u32| {
+        net.spawn(
+            ROUTER,
+            &zenohd,
+            &router_args,
+            &dir.join(format!("router-{generation}.log")),
+        )
+    };
+    let router = start_router(&mut net, 0);
+    let test_endpoint = net.router_endpoint(TEST_LINK);
+    check_access_control(&test_endpoint, passwords);
+    check_tls(&net.router_tls_endpoint(TEST_LINK), certificates, passwords);
+    let observer = session_when_up(&test_endpoint, "vehicle", &passwords["vehicle"]);
+
+    let octet = net.octet;
+    let net_endpoint = move |link: u8| format!("tcp/10.{octet}.{link}.1:7447");
+    let a_args = deployment.controller_args(&dir, &net_endpoint(1), "a");
+    let b_args = deployment.controller_args(&dir, &net_endpoint(2), "b");
     let controller_a = net.spawn(
         "a",
         &controller_bin,
@@ -744,32 +824,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     // its passwords are checked above, with sessions that end cleanly.
     let events = dir.join("events.jsonl");
     let report = dir.join("report.json");
-    let sim_args = vec![
-        s("run"),
-        s("--zenoh-config"),
-        client_config.display().to_string(),
-        s("--connect"),
-        net_endpoint(SIM_LINK),
-        s("--zenoh-user"),
-        s("simulator"),
-        s("--zenoh-password-file"),
-        dir.join("simulator.password").display().to_string(),
-        s("--vehicles"),
-        VEHICLES.to_string(),
-        s("--rate-hz"),
-        RATE_HZ.to_string(),
-        s("--duration"),
-        s("20"),
-        s("--id-prefix"),
-        s("a-"),
-        s("--id-prefix"),
-        s("b-"),
-        s("--command-timeout-ms"),
-        STALE_MS.to_string(),
-        s("--events"),
-        events.display().to_string(),
-        s("--json"),
-    ];
+    let sim_args = deployment.sim_args(&dir, &net_endpoint(SIM_LINK), &["a", "b"], 20, &events);
     // The simulator's JSON report goes to stdout: a file of its own.
     let sim = {
         let out = std::fs::File::create(&report).unwrap_or_else(|e| panic!("{e}"));
@@ -942,6 +997,259 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     assert!(
         report["command_expiries"].as_u64().unwrap_or(0) >= (VEHICLES / 2) as u64,
         "the report counts the shard-a vehicles' expired commands: {report}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A fault on one link, run in its namespace; `undo` clears it.
+struct Fault {
+    name: &'static str,
+    apply: Vec<Vec<String>>,
+    undo: Vec<Vec<String>>,
+    lasts: Duration,
+}
+
+fn in_ns(ns: &str, command: &[&str]) -> Vec<String> {
+    let mut all = vec!["ip".to_owned(), "netns".into(), "exec".into(), ns.into()];
+    all.extend(command.iter().map(|part| (*part).to_owned()));
+    all
+}
+
+fn run_all(commands: &[Vec<String>]) {
+    for command in commands {
+        let parts: Vec<&str> = command.iter().map(String::as_str).collect();
+        run(&parts).unwrap_or_else(|e| panic!("{e}"));
+    }
+}
+
+/// Random drops of `probability` both ways on `device`, by the kernel's netfilter.
+fn loss(ns: &str, device: &str, probability: &str, lasts: Duration) -> Fault {
+    let rule = |chain: &str, direction: &str| {
+        in_ns(
+            ns,
+            &[
+                "iptables",
+                "-A",
+                chain,
+                direction,
+                device,
+                "-m",
+                "statistic",
+                "--mode",
+                "random",
+                "--probability",
+                probability,
+                "-j",
+                "DROP",
+            ],
+        )
+    };
+    Fault {
+        name: if probability == "0.05" {
+            "loss 5 %"
+        } else {
+            "loss 20 %"
+        },
+        apply: vec![rule("INPUT", "-i"), rule("OUTPUT", "-o")],
+        undo: vec![
+            in_ns(ns, &["iptables", "-F", "INPUT"]),
+            in_ns(ns, &["iptables", "-F", "OUTPUT"]),
+        ],
+        lasts,
+    }
+}
+
+#[test]
+fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_without_contact() {
+    let _alone = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    let Some(mut net) = Network::create('f') else {
+        return;
+    };
+    if let Err(err) = run(&["iptables", "-V"]) {
+        eprintln!(
+            "SKIPPED the network-fault topology test: no iptables ({err}); deploy/local/install-test-tools.sh installs it"
+        );
+        return;
+    }
+    let zenohd = crosswalk_tests::zenohd();
+    let controller_bin = workspace_bin("crosswalk-controller");
+    let sim_bin = workspace_bin("crosswalk-fleet-sim");
+    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}-f", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let deployment = Deployment::prepare(&net, &dir);
+    net.spawn(
+        ROUTER,
+        &zenohd,
+        &deployment.router_args,
+        &dir.join("router.log"),
+    );
+    let observer = session_when_up(
+        &net.router_endpoint(TEST_LINK),
+        "vehicle",
+        &deployment.passwords["vehicle"],
+    );
+    let controller_args = deployment.controller_args(&dir, &net.router_endpoint(1), "a");
+    net.spawn(
+        "a",
+        &controller_bin,
+        &controller_args,
+        &dir.join("controller.log"),
+    );
+    await_controllers(&observer, &["shard-a"], Duration::from_secs(20));
+    let _ = observer.close().wait();
+
+    let events = dir.join("events.jsonl");
+    let report = dir.join("report.json");
+    let sim_args = deployment.sim_args(&dir, &net.router_endpoint(SIM_LINK), &["a"], 32, &events);
+    let sim = {
+        let out = std::fs::File::create(&report).unwrap_or_else(|e| panic!("{e}"));
+        let err = std::fs::File::create(dir.join("sim.log")).unwrap_or_else(|e| panic!("{e}"));
+        net.spawn_to("s", &sim_bin, &sim_args, out, err)
+    };
+
+    // The controller's end of its link to the router.
+    let ns = net.ns("a");
+    let device = format!("{}ar", net.tag);
+    let (ns, device) = (ns.as_str(), device.as_str());
+    // Below the commands' own traffic (VEHICLES at RATE_HZ, some 100 bytes each).
+    let cap_bits_per_s = "48kbit";
+    let faults = [
+        loss(ns, device, "0.05", Duration::from_secs(4)),
+        loss(ns, device, "0.2", Duration::from_secs(4)),
+        Fault {
+            name: "bandwidth cap",
+            apply: vec![in_ns(
+                ns,
+                &[
+                    "tc",
+                    "qdisc",
+                    "add",
+                    "dev",
+                    device,
+                    "root",
+                    "tbf",
+                    "rate",
+                    cap_bits_per_s,
+                    "burst",
+                    "2kb",
+                    "latency",
+                    "100ms",
+                ],
+            )],
+            undo: vec![in_ns(ns, &["tc", "qdisc", "del", "dev", device, "root"])],
+            lasts: Duration::from_secs(4),
+        },
+        Fault {
+            name: "link down",
+            apply: vec![vec![
+                "ip".into(),
+                "-n".into(),
+                ns.into(),
+                "link".into(),
+                "set".into(),
+                device.into(),
+                "down".into(),
+            ]],
+            undo: vec![vec![
+                "ip".into(),
+                "-n".into(),
+                ns.into(),
+                "link".into(),
+                "set".into(),
+                device.into(),
+                "up".into(),
+            ]],
+            lasts: Duration::from_millis(500),
+        },
+    ];
+    // The fleet joins, then each fault in turn with three seconds between.
+    std::thread::sleep(Duration::from_secs(6));
+    let mut windows = Vec::new();
+    for fault in &faults {
+        let from = wall_ns();
+        run_all(&fault.apply);
+        std::thread::sleep(fault.lasts);
+        run_all(&fault.undo);
+        windows.push((fault.name, from, wall_ns()));
+        std::thread::sleep(Duration::from_secs(3));
+    }
+    let sim_deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        match net.children[sim].try_wait() {
+            Ok(Some(status)) => {
+                let log = std::fs::read_to_string(dir.join("sim.log")).unwrap_or_default();
+                assert!(status.success(), "the simulator failed ({status}):\n{log}");
+                break;
+            }
+            Ok(None) if Instant::now() < sim_deadline => {
+                std::thread::sleep(Duration::from_millis(200))
+            }
+            other => panic!("the simulator did not finish: {other:?}"),
+        }
+    }
+
+    let events = read_events(&events);
+    let ids: BTreeSet<&str> = events
+        .iter()
+        .filter(|e| e.kind == "commanded" || e.kind == "expired")
+        .map(|e| e.vehicle_id.as_str())
+        .collect();
+    for (name, from, to) in &windows {
+        let expired = events
+            .iter()
+            .filter(|e| e.kind == "expired" && (*from..*to).contains(&e.wall_ns))
+            .count();
+        let mut slowest_ms: f64 = 0.0;
+        // The closed loop runs on: every vehicle whose commands expired during the fault
+        // is commanded again within 3 s of its end.
+        for id in &ids {
+            let lapsed = events.iter().any(|e| {
+                e.vehicle_id == *id && e.kind == "expired" && (*from..*to).contains(&e.wall_ns)
+            });
+            if !lapsed {
+                continue;
+            }
+            let back = events
+                .iter()
+                .filter(|e| e.vehicle_id == *id && e.kind == "commanded" && e.wall_ns > *from)
+                .map(|e| e.wall_ns)
+                .min()
+                .unwrap_or_else(|| panic!("{id} was never commanded again after the {name}"));
+            let after = ms_after(back, *to);
+            slowest_ms = slowest_ms.max(after);
+            // TCP under loss backs its retransmissions off, so the bound leaves room for a
+            // backed-off retransmission after the fault.
+            assert!(
+                after <= 3000.0,
+                "{id}: commanded again {after:.0} ms after the {name} ended (bound 3000 ms)"
+            );
+        }
+        eprintln!(
+            "{name}: {expired} commands expired during it; every vehicle commanded again within {slowest_ms:.0} ms of its end"
+        );
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap_or_else(|e| panic!("{e}")))
+            .unwrap_or_else(|e| panic!("the simulator's report: {e}"));
+    eprintln!(
+        "through the faults: {} crossings, {} collisions, {} expiries, {} steps on a fallback, {} on the own brake, closest {} m",
+        report["crossings"],
+        report["collisions"],
+        report["command_expiries"],
+        report["fallback_steps"],
+        report["vehicle_fail_safe_steps"],
+        report["min_distance_m"]
+    );
+    assert_eq!(
+        report["collisions"], 0,
+        "collisions through the faults: {report}"
+    );
+    assert!(
+        report["crossings"].as_u64().unwrap_or(0) >= VEHICLES as u64,
+        "the fleet kept crossing: {report}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
