@@ -16,9 +16,12 @@ python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ig
     -r "$root/tests/python/requirements.txt"
 python3 -c "import rosbags, zenoh, google.protobuf, grpc_tools" \
     && echo "rosbags, eclipse-zenoh, protobuf and grpcio-tools installed"
+# Without it the network-fault test says so and passes without running, so a machine
+# whose package mirror cannot be reached still runs everything else.
 if ! command -v iptables > /dev/null && command -v apt-get > /dev/null && [ "$(id -u)" = 0 ]; then
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iptables > /dev/null \
-        || { apt-get update -qq > /dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iptables > /dev/null; }
+    install_iptables() { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iptables > /dev/null; }
+    install_iptables || { apt-get update -qq > /dev/null && install_iptables; } \
+        || echo "iptables could not be installed: the network-fault test will not run" >&2
 fi
-command -v iptables > /dev/null && echo "iptables $(iptables -V | cut -d' ' -f2)"
+if command -v iptables > /dev/null; then echo "iptables $(iptables -V | cut -d' ' -f2)"; fi
 "$root/deploy/local/install-zenohd.sh"
