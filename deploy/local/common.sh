@@ -1,5 +1,6 @@
-# Sourced by the scripts beside it (paper-over-zenoh.sh, soak.sh, bench.sh): the release
-# build of both services, a free loopback port, and stopping the controller they start.
+# Sourced by the scripts beside it (paper-over-zenoh.sh, soak.sh, bench.sh,
+# join-surge.sh): the release build of both services, a free loopback port, and stopping
+# the controller they start.
 # Expects `root` set to the repository root.
 
 # Builds both services in release and sets `controller` and `sim` to their binaries.
