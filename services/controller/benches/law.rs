@@ -1,6 +1,7 @@
-//! One law step, and the whole path of a perception through the service without the
-//! network: decode, validate, step, encode the command; and that path for a perception
-//! of a large fleet, where the vehicle's state is seldom in cache.
+//! One law step, and the fallback the command contract adds to it; the whole path of a
+//! perception through the service without the network: decode, validate, step, encode
+//! the command; and that path for a perception of a large fleet, where the vehicle's
+//! state is seldom in cache.
 //!
 //! `cargo bench -p crosswalk-controller --bench law`
 
@@ -70,6 +71,50 @@ fn law_step(c: &mut Criterion) {
                     black_box(&inputs(stamp, peds)),
                     &params,
                     &rule,
+                ))
+            })
+        });
+    }
+}
+
+/// The command contract's fallback for the command just issued (SPEC section 5.5), on a
+/// state stepped as in `law_step`: what each command costs beyond the step.
+fn fallback(c: &mut Criterion) {
+    let rule = RightOfWayRule::CONSERVATIVE;
+    let walker = [PedestrianTrack {
+        id: 1,
+        lateral_position_m: -1.0,
+        lateral_velocity_mps: 1.2,
+    }];
+    for (name, params) in [
+        ("fallback/yielding", ControllerParams::SIMULATION),
+        (
+            "fallback/yielding_with_0.5s_delay",
+            ControllerParams::EXPERIMENTAL,
+        ),
+    ] {
+        let params = ControllerParams {
+            decision: DecisionProfile::Guarded,
+            ..params
+        }
+        .validate()
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mut state = ControllerState::new();
+        // A second of history, so the prediction replays a full delay's commands.
+        for tick in 1..=50u64 {
+            step_in_place(
+                &mut state,
+                &inputs(tick * 20_000_000, &walker),
+                &params,
+                &rule,
+            );
+        }
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                black_box(state.fallback(
+                    black_box(200_000_000),
+                    &RoadGeometry::FOUR_LANES,
+                    &params,
                 ))
             })
         });
@@ -171,5 +216,11 @@ fn fleet_in_turn(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, law_step, perception_to_command, fleet_in_turn);
+criterion_group!(
+    benches,
+    law_step,
+    fallback,
+    perception_to_command,
+    fleet_in_turn
+);
 criterion_main!(benches);
