@@ -85,7 +85,7 @@ for name in ("served", "joining"):
         f"{name:>8}: {r['vehicles']} vehicles, p50 {r['latency_us']['p50']:.0f} us, "
         f"p99 {r['latency_us']['p99']:.0f} us, missing {100 * r['missing_commands'] / sent:.1f} %, "
         + ("never joined" if joined is None else f"joined after {joined:.2f} s, {once} missing once joined")
-        + f", {r['collisions']} collisions, {r['refusals']} refusals"
+        + f", {r['collisions']} collisions ({r['contacts_avoidable']} avoidable), {r['refusals']} refusals"
         + (f"; controller: {decisions['refused']} refused, waited p99 <= {decisions['age_p99_le_us']} us"
            if decisions else "")
     )

@@ -9,7 +9,9 @@
 #   - no missing commands once joined: once every vehicle has had its first command,
 #     every perception answered before its next step (the join before that, a fleet
 #     that appears in one instant, is reported, not judged);
-#   - no collision.
+#   - no avoidable contact: none that one of the safety envelope's escapes could have
+#     avoided from the instant the pedestrian stepped off (docs/spec.md, section 5.4);
+#     unavoidable ones are reported.
 # It exits 1 if any fails, 0 if all hold.
 #
 #   deploy/local/soak.sh [OUT_DIR]      (default: results/soak)
@@ -98,8 +100,9 @@ checks = [
      f"{steady} of {run['perceptions_sent']} perceptions unanswered by the next step after the whole fleet "
      f"had its first command ({run['late_commands']} late commands, {run['command_expiries']} command expiries, {run['vehicle_fail_safe_entries']} vehicle FAIL_SAFE entries)"
      + ("" if joined_after is not None else "; some vehicle never got a command")),
-    ("no collision", run["collisions"] == 0,
-     f"{run['collisions']} collisions in {run['crossings']} crossings, closest {run['min_distance_m']:.2f} m"),
+    ("no avoidable contact", run["contacts_avoidable"] == 0,
+     f"{run['contacts_avoidable']} avoidable and {run['contacts_unavoidable']} unavoidable contacts "
+     f"in {run['crossings']} crossings, closest {run['min_distance_m']:.2f} m"),
 ]
 lines = [
     f"{run['vehicles']} vehicles at {run['rate_hz']} Hz for {run['duration_s']:.0f} s: "

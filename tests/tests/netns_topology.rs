@@ -15,7 +15,8 @@
 //! netfilter (`iptables -m statistic`) of 5 % and then 20 %, a `tbf` bandwidth cap below
 //! the commands' traffic, and the link down for 500 ms. The fleet keeps crossing, and
 //! every vehicle whose commands lapsed is commanded again within 3 s of each fault's
-//! end; contacts are printed, not yet judged.
+//! end, and no contact is made that an escape could have avoided from the instant the
+//! pedestrian stepped off (the safety envelope's judgement).
 //!
 //! Needs root (network namespaces), `zenohd` 1.10.2 and iptables
 //! (`deploy/local/install-test-tools.sh` installs both).
@@ -991,8 +992,8 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap_or_else(|e| panic!("{e}")))
             .unwrap_or_else(|e| panic!("the simulator's report: {e}"));
     assert_eq!(
-        report["collisions"], 0,
-        "collisions in the guarded profile: {report}"
+        report["contacts_avoidable"], 0,
+        "contacts an escape could have avoided, in the guarded profile: {report}"
     );
     assert!(
         report["command_expiries"].as_u64().unwrap_or(0) >= (VEHICLES / 2) as u64,
@@ -1235,20 +1236,33 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap_or_else(|e| panic!("{e}")))
             .unwrap_or_else(|e| panic!("the simulator's report: {e}"));
     eprintln!(
-        "through the faults: {} crossings, {} collisions, {} expiries, {} steps on a fallback, {} on the own brake, closest {} m",
+        "through the faults: {} crossings, {} collisions ({} avoidable, {} unavoidable), {} expiries, {} steps on a fallback, {} on the own brake, closest {} m",
         report["crossings"],
         report["collisions"],
+        report["contacts_avoidable"],
+        report["contacts_unavoidable"],
         report["command_expiries"],
         report["fallback_steps"],
         report["vehicle_fail_safe_steps"],
         report["min_distance_m"]
     );
-    // Contacts are reported, not judged: some runs make one, and whether it was
-    // avoidable from the vehicle's state when the pedestrian stepped off is not
-    // classified yet.
-    if report["collisions"].as_u64().unwrap_or(0) > 0 {
-        eprintln!("CONTACT through the faults: {report}");
+    let contacts: Vec<String> = std::fs::read_to_string(dir.join("events.jsonl"))
+        .unwrap_or_default()
+        .lines()
+        .filter(|line| line.contains(r#""event":"contact""#))
+        .map(str::to_owned)
+        .collect();
+    for contact in &contacts {
+        eprintln!("contact: {contact}");
     }
+    // A pedestrian who steps off with the bumper at the crosswalk's edge cannot be
+    // missed whatever the vehicle does; any other contact is the loop's failure.
+    assert_eq!(
+        report["contacts_avoidable"].as_u64(),
+        Some(0),
+        "contacts an escape could have avoided from the pedestrian's step-off, through the faults:\n{}\n{report}",
+        contacts.join("\n")
+    );
     assert!(
         report["crossings"].as_u64().unwrap_or(0) >= VEHICLES as u64,
         "the fleet kept crossing: {report}"

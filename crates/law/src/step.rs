@@ -24,6 +24,9 @@ pub const MAX_SPEED_MPS: f64 = 100.0;
 const BUFFER_BRAKE_FRACTION: f64 = 0.8;
 /// When braking into the buffer, stop at least this far before the crosswalk, m.
 pub(crate) const BUFFER_EDGE_MARGIN_M: f64 = 0.3;
+/// Speed a vehicle doing the speed-up may lose beyond what the command before it takes
+/// off during the actuation delay (a measurement's noise), m/s.
+const SPEED_UP_SLACK_MPS: f64 = 0.1;
 /// Relevant pedestrians a tick gathers without taking the full-size buffer.
 const FEW_PEDESTRIANS: usize = 4;
 
@@ -530,6 +533,18 @@ fn transition(
                     Mode::Driving,
                     reason_at(cause, rule, measured, params, None),
                 );
+            } else if params.decision == DecisionProfile::Guarded
+                && speed_up_not_applied(state, measured, params)
+            {
+                // Its commands were lost or late, and the vehicle braked on a fallback or
+                // its own brake. Speeding up from where it now stands is not the escape
+                // that was chosen, and may take it into the pedestrian it meant to pass
+                // ahead of: decide afresh, as DRIVING would, from where it is.
+                state.enter(
+                    Mode::Driving,
+                    reason_at(Cause::NoRelevantPedestrian, rule, measured, params, None),
+                );
+                decide_while_driving(state, scene, measured, predicted, relevant, params, rule);
             }
         }
         // Left at the top of the tick on fresh valid input.
@@ -675,8 +690,21 @@ fn choose_escape(
 
 fn begin_speed_up(state: &mut ControllerState, accel_mps2: f64, mut reason: Reason) {
     reason.speed_up_accel_mps2 = accel_mps2;
+    let entry_speed_mps = reason.speed_mps;
     state.enter(Mode::SpeedUp, reason);
     state.manoeuvre.speed_up_accel_mps2 = accel_mps2;
+    state.manoeuvre.start_speed_mps = entry_speed_mps;
+}
+
+/// `guarded`, in `SPEED_UP`: the vehicle is not doing the speed-up (SPEC section 8.17).
+/// It came to rest, or has lost more speed than the command before the speed-up could
+/// take off it during the actuation delay, or can now stop before the stopping point.
+fn speed_up_not_applied(state: &ControllerState, measured: Kinematics, params: &Params) -> bool {
+    let (d, v) = (measured.distance_to_stop_m, measured.speed_mps);
+    let slack_mps = params.comfort_accel_mps2 * params.brake_delay_s + SPEED_UP_SLACK_MPS;
+    v <= 0.0
+        || v < state.manoeuvre.start_speed_mps - slack_mps
+        || (d > 0.0 && d > params.max_stop_distance_m(v))
 }
 
 /// Once a stopping profile has begun braking it keeps braking, at least at

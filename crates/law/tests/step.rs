@@ -289,6 +289,49 @@ fn paper_speed_up_ends_at_the_stopping_point_guarded_holds_until_clear() {
     assert_eq!(c.reason.cause, Cause::ClearedCrosswalk);
 }
 
+#[test]
+fn guarded_abandons_a_speed_up_the_vehicle_never_applied() {
+    // It chose to pass ahead of a far-side pedestrian 1 m before the stopping point.
+    // Its commands were lost: the vehicle stopped on its own fallback, 0.6 m short of
+    // the stopping point, with the pedestrian now two lanes away and coming. Speeding
+    // up from rest would take it into her path; a stop is possible, so it stops.
+    let stop = params(DecisionProfile::Guarded);
+    let mut guarded = Loop::new(stop, STOP_FULL);
+    let c = guarded.step(&tick(0.0, 1.0, 4.5, &[walker(2, 10.0, -1.2)]));
+    assert_eq!(c.mode, Mode::SpeedUp);
+    let c = guarded.step(&tick(3.0, 0.6, 0.0, &[walker(2, 6.4, -1.2)]));
+    assert_ne!(c.mode, Mode::SpeedUp, "{c:?}");
+    // A stop at the stopping point, which yielding creeps up to.
+    assert_eq!(c.mode, Mode::Yielding, "{c:?}");
+    assert_eq!(c.reason.cause, Cause::ComfortableStopPossible);
+    // Still rolling, slowly, it stops too.
+    let mut guarded = Loop::new(stop, STOP_FULL);
+    guarded.step(&tick(0.0, 1.0, 4.5, &[walker(2, 10.0, -1.2)]));
+    let c = guarded.step(&tick(2.0, 0.9, 0.5, &[walker(2, 7.6, -1.2)]));
+    assert_eq!(c.mode, Mode::Yielding, "{c:?}");
+    // At rest in the buffer past the stopping point, the speed-up is chosen again only
+    // if it still clears her from there: two lanes away and coming, it does not.
+    let mut guarded = Loop::new(stop, STOP_FULL);
+    guarded.step(&tick(0.0, 1.0, 4.5, &[walker(2, 10.0, -1.2)]));
+    let c = guarded.step(&tick(3.0, -0.5, 0.0, &[walker(2, 6.4, -1.2)]));
+    assert_eq!(c.mode, Mode::HardBraking, "{c:?}");
+    assert_eq!(c.accel_mps2, 0.0, "held at rest: {c:?}");
+    // The paper's profile keeps its speed-up, as the paper does.
+    let mut paper = Loop::new(params(DecisionProfile::Paper), STOP_FULL);
+    assert_eq!(
+        paper
+            .step(&tick(0.0, 1.0, 4.5, &[walker(2, 10.0, -1.2)]))
+            .mode,
+        Mode::SpeedUp
+    );
+    assert_eq!(
+        paper
+            .step(&tick(3.0, 0.6, 0.0, &[walker(2, 6.4, -1.2)]))
+            .mode,
+        Mode::SpeedUp
+    );
+}
+
 // ---- d <= 0 before the crosswalk ----
 
 #[test]

@@ -21,6 +21,7 @@ use crosswalk_law::{
 
 use crosswalk_law::policy::HybridLaw;
 
+pub use crate::contact::{Escape, EscapeMargins};
 use crate::scenario::{lane_name, Profile, Side};
 use crate::trial::{run_trial, Crossing, SharedApproach, TrialConfig, TrialOutcome};
 
@@ -141,61 +142,6 @@ impl Cell {
         );
         config.plant_delay_s = self.delay_s;
         Ok(config)
-    }
-}
-
-/// A constant-acceleration escape, begun after the actuation delay.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Escape {
-    /// `-a_max` to a stop, then at rest.
-    Brake,
-    /// Hold the speed limit.
-    Hold,
-    /// `+a_accel_max`.
-    Throttle,
-}
-
-impl Escape {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Escape::Brake => "brake",
-            Escape::Hold => "hold",
-            Escape::Throttle => "throttle",
-        }
-    }
-}
-
-/// The three escapes' margins: the closest the footprint comes to the pedestrian, m;
-/// 0 for contact, infinite when the pedestrian never steps off ahead of the vehicle.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct EscapeMargins {
-    pub brake_m: f64,
-    pub hold_m: f64,
-    pub throttle_m: f64,
-}
-
-impl EscapeMargins {
-    /// At least one escape makes no contact.
-    pub fn avoidable(&self) -> bool {
-        self.best().1 > 0.0
-    }
-
-    /// The escape with the largest margin, and that margin.
-    pub fn best(&self) -> (Escape, f64) {
-        [
-            (Escape::Brake, self.brake_m),
-            (Escape::Hold, self.hold_m),
-            (Escape::Throttle, self.throttle_m),
-        ]
-        .into_iter()
-        .fold((Escape::Brake, f64::NEG_INFINITY), |best, e| {
-            if e.1 > best.1 {
-                e
-            } else {
-                best
-            }
-        })
     }
 }
 

@@ -4,6 +4,7 @@
 pub mod bus;
 pub mod bus_study;
 pub mod cli;
+pub mod contact;
 pub mod envelope;
 pub mod figures;
 pub mod fit;

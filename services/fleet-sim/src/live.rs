@@ -38,10 +38,11 @@ use crosswalk_bus::KeySpace;
 use crate::bus::{
     command_keyexpr, declare_command_key, perception, perception_publisher, run_nonce, BusError,
 };
+use crate::contact::EscapeMargins;
 use crate::pedestrian::GapAcceptance;
 use crate::scenario::Profile;
 use crate::sweep::CASES;
-use crate::trial::{Crossing, TrialConfig};
+use crate::trial::{Crossing, Observation, TrialConfig};
 
 /// The live loop wakes at most this often: perceptions that fall due within one tick
 /// leave together. Waking for every vehicle (1,000 at 50 Hz are 20 µs apart) spends much
@@ -197,6 +198,12 @@ pub struct LiveReport {
     /// Crossings finished (the ego's rear cleared the crosswalk).
     pub crossings: u64,
     pub collisions: u64,
+    /// Of the collisions, those one escape could have avoided from the instant the
+    /// pedestrian stepped off (the safety envelope's judgement, replayed from the
+    /// crossing's own state): what the closed loop is accountable for.
+    pub contacts_avoidable: u64,
+    /// Those no escape could have avoided: she stepped off too close ahead.
+    pub contacts_unavoidable: u64,
     pub legality_violations: u64,
     /// Closest any pedestrian came to any footprint, m.
     pub min_distance_m: f64,
@@ -265,6 +272,27 @@ enum Event<'a> {
         wall_ns: u64,
         vehicle_id: &'a str,
         silent_ms: f64,
+    },
+    /// The footprint touched the pedestrian, judged as the safety envelope judges a
+    /// cell from the crossing's state when she stepped off.
+    Contact {
+        wall_ns: u64,
+        vehicle_id: &'a str,
+        avoidable: bool,
+        /// Each escape's closest pass from the step-off, m (0 on contact; null when she
+        /// never came near).
+        escapes: EscapeMargins,
+        /// What the vehicle applied at the contact.
+        applying: Source,
+        mode: crosswalk_law::Mode,
+        speed_mps: f64,
+        /// The vehicle when she stepped off.
+        step_off_distance_to_stop_m: f64,
+        step_off_speed_mps: f64,
+        /// From her step-off to the contact.
+        since_step_off_s: f64,
+        ego_lane: u8,
+        accepted_gap_s: f64,
     },
     /// A valid command again after an expiry.
     Commanded {
@@ -530,6 +558,9 @@ struct Vehicle {
     expired_since_ns: Option<u64>,
     /// What it last reported of itself: its own fail-safe brake is computed from it.
     last_seen: Kinematics,
+    /// Its crossing as it stood when the pedestrian stepped off, and what it saw then:
+    /// a contact is judged from there.
+    step_off: Option<(Crossing, Observation)>,
 }
 
 fn next_crossing(config: &LiveConfig, rng: &mut ChaCha8Rng) -> Crossing {
@@ -546,6 +577,51 @@ fn next_crossing(config: &LiveConfig, rng: &mut ChaCha8Rng) -> Crossing {
     );
     trial.step_s = 1.0 / config.rate_hz;
     Crossing::new(&trial)
+}
+
+/// Counts and logs the contact `vehicle`'s crossing has just made, avoidable or not.
+fn judge_contact(
+    vehicle: &Vehicle,
+    applied: &crosswalk_law::Applied,
+    now_wall_ns: u64,
+    report: &mut LiveReport,
+    events: &mut Option<&mut dyn std::io::Write>,
+) -> Result<(), BusError> {
+    report.collisions += 1;
+    let Some((at_step_off, seen)) = &vehicle.step_off else {
+        // A pedestrian still on the curb cannot be touched; were it to happen, it would
+        // count against the loop rather than be excused.
+        report.contacts_avoidable += 1;
+        return Ok(());
+    };
+    let escapes = EscapeMargins::replayed_from(at_step_off);
+    let avoidable = escapes.avoidable();
+    if avoidable {
+        report.contacts_avoidable += 1;
+    } else {
+        report.contacts_unavoidable += 1;
+    }
+    let step_s = at_step_off.config().step_s;
+    let since_step_off_s =
+        (vehicle.crossing.outcome().duration_s - at_step_off.outcome().duration_s - step_s)
+            .max(0.0);
+    log_event(
+        events,
+        &Event::Contact {
+            wall_ns: now_wall_ns,
+            vehicle_id: &vehicle.id,
+            avoidable,
+            escapes,
+            applying: applied.source,
+            mode: applied.mode,
+            speed_mps: vehicle.last_seen.speed_mps,
+            step_off_distance_to_stop_m: seen.distance_to_stop_m,
+            step_off_speed_mps: seen.speed_mps,
+            since_step_off_s,
+            ego_lane: at_step_off.config().ego_lane,
+            accepted_gap_s: at_step_off.config().accepted_gap_s,
+        },
+    )
 }
 
 /// Progress as the run goes: `(elapsed, report so far)`.
@@ -754,6 +830,7 @@ pub fn run(
                 distance_to_stop_m: f64::INFINITY,
                 speed_mps: 0.0,
             },
+            step_off: None,
         });
     }
     // Declaring a large fleet takes a while; the clock starts once it is on the bus.
@@ -776,6 +853,8 @@ pub fn run(
         duration_s: 0.0,
         crossings: 0,
         collisions: 0,
+        contacts_avoidable: 0,
+        contacts_unavoidable: 0,
         legality_violations: 0,
         min_distance_m: f64::INFINITY,
         latency_us: LatencyUs::default(),
@@ -893,20 +972,28 @@ pub fn run(
                 }
                 vehicle.source = applied.source;
                 let (accel, mode) = (applied.accel_mps2, applied.mode);
-                if !vehicle.crossing.apply(accel, mode) {
+                let touched_before = vehicle.crossing.outcome().collision;
+                let going_on = vehicle.crossing.apply(accel, mode);
+                if !touched_before && vehicle.crossing.outcome().collision {
+                    judge_contact(vehicle, &applied, now_wall_ns, &mut report, &mut events)?;
+                }
+                if !going_on {
                     let finished = std::mem::replace(
                         &mut vehicle.crossing,
                         next_crossing(config, &mut vehicle.rng),
                     )
                     .finish();
+                    vehicle.step_off = None;
                     report.crossings += u64::from(finished.cleared);
-                    report.collisions += u64::from(finished.collision);
                     report.legality_violations += u64::from(finished.legality_violations);
                     report.min_distance_m = report.min_distance_m.min(finished.min_distance_m);
                 }
             }
             vehicle.sequence += 1;
             let observation = vehicle.crossing.observe();
+            if vehicle.step_off.is_none() && vehicle.crossing.pedestrian_has_stepped_off() {
+                vehicle.step_off = Some((vehicle.crossing.clone(), observation));
+            }
             vehicle.last_seen = Kinematics {
                 distance_to_stop_m: observation.distance_to_stop_m,
                 speed_mps: observation.speed_mps,
@@ -966,10 +1053,10 @@ pub fn run(
         }
     }
     let elapsed = started.elapsed();
-    // The crossings still under way count for their distances and collisions so far.
+    // The crossings still under way count for their distances so far (their contacts
+    // were counted as they happened).
     for vehicle in &fleet {
         let so_far = vehicle.crossing.outcome();
-        report.collisions += u64::from(so_far.collision);
         report.legality_violations += u64::from(so_far.legality_violations);
         report.min_distance_m = report.min_distance_m.min(so_far.min_distance_m);
     }

@@ -293,6 +293,34 @@ impl Crossing {
         self.over
     }
 
+    pub fn config(&self) -> &TrialConfig {
+        &self.config
+    }
+
+    /// The pedestrian has left the curb: she walks, or has crossed.
+    pub fn pedestrian_has_stepped_off(&self) -> bool {
+        self.pedestrian.phase != Phase::Waiting
+    }
+
+    /// The closest the pedestrian comes to the footprint from this step on, m (0 on
+    /// contact), if the vehicle is commanded `accel_mps2` at every step until she has
+    /// crossed or the crossing ends. What is already in the plant's delay line acts
+    /// first, as it would; the steps before this one do not count.
+    pub fn closest_under_constant_command_m(&self, accel_mps2: f64) -> f64 {
+        let mut replay = self.clone();
+        replay.outcome.min_distance_m = f64::INFINITY;
+        replay.outcome.collision = false;
+        while !replay.over && replay.pedestrian.phase != Phase::Gone {
+            replay.observe();
+            replay.advance(accel_mps2, Mode::Driving, None);
+        }
+        if replay.outcome.collision {
+            0.0
+        } else {
+            replay.outcome.min_distance_m
+        }
+    }
+
     /// The metrics so far (`avg_speed_mps` is filled in by [`Crossing::finish`]).
     pub fn outcome(&self) -> &TrialOutcome {
         &self.outcome

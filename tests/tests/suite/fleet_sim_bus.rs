@@ -192,6 +192,11 @@ async fn live_fleet_on(keys: &str) {
     };
     assert!(number("crossings") >= 1.0, "{report}");
     assert_eq!(number("collisions"), 0.0, "{report}");
+    assert_eq!(
+        number("contacts_avoidable") + number("contacts_unavoidable"),
+        number("collisions"),
+        "{report}"
+    );
     assert_eq!(number("legality_violations"), 0.0, "{report}");
     assert!(number("min_distance_m") > 0.0, "{report}");
     // Each vehicle's last perception may still be on its way when the run stops.

@@ -83,6 +83,10 @@ struct BenchReport {
     /// Refusals from an overloaded controller (the vehicle brakes on its own).
     refusals: u64,
     collisions: u64,
+    /// Of the collisions, those an escape could have avoided from the pedestrian's
+    /// step-off, and those none could.
+    contacts_avoidable: u64,
+    contacts_unavoidable: u64,
     messages_per_s: f64,
     controller: String,
     controller_rss_mb: Option<f64>,
@@ -167,6 +171,8 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
         vehicle_fail_safe_steps: report.vehicle_fail_safe_steps,
         refusals: report.refusals,
         collisions: report.collisions,
+        contacts_avoidable: report.contacts_avoidable,
+        contacts_unavoidable: report.contacts_unavoidable,
         messages_per_s: report.messages_per_s,
         controller: info.instance_id,
         controller_decisions: after.as_ref().and_then(|a| a.decisions),
@@ -228,12 +234,14 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
                 ))
         ),
         format!(
-            "contract       {} expiries, {} steps on a fallback, {} on the own brake, {} refusals; {} collisions",
+            "contract       {} expiries, {} steps on a fallback, {} on the own brake, {} refusals; {} collisions ({} avoidable, {} unavoidable)",
             bench.command_expiries,
             bench.fallback_steps,
             bench.vehicle_fail_safe_steps,
             bench.refusals,
-            bench.collisions
+            bench.collisions,
+            bench.contacts_avoidable,
+            bench.contacts_unavoidable
         ),
         format!("messages       {:.0} /s", bench.messages_per_s),
         format!("controller RSS {rss}"),

@@ -199,7 +199,10 @@ pub(crate) fn run(args: RunArgs, out: &mut dyn Write) -> Result<(), CliError> {
             info.params.decision.as_str()
         ),
         format!("crossings            {}", report.crossings),
-        format!("collisions           {}", report.collisions),
+        format!(
+            "collisions           {} ({} avoidable, {} unavoidable from the step-off)",
+            report.collisions, report.contacts_avoidable, report.contacts_unavoidable
+        ),
         format!("legality violations  {}", report.legality_violations),
         format!("min distance         {:.2} m", report.min_distance_m),
         format!(
