@@ -1243,7 +1243,7 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
             slowest_ms = slowest_ms.max(after);
             // TCP under loss backs its retransmissions off (to at most 1 s here), so the
             // bound leaves room for backed-off retransmissions on a loaded machine: the
-            // slowest of six runs beside two CPU hogs took 2.3 s after the cap.
+            // slowest of six runs beside three CPU hogs took 2.3 s after the cap.
             assert!(
                 after <= 5000.0,
                 "{id}: commanded again {after:.0} ms after the {name} ended (bound 5000 ms)"
