@@ -159,6 +159,25 @@ impl Network {
         Some(net)
     }
 
+    /// Waits up to `within` for child `index` to exit, and fails with its log unless it
+    /// succeeded.
+    fn await_success(&mut self, index: usize, log: &Path, within: Duration) {
+        let deadline = Instant::now() + within;
+        loop {
+            match self.children[index].try_wait() {
+                Ok(Some(status)) => {
+                    let log = std::fs::read_to_string(log).unwrap_or_default();
+                    assert!(status.success(), "the simulator failed ({status}):\n{log}");
+                    return;
+                }
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(200))
+                }
+                other => panic!("the simulator did not finish: {other:?}"),
+            }
+        }
+    }
+
     fn ns(&self, host: &str) -> String {
         format!("{}{host}", self.tag)
     }
@@ -891,20 +910,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     start_router(&mut net, 1);
 
     // The simulator's run ends on its own.
-    let sim_deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        match net.children[sim].try_wait() {
-            Ok(Some(status)) => {
-                let log = std::fs::read_to_string(dir.join("sim.log")).unwrap_or_default();
-                assert!(status.success(), "the simulator failed ({status}):\n{log}");
-                break;
-            }
-            Ok(None) if Instant::now() < sim_deadline => {
-                std::thread::sleep(Duration::from_millis(200))
-            }
-            other => panic!("the simulator did not finish: {other:?}"),
-        }
-    }
+    net.await_success(sim, &dir.join("sim.log"), Duration::from_secs(60));
 
     let events = read_events(&events);
     let ids: BTreeSet<&str> = answers.keys().map(String::as_str).collect();
@@ -1084,22 +1090,17 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
     // deploy/README.md's host setting: TCP backs its retransmissions off to minutes by
     // default, so a connection that lost everything for a few seconds can stay silent for
     // seconds more after the link has recovered. Capped at 1 s (Linux 6.15 and later).
-    for ns in &net.namespaces {
-        if std::path::Path::new("/proc/sys/net/ipv4/tcp_rto_max_ms").exists() {
-            run(&[
-                "ip",
-                "netns",
-                "exec",
-                ns,
-                "sysctl",
-                "-q",
-                "-w",
-                "net.ipv4.tcp_rto_max_ms=1000",
-            ])
+    if Path::new("/proc/sys/net/ipv4/tcp_rto_max_ms").exists() {
+        for ns in &net.namespaces {
+            let sysctl = ["sysctl", "-q", "-w", "net.ipv4.tcp_rto_max_ms=1000"];
+            run(&in_ns(ns, &sysctl)
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>())
             .unwrap_or_else(|e| panic!("{e}"));
-        } else {
-            eprintln!("this kernel has no net.ipv4.tcp_rto_max_ms: TCP's own backoff applies");
         }
+    } else {
+        eprintln!("this kernel has no net.ipv4.tcp_rto_max_ms: TCP's own backoff applies");
     }
     let deployment = Deployment::prepare(&net, &dir);
     net.spawn(
@@ -1198,20 +1199,7 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
         windows.push((fault.name, from, wall_ns()));
         std::thread::sleep(Duration::from_secs(3));
     }
-    let sim_deadline = Instant::now() + Duration::from_secs(60);
-    loop {
-        match net.children[sim].try_wait() {
-            Ok(Some(status)) => {
-                let log = std::fs::read_to_string(dir.join("sim.log")).unwrap_or_default();
-                assert!(status.success(), "the simulator failed ({status}):\n{log}");
-                break;
-            }
-            Ok(None) if Instant::now() < sim_deadline => {
-                std::thread::sleep(Duration::from_millis(200))
-            }
-            other => panic!("the simulator did not finish: {other:?}"),
-        }
-    }
+    net.await_success(sim, &dir.join("sim.log"), Duration::from_secs(60));
 
     let events = read_events(&events);
     let ids: BTreeSet<&str> = events
