@@ -13,10 +13,20 @@ use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
 use crosswalk_controller::settings::Settings;
 use crosswalk_law::rule_table::RuleTable;
 use crosswalk_law::{
-    step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, PedestrianTrack,
-    RightOfWayRule, RoadGeometry,
+    step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, Params,
+    PedestrianTrack, RightOfWayRule, RoadGeometry,
 };
 use crosswalk_proto::{self as wire, Message};
+
+/// `params` in the default `guarded` profile, validated.
+fn guarded(params: ControllerParams) -> Params {
+    ControllerParams {
+        decision: DecisionProfile::Guarded,
+        ..params
+    }
+    .validate()
+    .unwrap_or_else(|e| panic!("{e}"))
+}
 
 fn inputs(stamp_ns: u64, pedestrians: &[PedestrianTrack]) -> Inputs<'_> {
     Inputs {
@@ -55,12 +65,7 @@ fn law_step(c: &mut Criterion) {
             &walker[..],
         ),
     ] {
-        let params = ControllerParams {
-            decision: DecisionProfile::Guarded,
-            ..params
-        }
-        .validate()
-        .unwrap_or_else(|e| panic!("{e}"));
+        let params = guarded(params);
         let mut state = ControllerState::new();
         let mut stamp = 0u64;
         c.bench_function(name, |b| {
@@ -93,12 +98,7 @@ fn fallback(c: &mut Criterion) {
             ControllerParams::EXPERIMENTAL,
         ),
     ] {
-        let params = ControllerParams {
-            decision: DecisionProfile::Guarded,
-            ..params
-        }
-        .validate()
-        .unwrap_or_else(|e| panic!("{e}"));
+        let params = guarded(params);
         let mut state = ControllerState::new();
         // A second of history, so the prediction replays a full delay's commands.
         for tick in 1..=50u64 {
