@@ -15,9 +15,11 @@
 //! netfilter (`iptables -m statistic`) of 5 % and then 20 %, a `tbf` bandwidth cap below
 //! the commands' traffic, and the link down for 500 ms. The fleet keeps crossing, and
 //! every vehicle whose commands lapsed is commanded again within 5 s of each fault's
-//! end (after the bandwidth cap this is printed, not judged: some runs stall there, an
-//! open defect), and no contact is made that an escape could have avoided from the
+//! end, and no contact is made that an escape could have avoided from the
 //! instant the pedestrian stepped off (the safety envelope's judgement).
+//!
+//! Every namespace uses a loss-based TCP congestion control (cubic, or reno where the
+//! host allows no other), as `deploy/README.md` advises for the deployment's hosts.
 //!
 //! Needs root (network namespaces), `zenohd` 1.10.2 and iptables
 //! (`deploy/local/install-test-tools.sh` installs both).
@@ -148,6 +150,19 @@ impl Network {
             ]);
             net.address(Some(&router), &near, link, 1);
             net.address(Some(&ns), &far, link, 2);
+        }
+        // deploy/README.md's host setting: a loss-based congestion control, not BBR,
+        // which takes the bandwidth cap below for a policer and goes on sending at the
+        // capped rate for 48 round trips after it lifts. A namespace may only choose
+        // from the host's allowed list, which always has reno.
+        for ns in &net.namespaces {
+            let set = |algorithm: &str| {
+                let setting = format!("net.ipv4.tcp_congestion_control={algorithm}");
+                run(&["ip", "netns", "exec", ns, "sysctl", "-q", "-w", &setting])
+            };
+            if set("cubic").is_err() {
+                set("reno").unwrap_or_else(|e| panic!("{e}"));
+            }
         }
         // The test's own link, from this namespace.
         let (near, far) = (format!("{tag}rt"), format!("{tag}tr"));
@@ -1087,21 +1102,6 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
     let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}-f", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-    // deploy/README.md's host setting: TCP backs its retransmissions off to minutes by
-    // default, so a connection that lost everything for a few seconds can stay silent for
-    // seconds more after the link has recovered. Capped at 1 s (Linux 6.15 and later).
-    if Path::new("/proc/sys/net/ipv4/tcp_rto_max_ms").exists() {
-        for ns in &net.namespaces {
-            let sysctl = ["sysctl", "-q", "-w", "net.ipv4.tcp_rto_max_ms=1000"];
-            run(&in_ns(ns, &sysctl)
-                .iter()
-                .map(String::as_str)
-                .collect::<Vec<_>>())
-            .unwrap_or_else(|e| panic!("{e}"));
-        }
-    } else {
-        eprintln!("this kernel has no net.ipv4.tcp_rto_max_ms: TCP's own backoff applies");
-    }
     let deployment = Deployment::prepare(&net, &dir);
     net.spawn(
         ROUTER,
@@ -1213,13 +1213,8 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
             .filter(|e| e.kind == "expired" && (*from..*to).contains(&e.wall_ns))
             .count();
         let mut slowest_ms: f64 = 0.0;
-        let mut never = Vec::new();
         // The closed loop runs on: every vehicle whose commands expired during the fault
-        // is commanded again within 5 s of its end. After the bandwidth cap, some runs
-        // (one in five or so, with or without load) leave the shard's commands stalled
-        // for the rest of the run, with the controller deciding all along: an open
-        // defect (docs/performance.md), so that recovery is printed, not judged.
-        let judged = *name != "bandwidth cap";
+        // is commanded again within 5 s of its end.
         for id in &ids {
             let lapsed = events.iter().any(|e| {
                 e.vehicle_id == *id && e.kind == "expired" && (*from..*to).contains(&e.wall_ns)
@@ -1231,36 +1226,20 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
                 .iter()
                 .filter(|e| e.vehicle_id == *id && e.kind == "commanded" && e.wall_ns > *from)
                 .map(|e| e.wall_ns)
-                .min();
-            let Some(back) = back else {
-                assert!(!judged, "{id} was never commanded again after the {name}");
-                never.push(id.to_string());
-                continue;
-            };
+                .min()
+                .unwrap_or_else(|| panic!("{id} was never commanded again after the {name}"));
             let after = ms_after(back, *to);
             slowest_ms = slowest_ms.max(after);
-            // TCP under loss backs its retransmissions off (to at most 1 s here), so the
-            // bound leaves room for backed-off retransmissions on a loaded machine: the
-            // slowest of six runs beside three CPU hogs took 2.3 s after the cap.
-            if judged {
-                assert!(
-                    after <= 5000.0,
-                    "{id}: commanded again {after:.0} ms after the {name} ended (bound 5000 ms)"
-                );
-            } else if after > 5000.0 {
-                never.push(format!("{id} ({after:.0} ms)"));
-            }
-        }
-        if never.is_empty() {
-            eprintln!(
-                "{name}: {expired} commands expired during it; every vehicle commanded again within {slowest_ms:.0} ms of its end"
-            );
-        } else {
-            eprintln!(
-                "STALL after the {name}: {expired} commands expired during it; not commanded again within 5 s of its end: {}",
-                never.join(", ")
+            // TCP backs its retransmissions off under loss; the bound leaves room for
+            // a backed-off retransmission on a loaded machine.
+            assert!(
+                after <= 5000.0,
+                "{id}: commanded again {after:.0} ms after the {name} ended (bound 5000 ms)"
             );
         }
+        eprintln!(
+            "{name}: {expired} commands expired during it; every vehicle commanded again within {slowest_ms:.0} ms of its end"
+        );
     }
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&report).unwrap_or_else(|e| panic!("{e}")))
@@ -1293,10 +1272,8 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
         "contacts an escape could have avoided from the pedestrian's step-off, through the faults:\n{}\n{report}",
         contacts.join("\n")
     );
-    // Half the fleet's worth: a run that stalls after the cap has its vehicles waiting
-    // on their own brake from there, with some eight crossings done before it.
     assert!(
-        report["crossings"].as_u64().unwrap_or(0) >= (VEHICLES / 2) as u64,
+        report["crossings"].as_u64().unwrap_or(0) >= VEHICLES as u64,
         "the fleet kept crossing: {report}"
     );
     let _ = std::fs::remove_dir_all(&dir);

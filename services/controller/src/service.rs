@@ -95,6 +95,7 @@ pub fn open(
     if tokens.is_empty() {
         tracing::warn!("no API tokens configured: the operator API refuses every write");
     }
+    warn_on_bbr();
     let controller = Controller {
         settings: Arc::new(LiveSettings::new(settings)),
         fleet: Arc::new(Fleet::new(FleetLimits {
@@ -114,6 +115,23 @@ pub fn open(
         tokens: Arc::new(tokens),
         ready: Arc::new(AtomicBool::new(false)),
     })
+}
+
+/// BBR (version 1, Linux's `tcp_bbr`) takes a bandwidth cap that drops packets for a
+/// policer and goes on sending at the capped rate for 48 round trips after the cap
+/// lifts: measured on the deployment's topology, a 4 s cap left a shard's commands
+/// arriving stale for 30 s and more. An operator should hear it at start-up, not
+/// from a stalled fleet.
+fn warn_on_bbr() {
+    let setting = "/proc/sys/net/ipv4/tcp_congestion_control";
+    if let Ok(algorithm) = std::fs::read_to_string(setting) {
+        if algorithm.trim() == "bbr" {
+            tracing::warn!(
+                setting,
+                "TCP congestion control is bbr: after a bandwidth cap its links can stay at the capped rate for tens of seconds, so commands arrive stale; use cubic (deploy/README.md)"
+            );
+        }
+    }
 }
 
 /// Serves until `shutdown` resolves, then stops cleanly: readiness withdrawn, the API
