@@ -31,6 +31,12 @@ services:
         target: /run/secrets/zenoh-users
     ports:
       - "7447:7447"
+    # A loss-based TCP congestion control in the container's own network namespace:
+    # BBR keeps a capped link's rate for tens of seconds after the cap lifts, so
+    # commands arrive stale (deploy/README.md). Reno, because a namespace may choose
+    # only from the host's allowed list, and reno is always on it.
+    sysctls:
+      net.ipv4.tcp_congestion_control: reno
     restart: unless-stopped
 
   controller-a:
@@ -68,6 +74,9 @@ services:
     secrets:
       - source: zenoh_controller_password
         target: /run/secrets/zenoh-controller-password
+    # As the router's (above).
+    sysctls:
+      net.ipv4.tcp_congestion_control: reno
     ports:
       - "8081:8080"
     # Healthy means ready: on the bus with its configuration loaded (/readyz), which is
@@ -120,6 +129,9 @@ services:
     secrets:
       - source: zenoh_controller_password
         target: /run/secrets/zenoh-controller-password
+    # As the router's (above).
+    sysctls:
+      net.ipv4.tcp_congestion_control: reno
     ports:
       - "8082:8080"
     healthcheck:

@@ -1,4 +1,4 @@
-# Sourced by the scripts beside it (paper-over-zenoh.sh, soak.sh, bench.sh,
+# Sourced by the scripts beside it (paper-over-zenoh.sh, soak.sh, bench.sh, faults.sh,
 # join-surge.sh): the release build of both services, a free loopback port, and stopping
 # the controller they start.
 # Expects `root` set to the repository root.

@@ -207,6 +207,11 @@ pub struct LiveReport {
     pub legality_violations: u64,
     /// Closest any pedestrian came to any footprint, m.
     pub min_distance_m: f64,
+    /// The fleet's speed averaged over every vehicle step, m/s: what yielding, late
+    /// commands, fallbacks and the vehicles' own brake cost in progress. Runs with the
+    /// same seed and fleet compare; a run under a fault against one without tells what
+    /// the fault cost.
+    pub mean_speed_mps: f64,
     /// Perception publication to the answering command's arrival.
     pub latency_us: LatencyUs,
     /// The same, split at the command's stamp (the controller's wall clock when it took
@@ -857,6 +862,7 @@ pub fn run(
         contacts_unavoidable: 0,
         legality_violations: 0,
         min_distance_m: f64::INFINITY,
+        mean_speed_mps: 0.0,
         latency_us: LatencyUs::default(),
         legs_us: Legs::default(),
         latency_by_keys_us: std::collections::BTreeMap::new(),
@@ -877,6 +883,7 @@ pub fn run(
     };
     let fleet_size = fleet.len();
     let mut joined = 0usize;
+    let (mut speed_sum_mps, mut speed_steps) = (0.0_f64, 0u64);
     let end = started + config.duration;
     let mut next_progress = started + Duration::from_secs(1);
     let mut cursor = 0usize;
@@ -998,6 +1005,8 @@ pub fn run(
                 distance_to_stop_m: observation.distance_to_stop_m,
                 speed_mps: observation.speed_mps,
             };
+            speed_sum_mps += observation.speed_mps;
+            speed_steps += 1;
             let mut message = perception(
                 &vehicle.id,
                 vehicle.sequence,
@@ -1083,6 +1092,9 @@ pub fn run(
         subscriber.undeclare().wait().map_err(BusError::Zenoh)?;
     }
     report.duration_s = elapsed.as_secs_f64();
+    if speed_steps > 0 {
+        report.mean_speed_mps = speed_sum_mps / speed_steps as f64;
+    }
     {
         let latencies = lock(&inbox.latency);
         report.latency_us = LatencyUs::of(&latencies.end_to_end);

@@ -87,6 +87,8 @@ struct BenchReport {
     /// step-off, and those none could.
     contacts_avoidable: u64,
     contacts_unavoidable: u64,
+    /// The fleet's speed averaged over every vehicle step, m/s.
+    mean_speed_mps: f64,
     messages_per_s: f64,
     controller: String,
     controller_rss_mb: Option<f64>,
@@ -173,6 +175,7 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
         collisions: report.collisions,
         contacts_avoidable: report.contacts_avoidable,
         contacts_unavoidable: report.contacts_unavoidable,
+        mean_speed_mps: report.mean_speed_mps,
         messages_per_s: report.messages_per_s,
         controller: info.instance_id,
         controller_decisions: after.as_ref().and_then(|a| a.decisions),
@@ -243,6 +246,7 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
             bench.contacts_avoidable,
             bench.contacts_unavoidable
         ),
+        format!("mean speed     {:.2} m/s", bench.mean_speed_mps),
         format!("messages       {:.0} /s", bench.messages_per_s),
         format!("controller RSS {rss}"),
         match &bench.controller_decisions {

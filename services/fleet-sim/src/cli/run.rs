@@ -205,6 +205,7 @@ pub(crate) fn run(args: RunArgs, out: &mut dyn Write) -> Result<(), CliError> {
         ),
         format!("legality violations  {}", report.legality_violations),
         format!("min distance         {:.2} m", report.min_distance_m),
+        format!("mean speed           {:.2} m/s", report.mean_speed_mps),
         format!(
             "latency              p50 {:.0} µs  p90 {:.0} µs  p99 {:.0} µs  max {:.0} µs",
             l.p50, l.p90, l.p99, l.max
