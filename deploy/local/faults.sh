@@ -3,36 +3,45 @@
 # The deployment's topology in network namespaces, as tests/tests/netns_topology.rs
 # builds it: the router (deploy/zenoh/router.json5, with users and passwords made for
 # the run), one controller shard in its own namespace, the fleet simulator in another,
-# each linked to the router by a veth pair. For each fault in FAULTS, a fresh topology
-# and one `crosswalk-fleet-sim run` with the same seed: after the fleet has joined, the
-# fault is put on the controller's end of its link CYCLES times, once every PERIOD_S
-# seconds, and lifted each time.
+# each linked to the router by a veth pair. For each fault in FAULTS, fresh topologies
+# and `crosswalk-fleet-sim run`s: after the fleet has joined, the fault is put on the
+# controller's end of its link CYCLES times, once every PERIOD_S seconds, and lifted
+# each time.
 #
 #   none       nothing (the baseline the others are measured against)
 #   loss-5     5 % of packets dropped both ways by netfilter, for 4 s
 #   loss-20    20 % dropped, for 4 s
 #   cap        a tbf bandwidth cap of 48 kbit/s (below the commands' traffic), for 4 s
 #   down       the link down, for 500 ms
+#   blackhole  every packet dropped both ways, for 12 s: longer than Zenoh's lease
+#              (10 s), so the controller's transport is closed and opened again
 #
 # For each fault it reports the fleet's mean speed and what the fault cost against
-# `none`, the crossings and contacts (avoidable or not, judged from the step-off), the
-# commands that expired, and how long after each lift every vehicle whose commands had
-# lapsed was commanded again (median and slowest of the cycles; "stalled" counts the
-# vehicles not commanded again before the next cycle), and the longest any vehicle
-# went without a valid command. A summary table goes to stdout and to
-# OUT_DIR/summary.md, each run's report, events and logs to OUT_DIR/<fault>/.
+# `none`, the share of vehicle steps driven without a valid command (on a fallback or
+# the vehicle's own brake), the crossings and contacts (avoidable or not, judged from
+# the step-off; totals over the runs), the commands that expired, how long after each
+# lift every vehicle whose commands had lapsed was commanded again (median and slowest
+# of the cycles; "stalled" counts the vehicles not commanded again before the next
+# cycle), and the longest any vehicle went without a valid command. A summary table
+# goes to stdout and to OUT_DIR/summary.md, each run's report, events and logs to
+# OUT_DIR/<fault>-<run>/. Runs of one fault with the same seed still differ (the loop
+# runs in real time, and a vehicle that brakes a step earlier meets a pedestrian who
+# decides otherwise), so each fault runs REPEAT times, with seeds SEED, SEED+1, ...,
+# and the table gives medians and the mean speed's range.
 #
 #   deploy/local/faults.sh [OUT_DIR]      (default: results/faults)
 #
-# Environment: FAULTS (default "none loss-5 loss-20 cap down"), CYCLES (6), PERIOD_S
-# (10), VEHICLES (64), RATE_HZ (20), SEED (1), CONGESTION (the namespaces' TCP congestion
+# Environment: FAULTS (default "none loss-5 loss-20 cap down blackhole"), REPEAT (3),
+# CYCLES (6), PERIOD_S (10; stretched to 8 s more than the fault lasts), VEHICLES (64),
+# RATE_HZ (20), SEED (1), CONGESTION (the namespaces' TCP congestion
 # control, default cubic, or reno where the host allows no other; `bbr` shows BBR's
 # policer mode, deploy/README.md). Needs ip, iptables, tc, python3 and zenohd 1.10.2
 # (deploy/local/install-test-tools.sh installs them).
 set -euo pipefail
 
 out=${1:-results/faults}
-faults=${FAULTS:-none loss-5 loss-20 cap down}
+faults=${FAULTS:-none loss-5 loss-20 cap down blackhole}
+repeat=${REPEAT:-3}
 cycles=${CYCLES:-6}
 period_s=${PERIOD_S:-10}
 vehicles=${VEHICLES:-64}
@@ -56,12 +65,12 @@ zenohd=${ZENOHD:-$(command -v zenohd || echo "$HOME/.cargo/bin/zenohd")}
 }
 for fault in $faults; do
     case $fault in
-        none | loss-5 | loss-20 | cap | down) ;;
-        *) echo "unknown fault $fault (none, loss-5, loss-20, cap, down)" >&2; exit 2 ;;
+        none | loss-5 | loss-20 | cap | down | blackhole) ;;
+        *) echo "unknown fault $fault (none, loss-5, loss-20, cap, down, blackhole)" >&2; exit 2 ;;
     esac
 done
-[ "$cycles" -ge 1 ] && [ "$period_s" -ge 2 ] || {
-    echo "CYCLES must be at least 1 and PERIOD_S at least 2" >&2
+[ "$cycles" -ge 1 ] && [ "$repeat" -ge 1 ] && [ "$period_s" -ge 9 ] || {
+    echo "CYCLES and REPEAT must be at least 1, PERIOD_S at least 9" >&2
     exit 2
 }
 
@@ -125,12 +134,16 @@ apply() {
             ;;
         cap) in_controller_ns tc qdisc add dev "$device" root tbf rate 48kbit burst 2kb latency 100ms ;;
         down) ip -n "$controller_ns" link set "$device" down ;;
+        blackhole)
+            in_controller_ns iptables -A INPUT -i "$device" -j DROP
+            in_controller_ns iptables -A OUTPUT -o "$device" -j DROP
+            ;;
     esac
 }
 
 lift() {
     case $1 in
-        loss-5 | loss-20) in_controller_ns iptables -F INPUT; in_controller_ns iptables -F OUTPUT ;;
+        loss-5 | loss-20 | blackhole) in_controller_ns iptables -F INPUT; in_controller_ns iptables -F OUTPUT ;;
         cap) in_controller_ns tc qdisc del dev "$device" root ;;
         down) ip -n "$controller_ns" link set "$device" up ;;
     esac
@@ -139,16 +152,23 @@ lift() {
 lasts() {
     case $1 in
         down) echo 0.5 ;;
+        blackhole) echo 12 ;;
         *) echo 4 ;;
     esac
 }
 
 password() { od -An -N16 -tx1 /dev/urandom | tr -d ' \n'; }
 
+# A fault's period leaves 8 s after its lift: a transport the lease closed takes a
+# retry period and its declarations to carry commands again.
+period_of() { python3 -c "print(max($period_s, $(lasts "$1") + 8))"; }
+
 join_s=8
-duration_s=$((join_s + cycles * period_s + 2))
 for fault in $faults; do
-    dir=$out/$fault
+  period=$(period_of "$fault")
+  duration_s=$(python3 -c "print(int($join_s + $cycles * $period + 2))")
+  for run in $(seq "$repeat"); do
+    dir=$out/$fault-$run
     mkdir -p "$dir"
     setup
     printf 'controller:%s\nsimulator:%s\n' "$(password)" "$(password)" > "$dir/users"
@@ -168,7 +188,7 @@ for fault in $faults; do
     ip netns exec "$sim_ns" "$sim" run \
         --zenoh-config "$root/deploy/zenoh/client.json5" --connect "tcp/$net.3.1:7447" \
         --zenoh-user simulator --zenoh-password-file "$dir/simulator.password" \
-        --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" --seed "$seed" \
+        --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" --seed "$((seed + run - 1))" \
         --id-prefix a- --command-timeout-ms 200 --events "$dir/events.jsonl" --json \
         > "$dir/report.json" 2> "$dir/sim.log" &
     sim_pid=$!
@@ -180,7 +200,7 @@ for fault in $faults; do
         sleep "$(lasts "$fault")"
         lift "$fault"
         echo "$from $(date +%s%N)" >> "$dir/windows"
-        sleep "$(python3 -c "print($period_s - $(lasts "$fault"))")"
+        sleep "$(python3 -c "print($period - $(lasts "$fault"))")"
     done
     if ! wait "$sim_pid"; then
         echo "the simulator failed under $fault: $dir/sim.log" >&2
@@ -188,16 +208,17 @@ for fault in $faults; do
         exit 1
     fi
     teardown
-    echo "$fault done" >&2
+    echo "$fault, run $run of $repeat: done" >&2
+  done
 done
 
-python3 - "$out" "$used" $faults <<'PY' | tee "$out/summary.md"
+python3 - "$out" "$used" "$repeat" $faults <<'PY' | tee "$out/summary.md"
 import json, statistics, sys
 
-out, congestion, faults = sys.argv[1], sys.argv[2], sys.argv[3:]
-rows = {}
-for fault in faults:
-    d = f"{out}/{fault}"
+out, congestion, repeat, faults = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4:]
+
+
+def one_run(d):
     report = json.load(open(f"{d}/report.json"))
     events = [json.loads(line) for line in open(f"{d}/events.jsonl")]
     windows = [tuple(map(int, line.split())) for line in open(f"{d}/windows")]
@@ -217,17 +238,30 @@ for fault in faults:
         if lapsed:
             recoveries.append(slowest)
     longest = max([e["expired_ms"] for e in events if e["event"] == "commanded"], default=0.0)
-    rows[fault] = (report, recoveries, stalled, longest)
+    steps = report["perceptions_sent"]
+    uncommanded = (report["fallback_steps"] + report["vehicle_fail_safe_steps"]) / steps if steps else 0.0
+    return report, recoveries, stalled, longest, uncommanded
 
-base = rows.get("none", (None,))[0]
-print(f"congestion control {congestion}; {base and base['vehicles'] or ''} vehicles\n")
-print("| fault | mean speed | cost | crossings | contacts (avoidable) | expiries | recovery median (slowest) | stalled | longest without a command |")
-print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-for fault, (r, rec, stalled, longest) in rows.items():
-    cost = "" if base is None or fault == "none" else \
-        f"{100 * (1 - r['mean_speed_mps'] / base['mean_speed_mps']):.1f} %"
-    recovery = "" if not rec else f"{statistics.median(rec):.0f} ms ({max(rec):.0f} ms)"
-    print(f"| {fault} | {r['mean_speed_mps']:.2f} m/s | {cost} | {r['crossings']} "
-          f"| {r['collisions']} ({r['contacts_avoidable']}) | {r['command_expiries']} "
-          f"| {recovery} | {stalled} | {longest / 1000:.1f} s |")
+
+median = statistics.median
+rows = {f: [one_run(f"{out}/{f}-{r}") for r in range(1, repeat + 1)] for f in faults}
+base = median(run[0]["mean_speed_mps"] for run in rows["none"]) if "none" in rows else None
+vehicles = rows[faults[0]][0][0]["vehicles"]
+print(f"congestion control {congestion}; {vehicles} vehicles; {repeat} runs per fault, medians\n")
+print("| fault | mean speed (range) | cost | steps uncommanded | crossings | contacts (avoidable) "
+      "| expiries | recovery (slowest) | stalled | longest without a command |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+for fault, runs in rows.items():
+    speeds = [r[0]["mean_speed_mps"] for r in runs]
+    speed = median(speeds)
+    cost = "" if base is None or fault == "none" else f"{100 * (1 - speed / base):.1f} %"
+    recoveries = [x for r in runs for x in r[1]]
+    recovery = "" if not recoveries else f"{median(recoveries):.0f} ms ({max(recoveries):.0f} ms)"
+    collisions = sum(r[0]["collisions"] for r in runs)
+    avoidable = sum(r[0]["contacts_avoidable"] for r in runs)
+    print(f"| {fault} | {speed:.2f} m/s ({min(speeds):.2f} to {max(speeds):.2f}) | {cost} "
+          f"| {100 * median(r[4] for r in runs):.2f} % "
+          f"| {median(r[0]['crossings'] for r in runs):.0f} | {collisions} ({avoidable}) "
+          f"| {median(r[0]['command_expiries'] for r in runs):.0f} | {recovery} "
+          f"| {sum(r[2] for r in runs)} | {max(r[3] for r in runs) / 1000:.1f} s |")
 PY

@@ -13,7 +13,8 @@
 //!
 //! A second test puts faults from the kernel on one shard's link: random drops by
 //! netfilter (`iptables -m statistic`) of 5 % and then 20 %, a `tbf` bandwidth cap below
-//! the commands' traffic, and the link down for 500 ms. The fleet keeps crossing, and
+//! the commands' traffic, the link down for 500 ms, and every packet dropped for 12 s,
+//! past Zenoh's lease, so the transport is reopened. The fleet keeps crossing, and
 //! every vehicle whose commands lapsed is commanded again within 5 s of each fault's
 //! end, and no contact is made that an escape could have avoided from the
 //! instant the pedestrian stepped off (the safety envelope's judgement).
@@ -38,6 +39,8 @@ const STALE_MS: u64 = 200;
 const HORIZON_MS: u64 = 200;
 const RATE_HZ: f64 = 20.0;
 const VEHICLES: usize = 8;
+/// Zenoh's default lease (`transport/link/tx/lease`), which neither configuration sets.
+const LEASE: Duration = Duration::from_secs(10);
 
 fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -1126,7 +1129,7 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
 
     let events = dir.join("events.jsonl");
     let report = dir.join("report.json");
-    let sim_args = deployment.sim_args(&dir, &net.router_endpoint(SIM_LINK), &["a"], 32, &events);
+    let sim_args = deployment.sim_args(&dir, &net.router_endpoint(SIM_LINK), &["a"], 52, &events);
     let sim = {
         let out = std::fs::File::create(&report).unwrap_or_else(|e| panic!("{e}"));
         let err = std::fs::File::create(dir.join("sim.log")).unwrap_or_else(|e| panic!("{e}"));
@@ -1187,8 +1190,26 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
             ]],
             lasts: Duration::from_millis(500),
         },
+        // Longer than Zenoh's lease (10 s): a connection that delivers nothing, so the
+        // controller's transport is closed and opened again once the link carries.
+        Fault {
+            name: "black hole",
+            apply: vec![
+                in_ns(ns, &["iptables", "-A", "INPUT", "-i", device, "-j", "DROP"]),
+                in_ns(
+                    ns,
+                    &["iptables", "-A", "OUTPUT", "-o", device, "-j", "DROP"],
+                ),
+            ],
+            undo: vec![
+                in_ns(ns, &["iptables", "-F", "INPUT"]),
+                in_ns(ns, &["iptables", "-F", "OUTPUT"]),
+            ],
+            lasts: Duration::from_secs(12),
+        },
     ];
-    // The fleet joins, then each fault in turn with three seconds between.
+    // The fleet joins, then each fault in turn with three seconds between (five after
+    // the black hole, for the transport's reopening).
     std::thread::sleep(Duration::from_secs(6));
     let mut windows = Vec::new();
     for fault in &faults {
@@ -1197,7 +1218,7 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
         std::thread::sleep(fault.lasts);
         run_all(&fault.undo);
         windows.push((fault.name, from, wall_ns()));
-        std::thread::sleep(Duration::from_secs(3));
+        std::thread::sleep(Duration::from_secs(if fault.lasts > LEASE { 5 } else { 3 }));
     }
     net.await_success(sim, &dir.join("sim.log"), Duration::from_secs(60));
 

@@ -139,6 +139,9 @@ pub struct ControllerState {
     tracks: TrackMemory,
     estimate: Option<Estimate>,
     last_stamp_ns: Option<u64>,
+    /// The mode, reason and manoeuvre a faulty tick interrupted, resumed by the next
+    /// valid one (SPEC section 8.18): a gap in the input is not a transition.
+    interrupted: Option<(Mode, Reason, Manoeuvre)>,
     /// The last parameters' durations: the parameters seldom change between ticks,
     /// and converting three durations every tick is a measurable share of a tick's work.
     /// A cache only: a tick with other parameters converts them afresh, so results do not
@@ -156,6 +159,7 @@ impl Default for ControllerState {
             tracks: TrackMemory::default(),
             estimate: None,
             last_stamp_ns: None,
+            interrupted: None,
             durations: None,
         }
     }
@@ -292,6 +296,7 @@ pub fn step_in_place(
         state.history.clear();
         state.tracks.clear();
         state.estimate = None;
+        state.interrupted = None;
     }
     state.last_stamp_ns = Some(now_ns);
 
@@ -304,10 +309,17 @@ pub fn step_in_place(
             kinematics: measured,
         });
         if state.mode == Mode::FailSafe {
-            state.enter(
-                Mode::Driving,
-                Reason::new(Cause::NoRelevantPedestrian, *rule),
-            );
+            match state.interrupted.take() {
+                Some((mode, reason, manoeuvre)) => {
+                    state.mode = mode;
+                    state.reason = reason;
+                    state.manoeuvre = manoeuvre;
+                }
+                None => state.enter(
+                    Mode::Driving,
+                    Reason::new(Cause::NoRelevantPedestrian, *rule),
+                ),
+            }
         }
         let predicted = state.history.predict(
             measured,
@@ -444,6 +456,9 @@ fn fail_safe(
         ),
     });
     state.estimate = estimate;
+    if state.mode != Mode::FailSafe && cause != Cause::ClockWentBackwards {
+        state.interrupted = Some((state.mode, state.reason, state.manoeuvre));
+    }
     if state.mode != Mode::FailSafe || state.reason.cause != cause {
         let mut reason = Reason::new(cause, *rule);
         if let Some(est) = estimate {

@@ -591,6 +591,42 @@ fn stale_input_fails_safe_and_brakes_harder_when_the_stop_needs_it() {
 }
 
 #[test]
+fn a_gap_in_the_input_resumes_the_manoeuvre_it_interrupted() {
+    for decision in [DecisionProfile::Paper, DecisionProfile::Guarded] {
+        let ped = [walker(1, -1.0, 1.2)];
+        let mut l = Loop::new(params(decision), YIELD_FULL);
+        // A hard stop captured at d_o = 3 m, v_o = 4.5 m/s.
+        assert_eq!(l.step(&tick(0.0, 3.0, 4.5, &ped)).mode, Mode::HardBraking);
+        let c = l.step(&Inputs {
+            input_stale: true,
+            ..tick(0.2, 3.0, 4.5, &ped)
+        });
+        assert_eq!(c.mode, Mode::FailSafe);
+        // Back on valid input the stop goes on from its own capture: the feedback to
+        // v_des = 4.5 sqrt(1.5 / 3) acts on the 0.3 m/s excess. A fresh decision would
+        // have captured the stop anew at d = 1.5 m and applied the feedforward alone.
+        let v = 4.5 * (0.5f64).sqrt() + 0.3;
+        let c = l.step(&tick(0.3, 1.5, v, &ped));
+        assert_eq!(c.mode, Mode::HardBraking, "{decision:?}");
+        assert_eq!(c.previous_mode, Mode::FailSafe);
+        approx(c.accel_mps2, -v * v / 3.0 - 2.0 * 0.3);
+    }
+}
+
+#[test]
+fn a_clock_that_jumps_back_forgets_the_interrupted_manoeuvre() {
+    let ped = [walker(1, -1.0, 1.2)];
+    let mut l = Loop::new(params(DecisionProfile::Guarded), YIELD_FULL);
+    assert_eq!(l.step(&tick(1.0, 3.0, 4.5, &ped)).mode, Mode::HardBraking);
+    let c = l.step(&tick(0.5, 3.0, 4.5, &ped));
+    assert_eq!(c.reason.cause, Cause::ClockWentBackwards);
+    // Decided afresh from DRIVING: the stop is captured again here.
+    let c = l.step(&tick(0.6, 1.5, 3.0, &ped));
+    assert_eq!(c.mode, Mode::HardBraking);
+    approx(c.accel_mps2, -3.0 * 3.0 / 3.0);
+}
+
+#[test]
 fn fail_safe_dead_reckons_to_rest_and_then_holds_without_reversing() {
     let mut l = Loop::new(params(DecisionProfile::Guarded), YIELD_FULL);
     l.step(&tick(0.0, 30.0, 2.0, &[]));
