@@ -32,7 +32,7 @@
 #   deploy/local/faults.sh [OUT_DIR]      (default: results/faults)
 #
 # Environment: FAULTS (default "none loss-5 loss-20 cap down blackhole"), REPEAT (3),
-# CYCLES (6), PERIOD_S (10; stretched to 8 s more than the fault lasts), VEHICLES (64),
+# CYCLES (4), PERIOD_S (10; stretched to 8 s more than the fault lasts), VEHICLES (64),
 # RATE_HZ (20), SEED (1), CONGESTION (the namespaces' TCP congestion
 # control, default cubic, or reno where the host allows no other; `bbr` shows BBR's
 # policer mode, deploy/README.md). Needs ip, iptables, tc, python3 and zenohd 1.10.2
@@ -42,7 +42,7 @@ set -euo pipefail
 out=${1:-results/faults}
 faults=${FAULTS:-none loss-5 loss-20 cap down blackhole}
 repeat=${REPEAT:-3}
-cycles=${CYCLES:-6}
+cycles=${CYCLES:-4}
 period_s=${PERIOD_S:-10}
 vehicles=${VEHICLES:-64}
 rate_hz=${RATE_HZ:-20}
