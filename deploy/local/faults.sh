@@ -15,6 +15,8 @@
 #   down       the link down, for 500 ms
 #   blackhole  every packet dropped both ways, for 12 s: longer than Zenoh's lease
 #              (10 s), so the controller's transport is closed and opened again
+#   latency    every packet held 20 +/- 10 ms each way by netfilter's queue
+#              (tests/python/delay_queue.py), for 4 s
 #
 # For each fault it reports the fleet's mean speed and what the fault cost against
 # `none`, the share of vehicle steps driven without a valid command (on a fallback or
@@ -31,16 +33,17 @@
 #
 #   deploy/local/faults.sh [OUT_DIR]      (default: results/faults)
 #
-# Environment: FAULTS (default "none loss-5 loss-20 cap down blackhole"), REPEAT (3),
+# Environment: FAULTS (default "none loss-5 loss-20 cap down blackhole latency"), REPEAT (3),
 # CYCLES (4), PERIOD_S (10; stretched to 8 s more than the fault lasts), VEHICLES (64),
 # RATE_HZ (20), SEED (1), CONGESTION (the namespaces' TCP congestion
 # control, default cubic, or reno where the host allows no other; `bbr` shows BBR's
-# policer mode, deploy/README.md). Needs ip, iptables, tc, python3 and zenohd 1.10.2
-# (deploy/local/install-test-tools.sh installs them).
+# policer mode, deploy/README.md). Needs ip, iptables, tc, python3 (with netfilterqueue
+# for the latency fault) and zenohd 1.10.2 (deploy/local/install-test-tools.sh installs
+# them).
 set -euo pipefail
 
 out=${1:-results/faults}
-faults=${FAULTS:-none loss-5 loss-20 cap down blackhole}
+faults=${FAULTS:-none loss-5 loss-20 cap down blackhole latency}
 repeat=${REPEAT:-3}
 cycles=${CYCLES:-4}
 period_s=${PERIOD_S:-10}
@@ -58,6 +61,14 @@ for tool in ip iptables tc python3; do
     }
 done
 [ "$(id -u)" = 0 ] || { echo "faults.sh makes network namespaces: run it as root" >&2; exit 2; }
+case " $faults " in
+    *" latency "*)
+        python3 -c "import netfilterqueue" 2> /dev/null || {
+            echo "the latency fault needs python3's netfilterqueue (deploy/local/install-test-tools.sh)" >&2
+            exit 2
+        }
+        ;;
+esac
 zenohd=${ZENOHD:-$(command -v zenohd || echo "$HOME/.cargo/bin/zenohd")}
 "$zenohd" --version 2>/dev/null | grep -q "v1.10.2" || {
     echo "faults.sh needs zenohd 1.10.2 (deploy/local/install-zenohd.sh)" >&2
@@ -65,8 +76,8 @@ zenohd=${ZENOHD:-$(command -v zenohd || echo "$HOME/.cargo/bin/zenohd")}
 }
 for fault in $faults; do
     case $fault in
-        none | loss-5 | loss-20 | cap | down | blackhole) ;;
-        *) echo "unknown fault $fault (none, loss-5, loss-20, cap, down, blackhole)" >&2; exit 2 ;;
+        none | loss-5 | loss-20 | cap | down | blackhole | latency) ;;
+        *) echo "unknown fault $fault (none, loss-5, loss-20, cap, down, blackhole, latency)" >&2; exit 2 ;;
     esac
 done
 [ "$cycles" -ge 1 ] && [ "$repeat" -ge 1 ] && [ "$period_s" -ge 9 ] || {
@@ -138,12 +149,16 @@ apply() {
             in_controller_ns iptables -A INPUT -i "$device" -j DROP
             in_controller_ns iptables -A OUTPUT -o "$device" -j DROP
             ;;
+        latency)
+            in_controller_ns iptables -A INPUT -i "$device" -j NFQUEUE --queue-num 7 --queue-bypass
+            in_controller_ns iptables -A OUTPUT -o "$device" -j NFQUEUE --queue-num 7 --queue-bypass
+            ;;
     esac
 }
 
 lift() {
     case $1 in
-        loss-5 | loss-20 | blackhole) in_controller_ns iptables -F INPUT; in_controller_ns iptables -F OUTPUT ;;
+        loss-5 | loss-20 | blackhole | latency) in_controller_ns iptables -F INPUT; in_controller_ns iptables -F OUTPUT ;;
         cap) in_controller_ns tc qdisc del dev "$device" root ;;
         down) ip -n "$controller_ns" link set "$device" up ;;
     esac
@@ -184,6 +199,12 @@ for fault in $faults; do
         --zenoh-user controller --zenoh-password-file "$dir/controller.password" \
         --vehicles 'a-$*' --instance-id shard-a --stale-after-ms 200 --command-horizon-ms 200 \
         --http off --data-dir "$dir/data" > "$dir/controller.log" 2>&1 &
+    if [ "$fault" = latency ]; then
+        in_controller_ns python3 "$root/tests/python/delay_queue.py" --queue 7 \
+            --delay-ms 20 --jitter-ms 10 --seed "$((seed + run - 1))" > "$dir/delay.log" 2>&1 &
+        for _ in $(seq 100); do grep -q ready "$dir/delay.log" && break; sleep 0.1; done
+        grep -q ready "$dir/delay.log" || { echo "delay_queue.py did not start: $dir/delay.log" >&2; exit 1; }
+    fi
     sleep 2
     ip netns exec "$sim_ns" "$sim" run \
         --zenoh-config "$root/deploy/zenoh/client.json5" --connect "tcp/$net.3.1:7447" \

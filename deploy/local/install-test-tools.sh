@@ -7,7 +7,9 @@
 #     eclipse-zenoh, which plays a ROS 2 node on the bus; protobuf and grpcio-tools, which
 #     run the documented Python client;
 #   - iptables (Debian's package, where apt-get is there and we are root), whose random
-#     drops the topology test puts on a controller's link.
+#     drops the topology test puts on a controller's link;
+#   - NetfilterQueue from PyPI, built on Debian's libnetfilter-queue-dev, with which
+#     tests/python/delay_queue.py gives that link latency and jitter.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
@@ -24,4 +26,16 @@ if ! command -v iptables > /dev/null && command -v apt-get > /dev/null && [ "$(i
         || echo "iptables could not be installed: the network-fault test will not run" >&2
 fi
 if command -v iptables > /dev/null; then echo "iptables $(iptables -V | cut -d' ' -f2)"; fi
+# Likewise: without it the fault test runs without its latency fault, and says so.
+if ! python3 -c "import netfilterqueue" 2> /dev/null; then
+    if [ ! -e /usr/include/libnetfilter_queue/libnetfilter_queue.h ] \
+        && command -v apt-get > /dev/null && [ "$(id -u)" = 0 ]; then
+        install_nfq() { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libnetfilter-queue-dev > /dev/null 2>&1; }
+        install_nfq || { apt-get update -qq > /dev/null && install_nfq; } || true
+    fi
+    python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore \
+        NetfilterQueue==1.1.0 \
+        || echo "NetfilterQueue could not be installed: the fault test will run without latency" >&2
+fi
+if python3 -c "import netfilterqueue" 2> /dev/null; then echo "NetfilterQueue installed"; fi
 "$root/deploy/local/install-zenohd.sh"

@@ -14,7 +14,9 @@
 //! A second test puts faults from the kernel on one shard's link: random drops by
 //! netfilter (`iptables -m statistic`) of 5 % and then 20 %, a `tbf` bandwidth cap below
 //! the commands' traffic, the link down for 500 ms, and every packet dropped for 12 s,
-//! past Zenoh's lease, so the transport is reopened. The fleet keeps crossing, and
+//! past Zenoh's lease, so the transport is reopened; and, where python3 has the
+//! netfilterqueue module, latency and jitter of 20 ± 10 ms each way from netfilter's
+//! queue (`tests/python/delay_queue.py`). The fleet keeps crossing, and
 //! every vehicle whose commands lapsed is commanded again within 5 s of each fault's
 //! end, and no contact is made that an escape could have avoided from the
 //! instant the pedestrian stepped off (the safety envelope's judgement).
@@ -1085,6 +1087,60 @@ fn loss(ns: &str, device: &str, probability: &str, lasts: Duration) -> Fault {
     }
 }
 
+/// The netfilter queue that `tests/python/delay_queue.py` serves in the controller's
+/// namespace.
+const DELAY_QUEUE: u16 = 7;
+
+/// Starts `tests/python/delay_queue.py` in host `a`'s namespace, holding each packet of
+/// queue [`DELAY_QUEUE`] 20 ± 10 ms: latency and jitter from the kernel's own queue,
+/// which the latency fault's rules send the controller's link through. `false` where
+/// python3 has no netfilterqueue module: the test then runs without that fault.
+fn delay_queue(net: &mut Network, dir: &Path) -> bool {
+    let importable = Command::new("python3")
+        .args(["-c", "import netfilterqueue"])
+        .output()
+        .is_ok_and(|out| out.status.success());
+    if !importable {
+        eprintln!(
+            "SKIPPED the latency fault: python3 has no netfilterqueue module (deploy/local/install-test-tools.sh installs it)"
+        );
+        return false;
+    }
+    let script = repo_root().join("tests/python/delay_queue.py");
+    let log = dir.join("delay.log");
+    let args: Vec<String> = [
+        script.display().to_string(),
+        "--queue".into(),
+        DELAY_QUEUE.to_string(),
+        "--delay-ms".into(),
+        "20".into(),
+        "--jitter-ms".into(),
+        "10".into(),
+        "--seed".into(),
+        "1".into(),
+    ]
+    .into();
+    let index = net.spawn("a", Path::new("python3"), &args, &log);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !std::fs::read_to_string(&log)
+        .unwrap_or_default()
+        .contains("ready")
+    {
+        if let Ok(Some(status)) = net.children[index].try_wait() {
+            panic!(
+                "delay_queue.py exited ({status}):\n{}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+        }
+        assert!(
+            Instant::now() < deadline,
+            "delay_queue.py not ready within 10 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    true
+}
+
 #[test]
 fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
     let _alone = ONE_AT_A_TIME
@@ -1129,7 +1185,7 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
 
     let events = dir.join("events.jsonl");
     let report = dir.join("report.json");
-    let sim_args = deployment.sim_args(&dir, &net.router_endpoint(SIM_LINK), &["a"], 52, &events);
+    let sim_args = deployment.sim_args(&dir, &net.router_endpoint(SIM_LINK), &["a"], 59, &events);
     let sim = {
         let out = std::fs::File::create(&report).unwrap_or_else(|e| panic!("{e}"));
         let err = std::fs::File::create(dir.join("sim.log")).unwrap_or_else(|e| panic!("{e}"));
@@ -1142,7 +1198,7 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
     let (ns, device) = (ns.as_str(), device.as_str());
     // Below the commands' own traffic (VEHICLES at RATE_HZ, some 100 bytes each).
     let cap_bits_per_s = "48kbit";
-    let faults = [
+    let mut faults = vec![
         loss(ns, device, "0.05", Duration::from_secs(4)),
         loss(ns, device, "0.2", Duration::from_secs(4)),
         Fault {
@@ -1208,6 +1264,36 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
             lasts: Duration::from_secs(12),
         },
     ];
+    if delay_queue(&mut net, &dir) {
+        let queue = |chain: &str, direction: &str| {
+            let number = DELAY_QUEUE.to_string();
+            in_ns(
+                ns,
+                &[
+                    "iptables",
+                    "-A",
+                    chain,
+                    direction,
+                    device,
+                    "-j",
+                    "NFQUEUE",
+                    "--queue-num",
+                    &number,
+                    "--queue-bypass",
+                ],
+            )
+        };
+        let latency = Fault {
+            name: "latency 20 ± 10 ms",
+            apply: vec![queue("INPUT", "-i"), queue("OUTPUT", "-o")],
+            undo: vec![
+                in_ns(ns, &["iptables", "-F", "INPUT"]),
+                in_ns(ns, &["iptables", "-F", "OUTPUT"]),
+            ],
+            lasts: Duration::from_secs(4),
+        };
+        faults.push(latency);
+    }
     // The fleet joins, then each fault in turn with three seconds between (five after
     // the black hole, for the transport's reopening).
     std::thread::sleep(Duration::from_secs(6));
