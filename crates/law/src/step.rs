@@ -296,7 +296,6 @@ pub fn step_in_place(
         state.history.clear();
         state.tracks.clear();
         state.estimate = None;
-        state.interrupted = None;
     }
     state.last_stamp_ns = Some(now_ns);
 
@@ -456,7 +455,10 @@ fn fail_safe(
         ),
     });
     state.estimate = estimate;
-    if state.mode != Mode::FailSafe && cause != Cause::ClockWentBackwards {
+    if cause == Cause::ClockWentBackwards {
+        // Forgotten with the rest of the history.
+        state.interrupted = None;
+    } else if state.mode != Mode::FailSafe {
         state.interrupted = Some((state.mode, state.reason, state.manoeuvre));
     }
     if state.mode != Mode::FailSafe || state.reason.cause != cause {
