@@ -1037,6 +1037,14 @@ struct Fault {
     lasts: Duration,
 }
 
+impl Fault {
+    /// How long the loop runs on after the fault before the next: three seconds, five
+    /// after one that outlasts the lease, for the transport's reopening.
+    fn settle(&self) -> Duration {
+        Duration::from_secs(if self.lasts > LEASE { 5 } else { 3 })
+    }
+}
+
 fn in_ns(ns: &str, command: &[&str]) -> Vec<String> {
     let mut all = vec!["ip".to_owned(), "netns".into(), "exec".into(), ns.into()];
     all.extend(command.iter().map(|part| (*part).to_owned()));
@@ -1050,41 +1058,43 @@ fn run_all(commands: &[Vec<String>]) {
     }
 }
 
-/// Random drops of `probability` both ways on `device`, by the kernel's netfilter.
-fn loss(ns: &str, device: &str, probability: &str, lasts: Duration) -> Fault {
-    let rule = |chain: &str, direction: &str| {
-        in_ns(
-            ns,
-            &[
-                "iptables",
-                "-A",
-                chain,
-                direction,
-                device,
-                "-m",
-                "statistic",
-                "--mode",
-                "random",
-                "--probability",
-                probability,
-                "-j",
-                "DROP",
-            ],
-        )
+/// A netfilter rule on `device` both ways (`rule`: the match and the target), flushed
+/// again when the fault ends.
+fn netfilter(name: &'static str, ns: &str, device: &str, rule: &[&str], lasts: Duration) -> Fault {
+    let both_ways = |chain: &str, direction: &str| {
+        let mut command = vec!["iptables", "-A", chain, direction, device];
+        command.extend_from_slice(rule);
+        in_ns(ns, &command)
     };
     Fault {
-        name: if probability == "0.05" {
-            "loss 5 %"
-        } else {
-            "loss 20 %"
-        },
-        apply: vec![rule("INPUT", "-i"), rule("OUTPUT", "-o")],
+        name,
+        apply: vec![both_ways("INPUT", "-i"), both_ways("OUTPUT", "-o")],
         undo: vec![
             in_ns(ns, &["iptables", "-F", "INPUT"]),
             in_ns(ns, &["iptables", "-F", "OUTPUT"]),
         ],
         lasts,
     }
+}
+
+/// Random drops of `probability` both ways on `device`, by the kernel's netfilter.
+fn loss(ns: &str, device: &str, probability: &str, lasts: Duration) -> Fault {
+    let name = if probability == "0.05" {
+        "loss 5 %"
+    } else {
+        "loss 20 %"
+    };
+    let rule = [
+        "-m",
+        "statistic",
+        "--mode",
+        "random",
+        "--probability",
+        probability,
+        "-j",
+        "DROP",
+    ];
+    netfilter(name, ns, device, &rule, lasts)
 }
 
 /// The netfilter queue that `tests/python/delay_queue.py` serves in the controller's
@@ -1185,12 +1195,6 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
 
     let events = dir.join("events.jsonl");
     let report = dir.join("report.json");
-    let sim_args = deployment.sim_args(&dir, &net.router_endpoint(SIM_LINK), &["a"], 59, &events);
-    let sim = {
-        let out = std::fs::File::create(&report).unwrap_or_else(|e| panic!("{e}"));
-        let err = std::fs::File::create(dir.join("sim.log")).unwrap_or_else(|e| panic!("{e}"));
-        net.spawn_to("s", &sim_bin, &sim_args, out, err)
-    };
 
     // The controller's end of its link to the router.
     let ns = net.ns("a");
@@ -1248,55 +1252,46 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
         },
         // Longer than Zenoh's lease (10 s): a connection that delivers nothing, so the
         // controller's transport is closed and opened again once the link carries.
-        Fault {
-            name: "black hole",
-            apply: vec![
-                in_ns(ns, &["iptables", "-A", "INPUT", "-i", device, "-j", "DROP"]),
-                in_ns(
-                    ns,
-                    &["iptables", "-A", "OUTPUT", "-o", device, "-j", "DROP"],
-                ),
-            ],
-            undo: vec![
-                in_ns(ns, &["iptables", "-F", "INPUT"]),
-                in_ns(ns, &["iptables", "-F", "OUTPUT"]),
-            ],
-            lasts: Duration::from_secs(12),
-        },
+        netfilter(
+            "black hole",
+            ns,
+            device,
+            &["-j", "DROP"],
+            Duration::from_secs(12),
+        ),
     ];
     if delay_queue(&mut net, &dir) {
-        let queue = |chain: &str, direction: &str| {
-            let number = DELAY_QUEUE.to_string();
-            in_ns(
-                ns,
-                &[
-                    "iptables",
-                    "-A",
-                    chain,
-                    direction,
-                    device,
-                    "-j",
-                    "NFQUEUE",
-                    "--queue-num",
-                    &number,
-                    "--queue-bypass",
-                ],
-            )
-        };
-        let latency = Fault {
-            name: "latency 20 ± 10 ms",
-            apply: vec![queue("INPUT", "-i"), queue("OUTPUT", "-o")],
-            undo: vec![
-                in_ns(ns, &["iptables", "-F", "INPUT"]),
-                in_ns(ns, &["iptables", "-F", "OUTPUT"]),
-            ],
-            lasts: Duration::from_secs(4),
-        };
-        faults.push(latency);
+        let number = DELAY_QUEUE.to_string();
+        let rule = ["-j", "NFQUEUE", "--queue-num", &number, "--queue-bypass"];
+        let latency = "latency 20 ± 10 ms";
+        faults.push(netfilter(
+            latency,
+            ns,
+            device,
+            &rule,
+            Duration::from_secs(4),
+        ));
     }
-    // The fleet joins, then each fault in turn with three seconds between (five after
-    // the black hole, for the transport's reopening).
-    std::thread::sleep(Duration::from_secs(6));
+    // The fleet joins, then each fault in turn with its settling time after it; the run
+    // ends 4.5 s after the last.
+    let join = Duration::from_secs(6);
+    let schedule: Duration = faults.iter().map(|f| f.lasts + f.settle()).sum();
+    let duration_s = (join + schedule + Duration::from_millis(4500))
+        .as_secs_f64()
+        .ceil() as u32;
+    let sim_args = deployment.sim_args(
+        &dir,
+        &net.router_endpoint(SIM_LINK),
+        &["a"],
+        duration_s,
+        &events,
+    );
+    let sim = {
+        let out = std::fs::File::create(&report).unwrap_or_else(|e| panic!("{e}"));
+        let err = std::fs::File::create(dir.join("sim.log")).unwrap_or_else(|e| panic!("{e}"));
+        net.spawn_to("s", &sim_bin, &sim_args, out, err)
+    };
+    std::thread::sleep(join);
     let mut windows = Vec::new();
     for fault in &faults {
         let from = wall_ns();
@@ -1304,7 +1299,7 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
         std::thread::sleep(fault.lasts);
         run_all(&fault.undo);
         windows.push((fault.name, from, wall_ns()));
-        std::thread::sleep(Duration::from_secs(if fault.lasts > LEASE { 5 } else { 3 }));
+        std::thread::sleep(fault.settle());
     }
     net.await_success(sim, &dir.join("sim.log"), Duration::from_secs(60));
 
