@@ -11,12 +11,12 @@
 //! their own FAIL_SAFE) and a restarted controller takes them back; a restarted router
 //! carries traffic again within 2 s.
 //!
-//! A second test puts faults from the kernel on one shard's link: random drops by
-//! netfilter (`iptables -m statistic`) of 5 % and then 20 %, a `tbf` bandwidth cap below
-//! the commands' traffic, the link down for 500 ms, and every packet dropped for 12 s,
-//! past Zenoh's lease, so the transport is reopened; and, where python3 has the
+//! A second test puts faults from the kernel on one shard's link, in turn: random drops
+//! by netfilter (`iptables -m statistic`) of 5 % and then 20 %; where python3 has the
 //! netfilterqueue module, latency and jitter of 20 ± 10 ms each way from netfilter's
-//! queue (`tests/python/delay_queue.py`). The fleet keeps crossing, and
+//! queue (`tests/python/delay_queue.py`); a `tbf` bandwidth cap below the commands'
+//! traffic; the link down for 500 ms; and every packet dropped for 12 s, past Zenoh's
+//! lease, so the transport is reopened. The fleet keeps crossing, and
 //! every vehicle whose commands lapsed is commanded again within 5 s of each fault's
 //! end, and no contact is made that an escape could have avoided from the
 //! instant the pedestrian stepped off (the safety envelope's judgement).
@@ -1264,13 +1264,11 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
         let number = DELAY_QUEUE.to_string();
         let rule = ["-j", "NFQUEUE", "--queue-num", &number, "--queue-bypass"];
         let latency = "latency 20 ± 10 ms";
-        faults.push(netfilter(
-            latency,
-            ns,
-            device,
-            &rule,
-            Duration::from_secs(4),
-        ));
+        // Before the cap, which then starts on a loop running a step late.
+        faults.insert(
+            2,
+            netfilter(latency, ns, device, &rule, Duration::from_secs(4)),
+        );
     }
     // The fleet joins, then each fault in turn with its settling time after it; the run
     // ends 4.5 s after the last.

@@ -1,8 +1,10 @@
-//! The `guarded` profile's look-ahead: how close a constant-acceleration escape brings
-//! the footprint to the pedestrians, each walking on at its current velocity.
+//! The `guarded` profile's look-ahead: how close an escape (a constant acceleration) or
+//! a pass (`DRIVING`'s speed control) brings the footprint to the pedestrians, each
+//! walking on at its current velocity.
 
 use super::geometry::PedestrianTrack;
 use super::history::Kinematics;
+use super::params::Params;
 use super::scene::Scene;
 
 /// Step of the look-ahead, s.
@@ -20,6 +22,84 @@ pub fn clearance_m(
     pedestrians: &[PedestrianTrack],
     lead_s: f64,
 ) -> f64 {
+    look_ahead_m(scene, start, pedestrians, lead_s, |car| {
+        car.advance(accel_mps2, LOOKAHEAD_STEP_S)
+    })
+}
+
+/// [`clearance_m`] for a vehicle that drives on under `DRIVING`'s speed control: towards
+/// `speed_limit_mps` at `speed_gain_per_s`, never harder than `a_cmf` either way.
+pub fn driving_clearance_m(
+    scene: &Scene,
+    start: Kinematics,
+    pedestrians: &[PedestrianTrack],
+    lead_s: f64,
+    params: &Params,
+) -> f64 {
+    let (k_s, v_lim, a_cmf) = (
+        params.speed_gain_per_s,
+        params.speed_limit_mps,
+        params.comfort_accel_mps2,
+    );
+    look_ahead_m(scene, start, pedestrians, lead_s, |car| {
+        let accel = (-k_s * (car.speed_mps - v_lim)).clamp(-a_cmf, a_cmf);
+        car.advance(accel, LOOKAHEAD_STEP_S)
+    })
+}
+
+/// Whether a vehicle driving on under `DRIVING`'s speed control surely keeps more than
+/// `margin_m` from every one of `pedestrians`, judged without the look-ahead: that speed
+/// control never takes it below `min(v, speed_limit)`, so its rear is past the walking
+/// line by the time that speed would take it there, and until then no pedestrian,
+/// walking on from `lead_s`, comes within `margin_m` of its lane-wide band. A `false`
+/// says only that the look-ahead must decide.
+pub fn driving_surely_clears(
+    scene: &Scene,
+    start: Kinematics,
+    pedestrians: &[PedestrianTrack],
+    lead_s: f64,
+    margin_m: f64,
+    params: &Params,
+) -> bool {
+    let to_go_m = start.distance_to_stop_m + scene.walking_line_m + scene.footprint.length_m;
+    if to_go_m <= 0.0 {
+        return true;
+    }
+    let slowest_mps = start.speed_mps.min(params.speed_limit_mps);
+    if slowest_mps <= 0.0 {
+        return false;
+    }
+    // The look-ahead also judges the step on which the rear passes the line.
+    let end_s = lead_s + to_go_m / slowest_mps + LOOKAHEAD_STEP_S;
+    let half_band_m = scene.footprint.width_m / 2.0 + margin_m;
+    let (band_low_m, band_high_m) = (
+        scene.footprint.centre_y_m - half_band_m,
+        scene.footprint.centre_y_m + half_band_m,
+    );
+    pedestrians.iter().all(|ped| {
+        let vy = walking_velocity_mps(scene, ped);
+        let from = ped.lateral_position_m + vy * lead_s;
+        let to = ped.lateral_position_m + vy * end_s;
+        from.max(to) < band_low_m || from.min(to) > band_high_m
+    })
+}
+
+/// A pedestrian slower than `v_walk_min` counts as standing.
+fn walking_velocity_mps(scene: &Scene, ped: &PedestrianTrack) -> f64 {
+    if ped.lateral_velocity_mps.abs() <= scene.min_walking_speed_mps {
+        0.0
+    } else {
+        ped.lateral_velocity_mps
+    }
+}
+
+fn look_ahead_m(
+    scene: &Scene,
+    start: Kinematics,
+    pedestrians: &[PedestrianTrack],
+    lead_s: f64,
+    mut advance: impl FnMut(Kinematics) -> Kinematics,
+) -> f64 {
     if pedestrians.is_empty() {
         return f64::INFINITY;
     }
@@ -30,12 +110,7 @@ pub fn clearance_m(
         let t = lead_s + step as f64 * LOOKAHEAD_STEP_S;
         let front_x = -car.distance_to_stop_m;
         for ped in pedestrians {
-            let vy = if ped.lateral_velocity_mps.abs() <= scene.min_walking_speed_mps {
-                0.0
-            } else {
-                ped.lateral_velocity_mps
-            };
-            let y = ped.lateral_position_m + vy * t;
+            let y = ped.lateral_position_m + walking_velocity_mps(scene, ped) * t;
             let gap = scene
                 .footprint
                 .distance_to_point_m(front_x, scene.walking_line_m, y);
@@ -45,7 +120,7 @@ pub fn clearance_m(
         if front_x - scene.footprint.length_m > scene.walking_line_m {
             break;
         }
-        car = car.advance(accel_mps2, LOOKAHEAD_STEP_S);
+        car = advance(car);
     }
     closest
 }

@@ -5,7 +5,7 @@
 //! the current mode, then compute the new mode's command (SPEC section 3.3).
 
 use super::contract::{clear_distance_m, fallback_at, Fallback};
-use super::escape::clearance_m;
+use super::escape::{clearance_m, driving_clearance_m, driving_surely_clears};
 use super::geometry::{PedestrianTrack, RoadGeometry};
 use super::history::{CommandHistory, Kinematics};
 use super::mode::{Cause, Command, InputField, Mode, Reason};
@@ -589,7 +589,10 @@ fn decide_while_driving(
         state.reason = reason_at(Cause::NoRelevantPedestrian, rule, measured, params, None);
         return;
     };
-    if !scene.blocks(urgent.1, params.max_time_advantage_s) {
+    if !scene.blocks(urgent.1, params.max_time_advantage_s)
+        && (params.decision == DecisionProfile::Paper
+            || pass_keeps_clear(scene, predicted, relevant, params))
+    {
         state.reason = reason_at(Cause::TimeAdvantage, rule, measured, params, Some(urgent));
         return;
     }
@@ -642,6 +645,23 @@ fn decide_while_driving(
             );
         }
     }
+}
+
+/// `guarded`: a pass on time advantage holds only while `DRIVING`'s own speed control,
+/// from where the vehicle now is, keeps `min_clearance_m` from every relevant pedestrian
+/// (SPEC section 8.19). The time advantage assumes the vehicle keeps its speed; one
+/// whose commands are lost slows on their fallbacks, and the margin `tau_max` no longer
+/// covers the crossing. Most ticks settle it without the look-ahead.
+fn pass_keeps_clear(
+    scene: &Scene,
+    predicted: Kinematics,
+    relevant: &[PedestrianTrack],
+    params: &Params,
+) -> bool {
+    let lead_s = params.brake_delay_s;
+    let margin_m = params.min_clearance_m;
+    driving_surely_clears(scene, predicted, relevant, lead_s, margin_m, params)
+        || driving_clearance_m(scene, predicted, relevant, lead_s, params) >= margin_m
 }
 
 /// `guarded`: the vehicle cannot stop at the stopping point. Speed up at `a_cmf` if that
@@ -707,21 +727,28 @@ fn choose_escape(
 
 fn begin_speed_up(state: &mut ControllerState, accel_mps2: f64, mut reason: Reason) {
     reason.speed_up_accel_mps2 = accel_mps2;
-    let entry_speed_mps = reason.speed_mps;
+    let (entry_distance_m, entry_speed_mps) = (reason.distance_to_stop_m, reason.speed_mps);
     state.enter(Mode::SpeedUp, reason);
     state.manoeuvre.speed_up_accel_mps2 = accel_mps2;
+    state.manoeuvre.start_distance_m = entry_distance_m;
     state.manoeuvre.start_speed_mps = entry_speed_mps;
 }
 
 /// `guarded`, in `SPEED_UP`: the vehicle is not doing the speed-up (SPEC section 8.17).
-/// It came to rest, or has lost more speed than the command before the speed-up could
-/// take off it during the actuation delay, or can now stop before the stopping point.
+/// It came to rest, or is slower than the speed-up would have made it over the distance
+/// covered since it began (less what the command before it could take off during the
+/// actuation delay), or can now stop before the stopping point.
 fn speed_up_not_applied(state: &ControllerState, measured: Kinematics, params: &Params) -> bool {
     let (d, v) = (measured.distance_to_stop_m, measured.speed_mps);
+    let m = &state.manoeuvre;
     let slack_mps = params.comfort_accel_mps2 * params.brake_delay_s + SPEED_UP_SLACK_MPS;
-    v <= 0.0
-        || v < state.manoeuvre.start_speed_mps - slack_mps
-        || (d > 0.0 && d > params.max_stop_distance_m(v))
+    // The speed-up acts once the delay has passed, some `v_0 t_delay` on.
+    let accelerated_m =
+        (m.start_distance_m - d - m.start_speed_mps * params.brake_delay_s).max(0.0);
+    let expected_mps = (m.start_speed_mps * m.start_speed_mps
+        + 2.0 * m.speed_up_accel_mps2 * accelerated_m)
+        .sqrt();
+    v <= 0.0 || v < expected_mps - slack_mps || (d > 0.0 && d > params.max_stop_distance_m(v))
 }
 
 /// Once a stopping profile has begun braking it keeps braking, at least at

@@ -591,6 +591,70 @@ fn stale_input_fails_safe_and_brakes_harder_when_the_stop_needs_it() {
 }
 
 #[test]
+fn guarded_abandons_a_speed_up_the_vehicle_applies_late() {
+    // Past the stopping point at 1 m/s, a full-throttle speed-up clears the far-side
+    // pedestrian. Half a second on the vehicle has covered 0.5 m and gained nothing:
+    // its commands were lost. From there the speed-up no longer keeps a metre, and it
+    // brakes into the buffer instead.
+    let mut guarded = Loop::new(params(DecisionProfile::Guarded), STOP_FULL);
+    let c = guarded.step(&tick(0.0, -2.0, 1.0, &[walker(2, 6.5, -1.2)]));
+    assert_eq!(
+        (c.mode, c.reason.cause),
+        (Mode::SpeedUp, Cause::SpeedUpClears)
+    );
+    approx(c.accel_mps2, 3.0);
+    let c = guarded.step(&tick(0.5, -2.5, 1.0, &[walker(2, 5.9, -1.2)]));
+    assert_eq!(
+        (c.mode, c.reason.cause),
+        (Mode::HardBraking, Cause::BrakeIntoBuffer),
+        "{c:?}"
+    );
+    assert!(c.reason.speed_up_clearance_m < 1.0, "{c:?}");
+    // Doing the speed-up, it goes on with it.
+    let mut guarded = Loop::new(params(DecisionProfile::Guarded), STOP_FULL);
+    guarded.step(&tick(0.0, -2.0, 1.0, &[walker(2, 6.5, -1.2)]));
+    let c = guarded.step(&tick(0.5, -2.875, 2.5, &[walker(2, 5.9, -1.2)]));
+    assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
+    assert_eq!(c.previous_mode, Mode::SpeedUp);
+    approx(c.accel_mps2, 3.0);
+}
+
+#[test]
+fn guarded_holds_a_pass_on_time_advantage_only_while_driving_on_clears() {
+    // 2 m past the stopping point at 1 m/s, the far-side pedestrian 2.5 s from the ego's
+    // lane: the time advantage, 2.5 + 2 / 1 = 4.5 s, grows as the vehicle slows, but
+    // DRIVING's speed control from here would not take the footprint past her path in
+    // time. The guarded law judges the pass as an escape: full throttle clears her.
+    let ped = [walker(1, 6.5, -1.2)];
+    let mut guarded = Loop::new(params(DecisionProfile::Guarded), YIELD_FULL);
+    let c = guarded.step(&tick(0.0, -2.0, 1.0, &ped));
+    approx(c.reason.time_advantage_s, 4.5);
+    assert_eq!(
+        (c.mode, c.reason.cause),
+        (Mode::SpeedUp, Cause::SpeedUpClears),
+        "{c:?}"
+    );
+    approx(c.accel_mps2, 3.0);
+    // The paper's profile passes on the time advantage.
+    let mut paper = Loop::new(params(DecisionProfile::Paper), YIELD_FULL);
+    let c = paper.step(&tick(0.0, -2.0, 1.0, &ped));
+    assert_eq!(
+        (c.mode, c.reason.cause),
+        (Mode::Driving, Cause::TimeAdvantage)
+    );
+    // At the speed limit, 5 m before the stopping point, a pass on 4.3 s of time
+    // advantage clears her, and both profiles make it.
+    for decision in [DecisionProfile::Paper, DecisionProfile::Guarded] {
+        let mut l = Loop::new(params(decision), YIELD_FULL);
+        let c = l.step(&tick(0.0, 5.0, 4.5, &[walker(1, 10.0, -1.2)]));
+        assert_eq!(
+            (c.mode, c.reason.cause),
+            (Mode::Driving, Cause::TimeAdvantage)
+        );
+    }
+}
+
+#[test]
 fn a_gap_in_the_input_resumes_the_manoeuvre_it_interrupted() {
     for decision in [DecisionProfile::Paper, DecisionProfile::Guarded] {
         let ped = [walker(1, -1.0, 1.2)];
