@@ -22,29 +22,37 @@ pub fn clearance_m(
     pedestrians: &[PedestrianTrack],
     lead_s: f64,
 ) -> f64 {
-    look_ahead_m(scene, start, pedestrians, lead_s, |car| {
-        car.advance(accel_mps2, LOOKAHEAD_STEP_S)
-    })
+    look_ahead_m(
+        scene,
+        start,
+        pedestrians,
+        lead_s,
+        f64::NEG_INFINITY,
+        |car| car.advance(accel_mps2, LOOKAHEAD_STEP_S),
+    )
 }
 
-/// [`clearance_m`] for a vehicle that drives on under `DRIVING`'s speed control: towards
-/// `speed_limit_mps` at `speed_gain_per_s`, never harder than `a_cmf` either way.
-pub fn driving_clearance_m(
+/// Whether a vehicle that drives on under `DRIVING`'s speed control (towards
+/// `speed_limit_mps` at `speed_gain_per_s`, never harder than `a_cmf` either way) keeps
+/// at least `margin_m` from every one of `pedestrians`: [`clearance_m`]'s look-ahead
+/// with that speed control, given up at the first step closer than `margin_m`.
+pub fn driving_keeps_m(
     scene: &Scene,
     start: Kinematics,
     pedestrians: &[PedestrianTrack],
     lead_s: f64,
+    margin_m: f64,
     params: &Params,
-) -> f64 {
+) -> bool {
     let (k_s, v_lim, a_cmf) = (
         params.speed_gain_per_s,
         params.speed_limit_mps,
         params.comfort_accel_mps2,
     );
-    look_ahead_m(scene, start, pedestrians, lead_s, |car| {
+    look_ahead_m(scene, start, pedestrians, lead_s, margin_m, |car| {
         let accel = (-k_s * (car.speed_mps - v_lim)).clamp(-a_cmf, a_cmf);
         car.advance(accel, LOOKAHEAD_STEP_S)
-    })
+    }) >= margin_m
 }
 
 /// Whether a vehicle driving on under `DRIVING`'s speed control surely keeps more than
@@ -93,11 +101,14 @@ fn walking_velocity_mps(scene: &Scene, ped: &PedestrianTrack) -> f64 {
     }
 }
 
+/// The smallest distance between the footprint, moved on by `advance` each step, and the
+/// pedestrians; or, as soon as one step comes closer than `give_up_below_m`, that step's.
 fn look_ahead_m(
     scene: &Scene,
     start: Kinematics,
     pedestrians: &[PedestrianTrack],
     lead_s: f64,
+    give_up_below_m: f64,
     mut advance: impl FnMut(Kinematics) -> Kinematics,
 ) -> f64 {
     if pedestrians.is_empty() {
@@ -111,10 +122,18 @@ fn look_ahead_m(
         let front_x = -car.distance_to_stop_m;
         for ped in pedestrians {
             let y = ped.lateral_position_m + walking_velocity_mps(scene, ped) * t;
-            let gap = scene
-                .footprint
-                .distance_to_point_m(front_x, scene.walking_line_m, y);
-            closest = closest.min(gap);
+            // Only a distance below the closest so far changes it; most steps settle
+            // that without the square root.
+            if let Some(gap) =
+                scene
+                    .footprint
+                    .distance_to_point_below_m(front_x, scene.walking_line_m, y, closest)
+            {
+                closest = gap;
+            }
+        }
+        if closest < give_up_below_m {
+            break;
         }
         // Once the rear is past the walking line the vehicle only draws away.
         if front_x - scene.footprint.length_m > scene.walking_line_m {
@@ -162,5 +181,85 @@ mod tests {
         // Braking at a_max stops 49/18 m on, 4.28 m before the crosswalk.
         let expected = 5.0 + 1.5 - (49.0 / 18.0 - 2.0);
         assert!((brake - expected).abs() < 0.1, "{brake} vs {expected}");
+    }
+
+    #[test]
+    fn the_pass_bound_never_settles_a_pass_the_look_ahead_would_refuse() {
+        let params = ControllerParams::SIMULATION.validate().unwrap();
+        let rule = RightOfWayRule {
+            obligation: crate::rule::Obligation::Yield,
+            zone: crate::rule::Zone::FullRoadway,
+        };
+        let mut settled = 0;
+        let mut looked_ahead = 0;
+        for (lane, lead_s) in [(0u8, 0.0), (1, 0.0), (0, 0.5)] {
+            let scene = Scene::new(&RoadGeometry::FOUR_LANES, lane, &rule, &params);
+            for d in [
+                -12.0, -6.0, -3.0, -1.0, 0.0, 1.0, 3.0, 6.0, 10.0, 20.0, 40.0,
+            ] {
+                for v in [0.0, 0.3, 1.0, 2.0, 3.0, 4.5, 6.0] {
+                    for y in [-1.0, 0.0, 2.0, 5.0, 8.0, 11.0, 14.0, 15.0] {
+                        for vy in [-1.5, -1.0, -0.5, -0.1, 0.0, 0.5, 1.0, 1.5] {
+                            let start = Kinematics {
+                                distance_to_stop_m: d,
+                                speed_mps: v,
+                            };
+                            let ped = [PedestrianTrack {
+                                id: 1,
+                                lateral_position_m: y,
+                                lateral_velocity_mps: vy,
+                            }];
+                            let margin = params.min_clearance_m;
+                            let keeps =
+                                driving_keeps_m(&scene, start, &ped, lead_s, margin, &params);
+                            let looked = look_ahead_m(
+                                &scene,
+                                start,
+                                &ped,
+                                lead_s,
+                                f64::NEG_INFINITY,
+                                |car| {
+                                    let accel = (-params.speed_gain_per_s
+                                        * (car.speed_mps - params.speed_limit_mps))
+                                        .clamp(
+                                            -params.comfort_accel_mps2,
+                                            params.comfort_accel_mps2,
+                                        );
+                                    car.advance(accel, LOOKAHEAD_STEP_S)
+                                },
+                            );
+                            assert_eq!(
+                                keeps,
+                                looked >= margin,
+                                "lane {lane} lead {lead_s} d {d} v {v} y {y} vy {vy}"
+                            );
+                            // A rear already past the walking line only draws away: the
+                            // bound says so, the look-ahead measures the gap it starts at.
+                            let past = -d - scene.footprint.length_m > scene.walking_line_m;
+                            if past {
+                                assert!(driving_surely_clears(
+                                    &scene, start, &ped, lead_s, margin, &params
+                                ));
+                            } else if driving_surely_clears(
+                                &scene, start, &ped, lead_s, margin, &params,
+                            ) {
+                                settled += 1;
+                                assert!(
+                                    looked > margin,
+                                    "lane {lane} lead {lead_s} d {d} v {v} y {y} vy {vy}: {looked}"
+                                );
+                            } else {
+                                looked_ahead += 1;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // The bound is there to spare the look-ahead: it settles most cases it can.
+        assert!(
+            settled > 1_000 && looked_ahead > 1_000,
+            "{settled} {looked_ahead}"
+        );
     }
 }

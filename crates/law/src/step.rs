@@ -5,7 +5,7 @@
 //! the current mode, then compute the new mode's command (SPEC section 3.3).
 
 use super::contract::{clear_distance_m, fallback_at, Fallback};
-use super::escape::{clearance_m, driving_clearance_m, driving_surely_clears};
+use super::escape::{clearance_m, driving_keeps_m, driving_surely_clears};
 use super::geometry::{PedestrianTrack, RoadGeometry};
 use super::history::{CommandHistory, Kinematics};
 use super::mode::{Cause, Command, InputField, Mode, Reason};
@@ -661,7 +661,7 @@ fn pass_keeps_clear(
     let lead_s = params.brake_delay_s;
     let margin_m = params.min_clearance_m;
     driving_surely_clears(scene, predicted, relevant, lead_s, margin_m, params)
-        || driving_clearance_m(scene, predicted, relevant, lead_s, params) >= margin_m
+        || driving_keeps_m(scene, predicted, relevant, lead_s, margin_m, params)
 }
 
 /// `guarded`: the vehicle cannot stop at the stopping point. Speed up at `a_cmf` if that

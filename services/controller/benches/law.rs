@@ -13,8 +13,8 @@ use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
 use crosswalk_controller::settings::Settings;
 use crosswalk_law::rule_table::RuleTable;
 use crosswalk_law::{
-    step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, Params,
-    PedestrianTrack, RightOfWayRule, RoadGeometry,
+    step_in_place, ControllerParams, ControllerState, DecisionProfile, Inputs, Obligation, Params,
+    PedestrianTrack, RightOfWayRule, RoadGeometry, Zone,
 };
 use crosswalk_proto::{self as wire, Message};
 
@@ -42,27 +42,64 @@ fn inputs(stamp_ns: u64, pedestrians: &[PedestrianTrack]) -> Inputs<'_> {
 }
 
 fn law_step(c: &mut Criterion) {
-    let rule = RightOfWayRule::CONSERVATIVE;
+    let stop = RightOfWayRule::CONSERVATIVE;
+    let yield_full = RightOfWayRule {
+        obligation: Obligation::Yield,
+        zone: Zone::FullRoadway,
+    };
     let walker = [PedestrianTrack {
         id: 1,
         lateral_position_m: -1.0,
         lateral_velocity_mps: 1.2,
     }];
-    for (name, params, peds) in [
+    // From the far curb, 8.75 s from the ego's lane: 4.3 s of time advantage at 4.5 m/s.
+    let far_walker = [PedestrianTrack {
+        id: 2,
+        lateral_position_m: 14.0,
+        lateral_velocity_mps: -1.2,
+    }];
+    // Slower, 12.4 s away: at 2.5 m/s the pass's bound does not settle it, and the pass
+    // check looks ahead (SPEC section 5.3).
+    let slow_far_walker = [PedestrianTrack {
+        id: 3,
+        lateral_position_m: 14.0,
+        lateral_velocity_mps: -0.85,
+    }];
+    for (name, params, rule, speed_mps, peds) in [
         (
             "law_step/driving_no_pedestrian",
             ControllerParams::SIMULATION,
+            stop,
+            4.5,
             &[][..],
         ),
         (
             "law_step/yielding_one_pedestrian",
             ControllerParams::SIMULATION,
+            stop,
+            4.5,
             &walker[..],
         ),
         (
             "law_step/yielding_with_0.5s_delay",
             ControllerParams::EXPERIMENTAL,
+            stop,
+            4.5,
             &walker[..],
+        ),
+        (
+            "law_step/passing_on_time_advantage",
+            ControllerParams::SIMULATION,
+            yield_full,
+            4.5,
+            &far_walker[..],
+        ),
+        (
+            "law_step/passing_checked_by_look_ahead",
+            ControllerParams::SIMULATION,
+            yield_full,
+            2.5,
+            &slow_far_walker[..],
         ),
     ] {
         let params = guarded(params);
@@ -71,9 +108,13 @@ fn law_step(c: &mut Criterion) {
         c.bench_function(name, |b| {
             b.iter(|| {
                 stamp += 20_000_000;
+                let inputs = Inputs {
+                    speed_mps,
+                    ..inputs(stamp, peds)
+                };
                 black_box(step_in_place(
                     &mut state,
-                    black_box(&inputs(stamp, peds)),
+                    black_box(&inputs),
                     &params,
                     &rule,
                 ))
