@@ -3,14 +3,18 @@
 #
 #   deploy/compose/make-secrets.sh [--force]
 #
-# writes, under deploy/compose/secrets/ (git-ignored, never committed):
-#   zenoh-controller-password   the controllers' password (user `controller`)
-#   zenoh-simulator-password    the fleet simulator's (user `simulator`)
-#   zenoh-vehicle-password      for real vehicles (user `vehicle`)
+# writes, under deploy/compose/secrets/ (git-ignored, never committed), a password for
+# each identity of the fleet registry (deploy/zenoh/fleet.toml):
+#   zenoh-controller-password   the controllers' (user `controller`)
+#   zenoh-monitor-password      the monitor's, which reads everything and puts nothing
+#   zenoh-simulator-password    the fleet simulator's (a gateway)
+#   zenoh-car-1-password, zenoh-car-2-password
+#                               the registry's example vehicles, each its own
 #   zenoh-users                 the router's dictionary: one `user:password` a line
+# Adding an identity to the registry means adding it to `users` below.
 #
 # Existing secrets are kept (so running containers and a Kubernetes Secret made from them
-# stay valid) unless --force is given, which replaces all four together.
+# stay valid) unless --force is given, which replaces them all together.
 set -euo pipefail
 
 force=false
@@ -18,7 +22,7 @@ case "${1:-}" in
     "") ;;
     --force) force=true ;;
     -h | --help)
-        sed -n '2,13p' "$0" | sed 's/^# \{0,1\}//'
+        sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'
         exit 0
         ;;
     *)
@@ -28,7 +32,7 @@ case "${1:-}" in
 esac
 
 dir=$(cd "$(dirname "$0")" && pwd)/secrets
-users=(controller simulator vehicle)
+users=(controller monitor simulator car-1 car-2)
 files=("$dir/zenoh-users")
 for user in "${users[@]}"; do
     files+=("$dir/zenoh-$user-password")

@@ -6,7 +6,9 @@
 //! rogue) reach the router over one more veth from the test's namespace.
 //!
 //! It checks what a deployment promises: every vehicle is answered by exactly one
-//! shard; the ACL denies a rogue's commands; a killed controller's vehicles find their
+//! shard; the ACL (made from `deploy/zenoh/fleet.toml`) denies a rogue's commands, and a
+//! vehicle with a credential of its own can neither put another vehicle's perception nor
+//! hear another's commands; a killed controller's vehicles find their
 //! commands expired within the command horizon (and go on to the commands' fallbacks, then
 //! their own FAIL_SAFE) and a restarted controller takes them back; a restarted router
 //! carries traffic again within 2 s.
@@ -20,6 +22,10 @@
 //! every vehicle whose commands lapsed is commanded again within 5 s of each fault's
 //! end, and no contact is made that an escape could have avoided from the
 //! instant the pedestrian stepped off (the safety envelope's judgement).
+//!
+//! A third test removes a vehicle from the registry, makes the router's configuration
+//! again with `crosswalk-controller acl` and restarts the router: the removed vehicle is
+//! refused, the rest of the fleet is not.
 //!
 //! Every namespace uses a loss-based TCP congestion control (cubic, or reno where the
 //! host allows no other), as `deploy/README.md` advises for the deployment's hosts.
@@ -531,12 +537,26 @@ struct Counter {
 
 impl Counter {
     fn new(session: &Session, key: &str) -> Counter {
+        Counter::from_others(session, key, |_| true)
+    }
+
+    /// Counts the samples on `key` from other sessions whose key `counts`: a session's
+    /// own puts, and what reaches it for one of its subscriptions, also meet its other
+    /// subscriptions that match, without the router in between.
+    fn from_others(
+        session: &Session,
+        key: &str,
+        counts: impl Fn(&str) -> bool + Send + Sync + 'static,
+    ) -> Counter {
         let count = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
         let seen = std::sync::Arc::clone(&count);
         let subscriber = session
             .declare_subscriber(key.to_owned())
-            .callback(move |_: Sample| {
-                seen.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            .allowed_origin(zenoh::sample::Locality::Remote)
+            .callback(move |sample: Sample| {
+                if counts(sample.key_expr().as_str()) {
+                    seen.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                }
             })
             .wait()
             .unwrap_or_else(|e| panic!("subscriber {key}: {e}"));
@@ -563,12 +583,12 @@ fn put_times(session: &Session, key: &str, times: usize) {
 
 /// TLS, seen from the test's link: a client that trusts the test's authority gets in,
 /// with its password; one that trusts another authority, or has no password, does not.
-fn check_tls(endpoint: &str, certificates: &TestCertificates, passwords: &BTreeMap<&str, String>) {
+fn check_tls(endpoint: &str, certificates: &TestCertificates, passwords: &Passwords) {
     let deadline = Instant::now() + Duration::from_secs(20);
     let trusted = loop {
         match session_with(
             endpoint,
-            Some(("vehicle", &passwords["vehicle"])),
+            Some(("monitor", &passwords["monitor"])),
             Some(&certificates.ca),
         ) {
             Ok(session) => break session,
@@ -583,7 +603,7 @@ fn check_tls(endpoint: &str, certificates: &TestCertificates, passwords: &BTreeM
     assert!(
         session_with(
             endpoint,
-            Some(("vehicle", &passwords["vehicle"])),
+            Some(("monitor", &passwords["monitor"])),
             Some(&certificates.other_ca)
         )
         .is_err(),
@@ -595,8 +615,11 @@ fn check_tls(endpoint: &str, certificates: &TestCertificates, passwords: &BTreeM
     );
 }
 
+/// Every identity of the deployment's fleet registry, with a password made for this run.
+type Passwords = BTreeMap<String, String>;
+
 /// The ACL, seen from the test's link: who may put what, and who may connect at all.
-fn check_access_control(endpoint: &str, passwords: &BTreeMap<&str, String>) {
+fn check_access_control(endpoint: &str, passwords: &Passwords) {
     assert!(
         session(endpoint, None).is_err(),
         "a session without credentials was let in"
@@ -605,28 +628,48 @@ fn check_access_control(endpoint: &str, passwords: &BTreeMap<&str, String>) {
         session(endpoint, Some(("simulator", "not-the-password"))).is_err(),
         "a session with a wrong password was let in"
     );
-    let observer = session_when_up(endpoint, "vehicle", &passwords["vehicle"]);
-    let rogue = session_when_up(endpoint, "simulator", &passwords["simulator"]);
-    let controller = session_when_up(endpoint, "controller", &passwords["controller"]);
-    let commands = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/command");
-    let modes = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/mode");
-    let perceptions = Counter::new(&observer, "crosswalk/v1/vehicle/acl-probe/perception");
-    let batch_commands = Counter::new(&observer, "crosswalk/v1/batch/acl-probe/command");
-    let batch_perceptions = Counter::new(&observer, "crosswalk/v1/batch/acl-probe/perception");
+    let login = |user: &str| session_when_up(endpoint, user, &passwords[user]);
+    let observer = login("monitor");
+    let rogue = login("simulator");
+    let controller = login("controller");
+    // A vehicle the simulator speaks for (its prefix `a-`), and two vehicles on their own.
+    let probe = "crosswalk/v1/vehicle/a-acl-probe";
+    let commands = Counter::new(&observer, &format!("{probe}/command"));
+    let modes = Counter::new(&observer, &format!("{probe}/mode"));
+    let perceptions = Counter::new(&observer, &format!("{probe}/perception"));
+    let batch_commands = Counter::new(&observer, "crosswalk/v1/batch/a-acl-probe/command");
+    let batch_perceptions = Counter::new(&observer, "crosswalk/v1/batch/a-acl-probe/perception");
+    let (car_1, car_2) = (login("car-1"), login("car-2"));
+    let car_2_perceptions = Counter::new(&observer, "crosswalk/v1/vehicle/car-2/perception");
+    let car_1_commands = Counter::new(&car_1, "crosswalk/v1/vehicle/car-1/command");
+    let car_2_commands = Counter::new(&car_2, "crosswalk/v1/vehicle/car-2/command");
+    // An impostor with a credential of its own listens for another's commands, by name
+    // and by wildcard: the router refuses both subscriptions.
+    let not_car_1 = |key: &str| !key.starts_with("crosswalk/v1/vehicle/car-1/");
+    let overheard = Counter::new(&car_1, "crosswalk/v1/vehicle/car-2/command");
+    let overheard_all = Counter::from_others(&car_1, "crosswalk/v1/vehicle/*/command", not_car_1);
+    let overheard_perceptions =
+        Counter::from_others(&car_1, "crosswalk/v1/vehicle/*/perception", not_car_1);
     std::thread::sleep(Duration::from_millis(500));
 
-    put_times(&rogue, "crosswalk/v1/vehicle/acl-probe/command", 20);
-    put_times(&rogue, "crosswalk/v1/vehicle/acl-probe/mode", 20);
+    put_times(&rogue, &format!("{probe}/command"), 20);
+    put_times(&rogue, &format!("{probe}/mode"), 20);
     // The same session may put what a vehicle puts: the path works, the ACL picks.
-    put_times(&rogue, "crosswalk/v1/vehicle/acl-probe/perception", 20);
-    put_times(&controller, "crosswalk/v1/vehicle/acl-probe/command", 20);
+    put_times(&rogue, &format!("{probe}/perception"), 20);
+    put_times(&controller, &format!("{probe}/command"), 20);
     // A controller may not pose as a vehicle.
-    put_times(&controller, "crosswalk/v1/vehicle/acl-probe/perception", 20);
+    put_times(&controller, &format!("{probe}/perception"), 20);
     // The same for batches: a gateway's perceptions, a controller's answers.
-    put_times(&rogue, "crosswalk/v1/batch/acl-probe/command", 20);
-    put_times(&rogue, "crosswalk/v1/batch/acl-probe/perception", 20);
-    put_times(&controller, "crosswalk/v1/batch/acl-probe/command", 20);
-    put_times(&controller, "crosswalk/v1/batch/acl-probe/perception", 20);
+    put_times(&rogue, "crosswalk/v1/batch/a-acl-probe/command", 20);
+    put_times(&rogue, "crosswalk/v1/batch/a-acl-probe/perception", 20);
+    put_times(&controller, "crosswalk/v1/batch/a-acl-probe/command", 20);
+    put_times(&controller, "crosswalk/v1/batch/a-acl-probe/perception", 20);
+    // car-1 poses as car-2, which a gateway may not either; car-2 speaks for itself.
+    put_times(&car_1, "crosswalk/v1/vehicle/car-2/perception", 20);
+    put_times(&rogue, "crosswalk/v1/vehicle/car-2/perception", 20);
+    put_times(&car_2, "crosswalk/v1/vehicle/car-2/perception", 20);
+    put_times(&controller, "crosswalk/v1/vehicle/car-1/command", 20);
+    put_times(&controller, "crosswalk/v1/vehicle/car-2/command", 20);
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(modes.get(), 0, "the ACL let a simulator put on .../mode");
     assert_eq!(
@@ -649,7 +692,23 @@ fn check_access_control(endpoint: &str, passwords: &BTreeMap<&str, String>) {
         20,
         "perception batches at the observer: the simulator's 20 and none of the controller's"
     );
-    for s in [observer, rogue, controller] {
+    assert_eq!(
+        car_2_perceptions.get(),
+        20,
+        "car-2's perceptions at the observer: its own 20, none of car-1's or the simulator's"
+    );
+    assert_eq!(car_1_commands.get(), 20, "car-1 hears its own commands");
+    assert_eq!(car_2_commands.get(), 20, "car-2 hears its own commands");
+    assert_eq!(
+        (
+            overheard.get(),
+            overheard_all.get(),
+            overheard_perceptions.get()
+        ),
+        (0, 0, 0),
+        "car-1 overheard car-2's commands, or the fleet's commands or perceptions"
+    );
+    for s in [observer, rogue, controller, car_1, car_2] {
         let _ = s.close().wait();
     }
 }
@@ -680,11 +739,30 @@ fn ms_after(t: u64, since: u64) -> f64 {
     (t as f64 - since as f64) / 1e6
 }
 
+/// The deployment's fleet registry, `deploy/zenoh/fleet.toml`.
+fn fleet_registry() -> crosswalk_bus::acl::Registry {
+    let path = repo_root().join(FLEET);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{FLEET}: {e}"));
+    crosswalk_bus::acl::Registry::parse(&text).unwrap_or_else(|e| panic!("{FLEET}: {e}"))
+}
+
+const FLEET: &str = "deploy/zenoh/fleet.toml";
+
+/// The router's password dictionary, without the identities in `revoked`.
+fn write_dictionary(path: &Path, passwords: &Passwords, revoked: &[&str]) {
+    let dictionary: String = passwords
+        .iter()
+        .filter(|(user, _)| !revoked.contains(&user.as_str()))
+        .map(|(u, p)| format!("{u}:{p}\n"))
+        .collect();
+    std::fs::write(path, dictionary).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+}
+
 /// The deployment's router configuration with credentials made for this run only (no
 /// password or key is ever committed): the users file, one password file per user, the
 /// router's TLS certificate, and the router's arguments.
 struct Deployment {
-    passwords: BTreeMap<&'static str, String>,
+    passwords: Passwords,
     certificates: TestCertificates,
     router_args: Vec<String>,
     client_config: PathBuf,
@@ -694,16 +772,13 @@ impl Deployment {
     fn prepare(net: &Network, dir: &Path) -> Deployment {
         let root = repo_root();
         let router_config = root.join("deploy/zenoh/router.json5");
-        // Fresh credentials for this run only.
-        let passwords: BTreeMap<&str, String> = ["controller", "simulator", "vehicle"]
-            .into_iter()
-            .map(|user| (user, random_password()))
+        // Fresh credentials for this run only, one for each identity of the registry the
+        // router's configuration is made from.
+        let passwords: Passwords = fleet_registry()
+            .user_names()
+            .map(|user| (user.to_owned(), random_password()))
             .collect();
-        let dictionary: String = passwords
-            .iter()
-            .map(|(u, p)| format!("{u}:{p}\n"))
-            .collect();
-        std::fs::write(dir.join("users"), dictionary).unwrap_or_else(|e| panic!("{e}"));
+        write_dictionary(&dir.join("users"), &passwords, &[]);
         for (user, password) in &passwords {
             std::fs::write(
                 dir.join(format!("{user}.password")),
@@ -843,7 +918,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     let test_endpoint = net.router_endpoint(TEST_LINK);
     check_access_control(&test_endpoint, passwords);
     check_tls(&net.router_tls_endpoint(TEST_LINK), certificates, passwords);
-    let observer = session_when_up(&test_endpoint, "vehicle", &passwords["vehicle"]);
+    let observer = session_when_up(&test_endpoint, "monitor", &passwords["monitor"]);
 
     let octet = net.octet;
     let net_endpoint = move |link: u8| format!("tcp/10.{octet}.{link}.1:7447");
@@ -1029,6 +1104,81 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+#[test]
+fn a_vehicle_removed_from_the_registry_is_refused_once_the_router_restarts() {
+    let _alone = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    let Some(mut net) = Network::create('v') else {
+        return;
+    };
+    let zenohd = crosswalk_tests::zenohd();
+    let controller_bin = workspace_bin("crosswalk-controller");
+    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}-v", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let deployment = Deployment::prepare(&net, &dir);
+    let passwords = &deployment.passwords;
+    let endpoint = net.router_endpoint(TEST_LINK);
+    let router = net.spawn(
+        ROUTER,
+        &zenohd,
+        &deployment.router_args,
+        &dir.join("router-0.log"),
+    );
+    let car_2 = session_when_up(&endpoint, "car-2", &passwords["car-2"]);
+    let _ = car_2.close().wait();
+
+    // car-2 leaves the fleet: out of the registry, the router's configuration made again
+    // from it by the controller's own command, its password out of the dictionary, the
+    // router restarted.
+    let fleet =
+        std::fs::read_to_string(repo_root().join(FLEET)).unwrap_or_else(|e| panic!("{FLEET}: {e}"));
+    let entry = "[[vehicle]]\nid = \"car-2\"\n";
+    assert!(fleet.contains(entry), "{FLEET} has no car-2 entry");
+    let revoked_fleet = dir.join("fleet.toml");
+    std::fs::write(&revoked_fleet, fleet.replace(entry, "")).unwrap_or_else(|e| panic!("{e}"));
+    let revoked_config = dir.join("router.json5");
+    let made = Command::new(&controller_bin)
+        .arg("acl")
+        .arg("--fleet")
+        .arg(&revoked_fleet)
+        .arg("--out")
+        .arg(&revoked_config)
+        .status()
+        .unwrap_or_else(|e| panic!("{}: {e}", controller_bin.display()));
+    assert!(made.success(), "crosswalk-controller acl: {made}");
+    write_dictionary(&dir.join("users"), passwords, &["car-2"]);
+    net.kill(router);
+    let mut router_args = deployment.router_args.clone();
+    router_args[1] = revoked_config.display().to_string();
+    net.spawn(ROUTER, &zenohd, &router_args, &dir.join("router-1.log"));
+
+    let monitor = session_when_up(&endpoint, "monitor", &passwords["monitor"]);
+    let car_1 = session_when_up(&endpoint, "car-1", &passwords["car-1"]);
+    assert!(
+        session(&endpoint, Some(("car-2", &passwords["car-2"]))).is_err(),
+        "the router let in a vehicle removed from the registry"
+    );
+    // The rest of the fleet is as it was.
+    let car_1_seen = Counter::new(&monitor, "crosswalk/v1/vehicle/car-1/perception");
+    let car_2_seen = Counter::new(&monitor, "crosswalk/v1/vehicle/car-2/perception");
+    std::thread::sleep(Duration::from_millis(500));
+    put_times(&car_1, "crosswalk/v1/vehicle/car-1/perception", 20);
+    put_times(&car_1, "crosswalk/v1/vehicle/car-2/perception", 20);
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        (car_1_seen.get(), car_2_seen.get()),
+        (20, 0),
+        "car-1's own perceptions reach the fleet; none put as the revoked car-2"
+    );
+    for s in [monitor, car_1] {
+        let _ = s.close().wait();
+    }
+    drop(net);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// A fault on one link, run in its namespace; `undo` clears it.
 struct Fault {
     name: &'static str,
@@ -1180,8 +1330,8 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
     );
     let observer = session_when_up(
         &net.router_endpoint(TEST_LINK),
-        "vehicle",
-        &deployment.passwords["vehicle"],
+        "monitor",
+        &deployment.passwords["monitor"],
     );
     let controller_args = deployment.controller_args(&dir, &net.router_endpoint(1), "a");
     net.spawn(

@@ -45,6 +45,26 @@ pub enum CliError {
     Json(#[from] serde_json::Error),
     #[error("writing to standard output: {0}")]
     Stdout(#[from] std::io::Error),
+    #[error("{}: {source}", path.display())]
+    ReadFleet {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{}: {source}", path.display())]
+    BadFleet {
+        path: PathBuf,
+        #[source]
+        source: crosswalk_bus::acl::RegistryError,
+    },
+    #[error("writing {}: {source}", path.display())]
+    WriteRouterConfig {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{} is not what {} makes: make it again with --out", out.display(), fleet.display())]
+    RouterConfigStale { out: PathBuf, fleet: PathBuf },
 }
 
 impl CliError {
@@ -56,12 +76,16 @@ impl CliError {
             | CliError::BadParams { .. }
             | CliError::StateCode(_)
             | CliError::NoRule(_)
+            | CliError::ReadFleet { .. }
+            | CliError::BadFleet { .. }
             | CliError::Service(ServiceError::Tokens(_))
             | CliError::Service(ServiceError::Bus(BusError::Config(_))) => 2,
             CliError::Runtime(_)
             | CliError::Service(_)
             | CliError::Json(_)
-            | CliError::Stdout(_) => 1,
+            | CliError::Stdout(_)
+            | CliError::WriteRouterConfig { .. }
+            | CliError::RouterConfigStale { .. } => 1,
         }
     }
 }
@@ -116,6 +140,21 @@ enum Command {
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
     },
+    /// Make the Zenoh router's configuration, its access control included, from a fleet
+    /// registry (TOML: controllers, monitors, gateways, vehicles); see docs/service.md,
+    /// "Trust".
+    Acl {
+        /// The fleet registry.
+        #[arg(long)]
+        fleet: PathBuf,
+        /// Write the configuration here (replacing the file whole) instead of printing it.
+        #[arg(long, conflicts_with = "check")]
+        out: Option<PathBuf>,
+        /// Exit 1 unless this file is what the registry makes (a deployment's check that
+        /// its router configuration was not edited by hand or left behind).
+        #[arg(long)]
+        check: Option<PathBuf>,
+    },
     /// Print a parameter table, or validate a parameter file (JSON).
     Params {
         #[arg(long, value_enum, default_value = "simulation")]
@@ -152,6 +191,7 @@ pub fn main() -> i32 {
         } => serve(*args, params, policy),
         Command::Rules { state, json } => rules(state, json),
         Command::Params { profile, check } => print_params(profile, check),
+        Command::Acl { fleet, out, check } => acl(&fleet, out.as_deref(), check.as_deref()),
     };
     match done {
         Ok(()) => 0,
@@ -225,6 +265,43 @@ fn serve(
         let http = crate::service::bind_http(&config).await?;
         crate::service::run(config, instance, http, crate::service::signal()).await?;
         Ok(())
+    })
+}
+
+fn acl(fleet: &Path, out: Option<&Path>, check: Option<&Path>) -> Result<(), CliError> {
+    let text = std::fs::read_to_string(fleet).map_err(|source| CliError::ReadFleet {
+        path: fleet.to_owned(),
+        source,
+    })?;
+    let registry =
+        crosswalk_bus::acl::Registry::parse(&text).map_err(|source| CliError::BadFleet {
+            path: fleet.to_owned(),
+            source,
+        })?;
+    let config = registry.router_config(&fleet.display().to_string());
+    if let Some(path) = check {
+        let current = std::fs::read_to_string(path).unwrap_or_default();
+        if current != config {
+            return Err(CliError::RouterConfigStale {
+                out: path.to_owned(),
+                fleet: fleet.to_owned(),
+            });
+        }
+        return Ok(());
+    }
+    let Some(path) = out else {
+        std::io::stdout().lock().write_all(config.as_bytes())?;
+        return Ok(());
+    };
+    // Whole or not at all: a router restarted meanwhile reads the old file or the new.
+    let write = |path: &Path| -> std::io::Result<()> {
+        let tmp = path.with_extension("json5.new");
+        std::fs::write(&tmp, &config)?;
+        std::fs::rename(&tmp, path)
+    };
+    write(path).map_err(|source| CliError::WriteRouterConfig {
+        path: path.to_owned(),
+        source,
     })
 }
 

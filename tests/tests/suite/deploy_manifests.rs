@@ -25,6 +25,8 @@ const KUSTOMIZATION: &str = "deploy/kustomization.yaml";
 const README: &str = "deploy/README.md";
 const MAKE_SECRETS: &str = "deploy/compose/make-secrets.sh";
 const ROUTER_CONFIG: &str = "deploy/zenoh/router.json5";
+/// The fleet registry the router's configuration is made from.
+const FLEET: &str = "deploy/zenoh/fleet.toml";
 const CLIENT_CONFIG: &str = "deploy/zenoh/client.json5";
 /// Where make-secrets.sh writes; git-ignored.
 const SECRETS_DIR: &str = "deploy/compose/secrets";
@@ -2367,6 +2369,17 @@ fn documented_secret_keys() -> BTreeMap<String, String> {
 }
 
 #[test]
+fn the_routers_configuration_is_what_the_fleet_registry_makes() {
+    let fleet = crosswalk_bus::acl::Registry::parse(&read(FLEET))
+        .unwrap_or_else(|e| panic!("{FLEET}: {e}"));
+    assert!(
+        read(ROUTER_CONFIG) == fleet.router_config(FLEET),
+        "{ROUTER_CONFIG} is not what {FLEET} makes: edit the registry, then run \
+         `crosswalk-controller acl --fleet {FLEET} --out {ROUTER_CONFIG}`"
+    );
+}
+
+#[test]
 fn no_secret_is_committed_and_make_secrets_writes_the_dictionary() {
     let secrets = generated_secrets();
     let users: BTreeMap<String, String> = secrets["zenoh-users"]
@@ -2379,10 +2392,14 @@ fn no_secret_is_committed_and_make_secrets_writes_the_dictionary() {
             (user.to_owned(), password.to_owned())
         })
         .collect();
+    // One password for each identity the router's configuration is made for.
+    let fleet = crosswalk_bus::acl::Registry::parse(&read(FLEET))
+        .unwrap_or_else(|e| panic!("{FLEET}: {e}"));
+    let registered: BTreeSet<&str> = fleet.user_names().collect();
     assert_eq!(
-        users.keys().map(String::as_str).collect::<Vec<_>>(),
-        ["controller", "simulator", "vehicle"],
-        "{MAKE_SECRETS}: the dictionary's users"
+        users.keys().map(String::as_str).collect::<BTreeSet<_>>(),
+        registered,
+        "{MAKE_SECRETS}: the dictionary's users are not {FLEET}'s identities"
     );
     for (user, password) in &users {
         let file = format!("zenoh-{user}-password");

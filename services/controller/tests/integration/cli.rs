@@ -294,3 +294,89 @@ fn serve_that_cannot_take_its_http_port_exits_1_and_says_which() {
         "stderr should name the HTTP address:\n{stderr}"
     );
 }
+
+const FLEET: &str = r#"
+[router]
+listen = ["tcp/[::]:7447"]
+users_file = "/run/secrets/zenoh-users"
+
+[[controller]]
+name = "controller"
+
+[[vehicle]]
+id = "car-1"
+"#;
+
+#[test]
+fn acl_makes_the_routers_configuration_and_tells_a_stale_one() {
+    let dir = TempDir::new("acl");
+    let fleet = dir.write("fleet.toml", FLEET);
+    let out = dir.0.join("router.json5");
+    let printed = stdout_ok(&[OsStr::new("acl"), OsStr::new("--fleet"), fleet.as_os_str()]);
+    let json: String = printed
+        .lines()
+        .filter(|line| !line.starts_with("//"))
+        .collect();
+    let config: Value = serde_json::from_str(&json).unwrap_or_else(|e| panic!("{e}: {printed}"));
+    let users: Vec<&str> = config["access_control"]["subjects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|s| s["usernames"].as_array().unwrap())
+        .map(|u| u.as_str().unwrap())
+        .collect();
+    assert_eq!(users, ["controller", "car-1"]);
+    stdout_ok(&[
+        OsStr::new("acl"),
+        OsStr::new("--fleet"),
+        fleet.as_os_str(),
+        OsStr::new("--out"),
+        out.as_os_str(),
+    ]);
+    assert_eq!(std::fs::read_to_string(&out).unwrap(), printed);
+    let check = |expected: i32| {
+        let result = controller(&[
+            OsStr::new("acl"),
+            OsStr::new("--fleet"),
+            fleet.as_os_str(),
+            OsStr::new("--check"),
+            out.as_os_str(),
+        ]);
+        assert_eq!(
+            result.status.code(),
+            Some(expected),
+            "{}",
+            text(&result.stderr)
+        );
+        text(&result.stderr)
+    };
+    check(0);
+    // A vehicle added to the registry: the configuration made before it is stale.
+    dir.write(
+        "fleet.toml",
+        &format!("{FLEET}\n[[vehicle]]\nid = \"car-2\"\n"),
+    );
+    let stderr = check(1);
+    assert!(stderr.contains("make it again with --out"), "{stderr}");
+}
+
+#[test]
+fn acl_refuses_a_registry_that_would_give_two_identities_one_name() {
+    let dir = TempDir::new("acl-bad");
+    let fleet = dir.write(
+        "fleet.toml",
+        &format!("{FLEET}\n[[vehicle]]\nid = \"car-1\"\n"),
+    );
+    assert_refused(
+        &[OsStr::new("acl"), OsStr::new("--fleet"), fleet.as_os_str()],
+        &["fleet.toml", "\"car-1\"", "taken by a vehicle"],
+    );
+    assert_refused(
+        &[
+            OsStr::new("acl"),
+            OsStr::new("--fleet"),
+            OsStr::new("/nonexistent/fleet.toml"),
+        ],
+        &["/nonexistent/fleet.toml"],
+    );
+}
