@@ -53,21 +53,21 @@ use crosswalk_proto::MAX_VEHICLE_ID_BYTES;
 /// Zenoh's default cap on a router's sessions: a registry with more identities raises it.
 const ZENOH_DEFAULT_MAX_SESSIONS: usize = 1000;
 
-/// A fleet registry as read from its file.
+/// A fleet registry as read from its file, and checked: only [`Registry::parse`] makes one.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Registry {
     #[serde(default = "default_prefix")]
-    pub prefix: String,
-    pub router: RouterSection,
+    prefix: String,
+    router: RouterSection,
     #[serde(default)]
-    pub controller: Vec<Named>,
+    controller: Vec<Named>,
     #[serde(default)]
-    pub monitor: Vec<Named>,
+    monitor: Vec<Named>,
     #[serde(default)]
-    pub gateway: Vec<Gateway>,
+    gateway: Vec<Gateway>,
     #[serde(default)]
-    pub vehicle: Vec<Vehicle>,
+    vehicle: Vec<Vehicle>,
 }
 
 fn default_prefix() -> String {
@@ -78,43 +78,43 @@ fn default_prefix() -> String {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RouterSection {
-    pub listen: Vec<String>,
-    pub users_file: String,
+    listen: Vec<String>,
+    users_file: String,
     /// The router's certificate, for `tls/...` endpoints.
-    pub tls: Option<RouterTls>,
+    tls: Option<RouterTls>,
 }
 
 /// Zenoh's `transport.link.tls` for the router's listeners (files on the router's host).
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RouterTls {
-    pub listen_certificate: String,
-    pub listen_private_key: String,
+    listen_certificate: String,
+    listen_private_key: String,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub root_ca_certificate: Option<String>,
+    root_ca_certificate: Option<String>,
 }
 
 /// A controller or a monitor: a user name.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Named {
-    pub name: String,
+    name: String,
 }
 
 /// A source of batches that may also speak for the vehicles under its id prefixes.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Gateway {
-    pub name: String,
+    name: String,
     #[serde(default)]
-    pub vehicle_prefixes: Vec<String>,
+    vehicle_prefixes: Vec<String>,
 }
 
 /// One vehicle on its own keys; its id is its user name.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Vehicle {
-    pub id: String,
+    id: String,
 }
 
 /// A registry that cannot be used; the message names the entry.
