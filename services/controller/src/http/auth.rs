@@ -3,13 +3,17 @@
 //! Writes (and reading the audit log) need `Authorization: Bearer <token>`. Tokens come
 //! from a file ([`Tokens::from_file`], [`Tokens::parse`]) or an environment variable's
 //! value ([`Tokens::from_env_value`]); each has a name, which the audit log records as
-//! the actor. With no token configured the API refuses every write: an operator must
-//! choose a secret before anyone can change what the vehicles do.
+//! the actor, and scopes ([`Scope`]): what it may do. A token without the scope a
+//! request needs gets 403 `insufficient_scope` naming the scope. With no token
+//! configured the API refuses every write: an operator must choose a secret before
+//! anyone can change what the vehicles do.
 //!
 //! # Formats
 //!
-//! File: one entry per line, `name:token` or a bare `token` (named `token-N`, N counting
-//! entries from 1); blank lines and lines starting with `#` are ignored (there are no
+//! File: one entry per line, `name:scopes:token`, `name:token` or a bare `token` (named
+//! `token-N`, N counting entries from 1); `scopes` is one or more of `rules.write`,
+//! `params.write` and `audit.read` joined by `+`, or `all`; an entry without scopes has
+//! all of them. Blank lines and lines starting with `#` are ignored (there are no
 //! trailing comments: `#` may be part of a token). Environment value: the same entries
 //! separated by commas.
 //!
@@ -45,7 +49,94 @@ pub struct Tokens {
 #[derive(Clone)]
 struct Entry {
     name: String,
+    scopes: Scopes,
     secret: Box<[u8]>,
+}
+
+/// What a token may do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Scope {
+    /// Set and delete states' rules (`PUT`, `DELETE /v1/rules/{state}`).
+    RulesWrite,
+    /// Replace the controller parameters (`PUT /v1/params`).
+    ParamsWrite,
+    /// Read the audit log (`GET /v1/audit`).
+    AuditRead,
+}
+
+impl Scope {
+    pub const ALL: [Scope; 3] = [Scope::RulesWrite, Scope::ParamsWrite, Scope::AuditRead];
+
+    /// The scope's name in a token file.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Scope::RulesWrite => "rules.write",
+            Scope::ParamsWrite => "params.write",
+            Scope::AuditRead => "audit.read",
+        }
+    }
+
+    fn parse(text: &str) -> Option<Scope> {
+        Scope::ALL.into_iter().find(|scope| scope.as_str() == text)
+    }
+
+    fn bit(self) -> u8 {
+        1 << (self as u8)
+    }
+
+    /// The `WWW-Authenticate` challenge of a token that lacks this scope (RFC 6750).
+    fn challenge(self) -> &'static str {
+        match self {
+            Scope::RulesWrite => {
+                "Bearer realm=\"crosswalk\", error=\"insufficient_scope\", scope=\"rules.write\""
+            }
+            Scope::ParamsWrite => {
+                "Bearer realm=\"crosswalk\", error=\"insufficient_scope\", scope=\"params.write\""
+            }
+            Scope::AuditRead => {
+                "Bearer realm=\"crosswalk\", error=\"insufficient_scope\", scope=\"audit.read\""
+            }
+        }
+    }
+}
+
+/// A set of [`Scope`]s.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Scopes(u8);
+
+impl Scopes {
+    pub const ALL: Scopes = Scopes(0b111);
+
+    pub fn contains(self, scope: Scope) -> bool {
+        self.0 & scope.bit() != 0
+    }
+
+    /// `rules.write+params.write`, or `all`.
+    fn parse(text: &str) -> Result<Scopes, String> {
+        if text == "all" {
+            return Ok(Scopes::ALL);
+        }
+        let mut bits = 0;
+        for part in text.split('+') {
+            let scope = Scope::parse(part).ok_or_else(|| {
+                format!(
+                    "{:?} is not a scope (rules.write, params.write, audit.read, or all)",
+                    part.chars().take(32).collect::<String>()
+                )
+            })?;
+            bits |= scope.bit();
+        }
+        Ok(Scopes(bits))
+    }
+
+    fn names(self) -> String {
+        let names: Vec<&str> = Scope::ALL
+            .into_iter()
+            .filter(|s| self.contains(*s))
+            .map(Scope::as_str)
+            .collect();
+        names.join("+")
+    }
 }
 
 /// A token file or value that cannot be used.
@@ -146,14 +237,31 @@ impl Tokens {
                 origin: origin.clone(),
                 message,
             };
-            let (name, secret) = match text.split_once(':') {
-                Some((name, secret)) => (name.trim().to_owned(), secret.trim()),
-                None => (format!("token-{}", tokens.entries.len() + 1), text),
+            // Neither names nor tokens hold a colon, so the parts are unambiguous.
+            let parts: Vec<&str> = text.split(':').map(str::trim).collect();
+            let (name, scopes, secret) = match parts[..] {
+                [secret] => (
+                    format!("token-{}", tokens.entries.len() + 1),
+                    Scopes::ALL,
+                    secret,
+                ),
+                [name, secret] => (name.to_owned(), Scopes::ALL, secret),
+                [name, scopes, secret] => (
+                    name.to_owned(),
+                    Scopes::parse(scopes).map_err(&invalid)?,
+                    secret,
+                ),
+                _ => {
+                    return Err(invalid(
+                        "an entry is name:scopes:token, name:token or token".to_owned(),
+                    ))
+                }
             };
-            check_name(&name).map_err(invalid)?;
-            check_secret(secret).map_err(invalid)?;
+            check_name(&name).map_err(&invalid)?;
+            check_secret(secret).map_err(&invalid)?;
             let entry = Entry {
                 name,
+                scopes,
                 secret: secret.as_bytes().into(),
             };
             tokens.check_unique(&entry, &origin)?;
@@ -195,14 +303,15 @@ impl Tokens {
         self.entries.iter().map(|e| e.name.as_str())
     }
 
-    /// The name of the token equal to `presented`, compared in constant time: every
-    /// configured token is compared, each over its whole length, so the time taken does
-    /// not tell an attacker how much of a guess was right, or which token it was near.
-    pub fn authenticate(&self, presented: &[u8]) -> Option<&str> {
+    /// The name and scopes of the token equal to `presented`, compared in constant time:
+    /// every configured token is compared, each over its whole length, so the time taken
+    /// does not tell an attacker how much of a guess was right, or which token it was
+    /// near.
+    pub fn authenticate(&self, presented: &[u8]) -> Option<(&str, Scopes)> {
         let mut found = None;
         for entry in &self.entries {
             if constant_time_eq(&entry.secret, presented) {
-                found = Some(entry.name.as_str());
+                found = Some((entry.name.as_str(), entry.scopes));
             }
         }
         found
@@ -257,22 +366,51 @@ fn constant_time_eq(expected: &[u8], presented: &[u8]) -> bool {
     std::hint::black_box(diff) == 0
 }
 
-/// The authenticated caller of a request: the name of its token (the audit actor).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Actor(pub String);
+/// What a request needs its token to grant.
+pub trait Needs {
+    const SCOPE: Scope;
+}
 
-impl FromRequestParts<ApiState> for Actor {
+/// [`Scope::RulesWrite`].
+pub struct RulesWrite;
+/// [`Scope::ParamsWrite`].
+pub struct ParamsWrite;
+/// [`Scope::AuditRead`].
+pub struct AuditRead;
+
+impl Needs for RulesWrite {
+    const SCOPE: Scope = Scope::RulesWrite;
+}
+impl Needs for ParamsWrite {
+    const SCOPE: Scope = Scope::ParamsWrite;
+}
+impl Needs for AuditRead {
+    const SCOPE: Scope = Scope::AuditRead;
+}
+
+/// The authenticated caller of a request whose token grants `N`'s scope: the token's
+/// name (the audit actor).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Actor<N>(pub String, pub(crate) std::marker::PhantomData<N>);
+
+impl<N: Needs + Send + Sync> FromRequestParts<ApiState> for Actor<N> {
     type Rejection = ApiError;
 
     async fn from_request_parts(parts: &mut Parts, state: &ApiState) -> Result<Self, ApiError> {
-        authorize(&state.tokens, &parts.headers).map(|name| Actor(name.to_owned()))
+        authorize(&state.tokens, &parts.headers, N::SCOPE)
+            .map(|name| Actor(name.to_owned(), std::marker::PhantomData))
     }
 }
 
 /// Checks a request's bearer token: 403 if no token is configured at all, 401 (with a
 /// `WWW-Authenticate` challenge) without or with a malformed `Authorization` header, 403
-/// for a token that is not configured.
-pub fn authorize<'t>(tokens: &'t Tokens, headers: &HeaderMap) -> Result<&'t str, ApiError> {
+/// for a token that is not configured, and 403 `insufficient_scope` (naming the scope,
+/// with the challenge RFC 6750 gives it) for one that does not grant `needed`.
+pub fn authorize<'t>(
+    tokens: &'t Tokens,
+    headers: &HeaderMap,
+    needed: Scope,
+) -> Result<&'t str, ApiError> {
     if tokens.is_empty() {
         return Err(ApiError::new(
             StatusCode::FORBIDDEN,
@@ -310,14 +448,33 @@ pub fn authorize<'t>(tokens: &'t Tokens, headers: &HeaderMap) -> Result<&'t str,
     if presented.is_empty() {
         return Err(malformed());
     }
-    tokens.authenticate(presented).ok_or_else(|| {
+    let (name, scopes) = tokens.authenticate(presented).ok_or_else(|| {
         tracing::warn!("operator API request with a token that is not configured");
         ApiError::new(
             StatusCode::FORBIDDEN,
             "forbidden",
             "the API token is not one this controller accepts",
         )
-    })
+    })?;
+    if !scopes.contains(needed) {
+        tracing::warn!(
+            token = name,
+            scope = needed.as_str(),
+            "operator API request outside its token's scopes"
+        );
+        return Err(ApiError::new(
+            StatusCode::FORBIDDEN,
+            "insufficient_scope",
+            format!(
+                "this request needs the {} scope; the token {name:?} has {}",
+                needed.as_str(),
+                scopes.names()
+            ),
+        )
+        .with_scope(needed.as_str())
+        .with_challenge(needed.challenge()));
+    }
+    Ok(name)
 }
 
 #[cfg(test)]
@@ -331,10 +488,46 @@ mod tests {
     fn file_format_names_bare_tokens_and_skips_comments() {
         let tokens = Tokens::parse(&format!("# operators\n\nalice:{A}\n  {B}  \n")).unwrap();
         assert_eq!(tokens.names().collect::<Vec<_>>(), ["alice", "token-2"]);
-        assert_eq!(tokens.authenticate(A.as_bytes()), Some("alice"));
-        assert_eq!(tokens.authenticate(B.as_bytes()), Some("token-2"));
+        assert_eq!(
+            tokens.authenticate(A.as_bytes()),
+            Some(("alice", Scopes::ALL))
+        );
+        assert_eq!(
+            tokens.authenticate(B.as_bytes()),
+            Some(("token-2", Scopes::ALL))
+        );
         assert_eq!(tokens.authenticate(b"aaaaaaaaaaaaaaaa"), None);
         assert_eq!(tokens.authenticate(b""), None);
+    }
+
+    #[test]
+    fn an_entry_names_its_scopes() {
+        let tokens = Tokens::parse(&format!(
+            "ops:rules.write+params.write:{A}\nauditor:audit.read:{B}\nroot:all:ccccccccccccccccc3"
+        ))
+        .unwrap();
+        let (_, ops) = tokens.authenticate(A.as_bytes()).unwrap();
+        assert!(ops.contains(Scope::RulesWrite) && ops.contains(Scope::ParamsWrite));
+        assert!(!ops.contains(Scope::AuditRead));
+        let (_, auditor) = tokens.authenticate(B.as_bytes()).unwrap();
+        assert_eq!(auditor.names(), "audit.read");
+        let (_, root) = tokens.authenticate(b"ccccccccccccccccc3").unwrap();
+        assert_eq!(root, Scopes::ALL);
+        for bad in [
+            format!("ops:rules.read:{A}"),
+            format!("ops::{A}"),
+            format!("ops:rules.write+:{A}"),
+            format!("a:b:c:{A}"),
+        ] {
+            let err = Tokens::parse(&bad).unwrap_err().to_string();
+            assert!(err.contains("line 1"), "{bad}: {err}");
+            assert!(!err.contains("aaaaaaaaaaaaaaaa"), "{err}");
+        }
+        let env = Tokens::from_env_value(&format!("ci:params.write:{A},{B}")).unwrap();
+        assert_eq!(
+            env.authenticate(A.as_bytes()).unwrap().1.names(),
+            "params.write"
+        );
     }
 
     #[test]

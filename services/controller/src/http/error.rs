@@ -16,7 +16,8 @@ use crate::store::StoreError;
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct ErrorBody {
     /// Short machine-readable code: `malformed_json`, `bad_request`, `bad_if_match`,
-    /// `unauthorized`, `forbidden`, `no_tokens_configured`, `unknown_state`,
+    /// `unauthorized`, `forbidden`, `insufficient_scope`, `no_tokens_configured`,
+    /// `unknown_state`,
     /// `unknown_vehicle`, `not_found`, `method_not_allowed`, `precondition_failed`,
     /// `request_timeout`, `payload_too_large`, `unsupported_media_type`, `invalid`,
     /// `not_ready`, `internal`.
@@ -31,13 +32,19 @@ pub struct ErrorBody {
     /// header); GET the resource again, or retry with this ETag in `If-Match`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub current_etag: Option<String>,
+    /// For `insufficient_scope`: the scope the request needed (`rules.write`,
+    /// `params.write`, `audit.read`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scope: Option<String>,
 }
 
 /// An error response: a status and an [`ErrorBody`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct ApiError {
     status: StatusCode,
-    body: ErrorBody,
+    // Boxed: handlers return `Result<_, ApiError>` on every path, and the body's strings
+    // would make each of those results several cache lines wide.
+    body: Box<ErrorBody>,
     /// The `WWW-Authenticate` challenge of a 401.
     challenge: Option<&'static str>,
 }
@@ -52,12 +59,13 @@ impl ApiError {
     pub fn new(status: StatusCode, code: &str, detail: impl Into<String>) -> ApiError {
         ApiError {
             status,
-            body: ErrorBody {
+            body: Box::new(ErrorBody {
                 error: code.to_owned(),
                 detail: detail.into(),
                 field: None,
                 current_etag: None,
-            },
+                scope: None,
+            }),
             challenge: None,
         }
     }
@@ -72,6 +80,11 @@ impl ApiError {
 
     pub(crate) fn with_field(mut self, field: impl Into<String>) -> ApiError {
         self.body.field = Some(field.into());
+        self
+    }
+
+    pub(crate) fn with_scope(mut self, scope: &str) -> ApiError {
+        self.body.scope = Some(scope.to_owned());
         self
     }
 
@@ -137,7 +150,7 @@ impl IntoResponse for ApiError {
             .current_etag
             .as_deref()
             .and_then(|tag| HeaderValue::from_str(tag).ok());
-        let mut response = (self.status, Json(self.body)).into_response();
+        let mut response = (self.status, Json(*self.body)).into_response();
         if let Some(challenge) = self.challenge {
             response.headers_mut().insert(
                 header::WWW_AUTHENTICATE,

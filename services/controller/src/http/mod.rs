@@ -67,7 +67,10 @@ use axum::routing::get;
 use axum::Router;
 use serde::{Deserialize, Serialize};
 
-pub use auth::{authorize, Actor, Tokens, TokensError, MAX_NAME_LEN, MAX_TOKEN_LEN, MIN_TOKEN_LEN};
+pub use auth::{
+    authorize, Actor, Scope, Scopes, Tokens, TokensError, MAX_NAME_LEN, MAX_TOKEN_LEN,
+    MIN_TOKEN_LEN,
+};
 pub use error::{etag, ApiError, ErrorBody};
 pub use extract::{
     parse_json, BodyReadTimeout, IfMatch, JsonBody, BODY_READ_TIMEOUT, MAX_BODY_BYTES,

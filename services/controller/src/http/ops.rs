@@ -10,7 +10,7 @@ use axum::Json;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use super::auth::Actor;
+use super::auth::{Actor, AuditRead};
 use super::error::ApiError;
 use super::{with_store, ApiState};
 use crate::store::{AuditEntry, MAX_AUDIT_PAGE};
@@ -125,14 +125,14 @@ pub struct AuditPage {
         (status = 200, description = "One page of the audit log", body = super::openapi::AuditPageDoc),
         (status = 400, description = "Bad query string", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
-        (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
+        (status = 403, description = "Wrong token, no token configured, or a token without the scope this request needs (`insufficient_scope`, naming it in `scope`)", body = super::ErrorBody),
         (status = 500, description = "The audit log could not be read", body = super::ErrorBody),
     ),
     security(("bearer" = []))
 )]
 pub async fn audit(
     State(state): State<ApiState>,
-    _actor: Actor,
+    _actor: Actor<AuditRead>,
     query: Result<Query<AuditQuery>, QueryRejection>,
 ) -> Result<Json<AuditPage>, ApiError> {
     let Query(query) = query?;

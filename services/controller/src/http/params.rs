@@ -4,7 +4,7 @@ use axum::extract::State;
 use axum::response::Response;
 use axum::Json;
 
-use super::auth::Actor;
+use super::auth::{Actor, ParamsWrite};
 use super::error::ApiError;
 use super::extract::{IfMatch, JsonBody};
 use super::{with_etag, with_store, ApiState, ConfigChange};
@@ -46,7 +46,7 @@ pub async fn get(State(state): State<ApiState>) -> Response {
             headers(("ETag" = String, description = "The new revision, quoted"))),
         (status = 400, description = "Not JSON, or a malformed If-Match", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
-        (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
+        (status = 403, description = "Wrong token, no token configured, or a token without the scope this request needs (`insufficient_scope`, naming it in `scope`)", body = super::ErrorBody),
         (status = 408, description = "The body did not arrive within the body read timeout (10 s); the connection is closed", body = super::ErrorBody),
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
         (status = 413, description = "Body over 64 KiB", body = super::ErrorBody),
@@ -59,7 +59,7 @@ pub async fn get(State(state): State<ApiState>) -> Response {
 )]
 pub async fn put(
     State(state): State<ApiState>,
-    Actor(actor): Actor,
+    Actor(actor, _): Actor<ParamsWrite>,
     if_match: IfMatch,
     JsonBody(raw): JsonBody<ControllerParams>,
 ) -> Result<Response, ApiError> {

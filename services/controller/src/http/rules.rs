@@ -7,7 +7,7 @@ use axum::response::Response;
 use axum::Json;
 use serde::Serialize;
 
-use super::auth::Actor;
+use super::auth::{Actor, RulesWrite};
 use super::error::{unknown_state, ApiError};
 use super::extract::{IfMatch, JsonBody};
 use super::{with_etag, with_store, ApiState, ConfigChange};
@@ -97,7 +97,7 @@ pub async fn get(
             headers(("ETag" = String, description = "The new revision, quoted"))),
         (status = 400, description = "Not JSON, a malformed If-Match, or a path whose percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
-        (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
+        (status = 403, description = "Wrong token, no token configured, or a token without the scope this request needs (`insufficient_scope`, naming it in `scope`)", body = super::ErrorBody),
         (status = 404, description = "Not a state of the table", body = super::ErrorBody),
         (status = 408, description = "The body did not arrive within the body read timeout (10 s); the connection is closed", body = super::ErrorBody),
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
@@ -110,7 +110,7 @@ pub async fn get(
 )]
 pub async fn put(
     State(state): State<ApiState>,
-    Actor(actor): Actor,
+    Actor(actor, _): Actor<RulesWrite>,
     path: Result<Path<String>, PathRejection>,
     if_match: IfMatch,
     body: Result<JsonBody<RightOfWayRule>, ApiError>,
@@ -158,7 +158,7 @@ pub async fn put(
             headers(("ETag" = String, description = "\"0\": the shipped row"))),
         (status = 400, description = "A malformed If-Match, or a path whose percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
-        (status = 403, description = "Wrong token, or no token configured", body = super::ErrorBody),
+        (status = 403, description = "Wrong token, no token configured, or a token without the scope this request needs (`insufficient_scope`, naming it in `scope`)", body = super::ErrorBody),
         (status = 404, description = "Not a state of the table", body = super::ErrorBody),
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
         (status = 500, description = "The configuration store failed; nothing was changed", body = super::ErrorBody),
@@ -167,7 +167,7 @@ pub async fn put(
 )]
 pub async fn delete(
     State(state): State<ApiState>,
-    Actor(actor): Actor,
+    Actor(actor, _): Actor<RulesWrite>,
     path: Result<Path<String>, PathRejection>,
     if_match: IfMatch,
 ) -> Result<Response, ApiError> {

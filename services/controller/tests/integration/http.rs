@@ -609,6 +609,93 @@ async fn writes_with_a_wrong_token_are_403() {
 }
 
 #[tokio::test]
+async fn a_token_does_only_what_its_scopes_grant() {
+    let rules_only = "rules-0123456789abcdef";
+    let auditor = "audit-0123456789abcdef";
+    let tokens = Tokens::parse(&format!(
+        "ops:rules.write:{rules_only}\nauditor:audit.read:{auditor}\n"
+    ))
+    .unwrap();
+    let api = Api::with_tokens("scopes", tokens);
+    let as_ops = [("authorization", bearer(rules_only))];
+    let as_ops: Vec<(&str, &str)> = as_ops.iter().map(|(k, v)| (*k, v.as_str())).collect();
+    // Outside its scope: 403 naming the scope it needed, with RFC 6750's challenge.
+    let reply = api
+        .send(json_request(
+            Method::PUT,
+            "/v1/params",
+            &params_json(&ControllerParams::EXPERIMENTAL),
+            &as_ops,
+        ))
+        .await;
+    let body = reply.assert_error(StatusCode::FORBIDDEN, "insufficient_scope");
+    assert_eq!(body["scope"], "params.write", "{body}");
+    assert!(
+        body["detail"]
+            .as_str()
+            .unwrap()
+            .contains("\"ops\" has rules.write"),
+        "{body}"
+    );
+    assert_eq!(
+        reply.header("www-authenticate"),
+        Some("Bearer realm=\"crosswalk\", error=\"insufficient_scope\", scope=\"params.write\"")
+    );
+    assert_eq!(api.state.settings.snapshot().params_revision(), 0);
+    let reply = api
+        .send(json_request(
+            Method::GET,
+            "/v1/audit",
+            &Value::Null,
+            &as_ops,
+        ))
+        .await;
+    assert_eq!(
+        reply.assert_error(StatusCode::FORBIDDEN, "insufficient_scope")["scope"],
+        "audit.read"
+    );
+    // Within it: the write is made, and the audit log names the token.
+    let (rule, _) = stop_half_lane();
+    let reply = api
+        .send(json_request(Method::PUT, "/v1/rules/CA", &rule, &as_ops))
+        .await;
+    assert_eq!(reply.status, StatusCode::OK, "{:?}", reply.json());
+    let as_auditor = [("authorization", bearer(auditor))];
+    let as_auditor: Vec<(&str, &str)> = as_auditor.iter().map(|(k, v)| (*k, v.as_str())).collect();
+    let reply = api
+        .send(json_request(
+            Method::GET,
+            "/v1/audit",
+            &Value::Null,
+            &as_auditor,
+        ))
+        .await;
+    assert_eq!(reply.status, StatusCode::OK);
+    assert_eq!(reply.json()["entries"][0]["actor"], "ops");
+    // The auditor may read the log and change nothing.
+    let reply = api
+        .send(json_request(
+            Method::DELETE,
+            "/v1/rules/CA",
+            &Value::Null,
+            &as_auditor,
+        ))
+        .await;
+    assert_eq!(
+        reply.assert_error(StatusCode::FORBIDDEN, "insufficient_scope")["scope"],
+        "rules.write"
+    );
+    assert!(
+        api.state
+            .settings
+            .snapshot()
+            .rule(code_ca())
+            .unwrap()
+            .overridden
+    );
+}
+
+#[tokio::test]
 async fn with_no_token_configured_writes_are_403() {
     let api = Api::with_tokens("no-tokens", Tokens::none());
     let reply = api
