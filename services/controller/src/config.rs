@@ -56,10 +56,11 @@ pub struct ServeArgs {
     /// Where the rules, parameters and audit log are kept (SQLite).
     #[arg(long, default_value = "crosswalk-data")]
     pub data_dir: PathBuf,
-    /// File of API tokens for writes, one `name:token` (or bare token) per line.
+    /// File of API tokens for writes, one `name:scopes:token`, `name:token` (every scope)
+    /// or bare token per line.
     #[arg(long, env = "CROSSWALK_API_TOKENS_FILE")]
     pub api_tokens_file: Option<PathBuf>,
-    /// API tokens for writes, comma separated (`name:token,...`).
+    /// API tokens for writes, comma separated (`name:scopes:token,name:token,...`).
     #[arg(long, env = "CROSSWALK_API_TOKENS", hide_env_values = true)]
     pub api_tokens: Option<String>,
     #[command(flatten)]
