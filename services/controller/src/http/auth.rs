@@ -119,10 +119,14 @@ impl Scopes {
         let mut bits = 0;
         for part in text.split('+') {
             let scope = Scope::parse(part).ok_or_else(|| {
-                format!(
-                    "{:?} is not a scope (rules.write, params.write, audit.read, or all)",
-                    part.chars().take(32).collect::<String>()
-                )
+                // A part as long as a token may be one, put where the scopes go: it is
+                // never echoed.
+                let named = if part.len() < MIN_TOKEN_LEN {
+                    format!("{part:?} is not a scope")
+                } else {
+                    "an unknown scope".to_owned()
+                };
+                format!("{named} (the scopes are rules.write, params.write, audit.read, or all)")
             })?;
             bits |= scope.bit();
         }
@@ -518,6 +522,8 @@ mod tests {
             format!("ops::{A}"),
             format!("ops:rules.write+:{A}"),
             format!("a:b:c:{A}"),
+            // The token where the scopes go, and the scopes where the token goes.
+            format!("ops:{A}:rules.write"),
         ] {
             let err = Tokens::parse(&bad).unwrap_err().to_string();
             assert!(err.contains("line 1"), "{bad}: {err}");
