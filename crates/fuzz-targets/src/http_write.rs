@@ -9,7 +9,7 @@ use axum::http::{header, Method, Request};
 use tower::ServiceExt;
 
 use crosswalk_controller::fleet::{Fleet, FleetLimits, Now};
-use crosswalk_controller::http::{router, settings_from_store, ApiState, Tokens};
+use crosswalk_controller::http::{router, settings_from_store, ApiState, TokenSource, Tokens};
 use crosswalk_controller::metrics::Metrics;
 use crosswalk_controller::settings::LiveSettings;
 use crosswalk_controller::store::Store;
@@ -118,7 +118,7 @@ pub(crate) fn api_state(dir: &std::path::Path) -> ApiState {
         store: Arc::new(Mutex::new(store)),
         fleet: Arc::new(Fleet::new(FleetLimits::default())),
         metrics: Arc::new(Metrics::default()),
-        tokens: Arc::new(tokens),
+        tokens: Arc::new(TokenSource::new(tokens)),
         now: Arc::new(|| Now {
             mono_ns: 10_000_000_000,
             wall_ns: 1_800_000_000_000_000_000,

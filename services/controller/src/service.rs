@@ -15,7 +15,7 @@ use crate::bus::{self, BusError, Controller};
 use crate::clock::Clock;
 use crate::config::ServiceConfig;
 use crate::fleet::{Fleet, FleetLimits};
-use crate::http::{self, ApiState, Tokens};
+use crate::http::{self, ApiState, TokenSource, Tokens, TokensError};
 use crate::metrics::Metrics;
 use crate::pomdp_tables::PomdpTables;
 use crate::settings::LiveSettings;
@@ -55,7 +55,7 @@ fn duration_ns(d: std::time::Duration) -> u64 {
 pub struct Instance {
     pub controller: Controller,
     pub store: Arc<Mutex<Store>>,
-    pub tokens: Arc<Tokens>,
+    pub tokens: Arc<TokenSource>,
     pub ready: Arc<AtomicBool>,
 }
 
@@ -85,13 +85,7 @@ pub fn open(
         decision = settings.params().decision.as_str(),
         "policy in force"
     );
-    let mut tokens = Tokens::none();
-    if let Some(path) = &config.api_tokens_file {
-        tokens = tokens.merged(Tokens::from_file(path)?)?;
-    }
-    if let Some(value) = &config.api_tokens {
-        tokens = tokens.merged(Tokens::from_env_value(value)?)?;
-    }
+    let tokens = load_tokens(config)?;
     if tokens.is_empty() {
         tracing::warn!("no API tokens configured: the operator API refuses every write");
     }
@@ -112,9 +106,57 @@ pub fn open(
     Ok(Instance {
         controller,
         store: Arc::new(Mutex::new(store)),
-        tokens: Arc::new(tokens),
+        tokens: Arc::new(TokenSource::new(tokens)),
         ready: Arc::new(AtomicBool::new(false)),
     })
+}
+
+/// The API tokens of the file and of the value, merged.
+fn load_tokens(config: &ServiceConfig) -> Result<Tokens, TokensError> {
+    let mut tokens = Tokens::none();
+    if let Some(path) = &config.api_tokens_file {
+        tokens = tokens.merged(Tokens::from_file(path)?)?;
+    }
+    if let Some(value) = &config.api_tokens {
+        tokens = tokens.merged(Tokens::from_env_value(value)?)?;
+    }
+    Ok(tokens)
+}
+
+/// On SIGHUP, reads the API tokens again and puts them in force; a file that cannot be
+/// used is logged and the tokens in force stay.
+fn reload_tokens_on_hangup(config: &ServiceConfig, source: Arc<TokenSource>) {
+    #[cfg(unix)]
+    {
+        let mut hangups = match tokio::signal::unix::signal(
+            tokio::signal::unix::SignalKind::hangup(),
+        ) {
+            Ok(stream) => stream,
+            Err(err) => {
+                tracing::warn!(error = %err, "cannot listen for SIGHUP: API tokens are read at start only");
+                return;
+            }
+        };
+        let config = config.clone();
+        tokio::spawn(async move {
+            while hangups.recv().await.is_some() {
+                match load_tokens(&config) {
+                    Ok(tokens) => {
+                        tracing::info!(tokens = tokens.len(), "API tokens read again (SIGHUP)");
+                        source.replace(tokens);
+                    }
+                    Err(err) => tracing::error!(
+                        error = %err,
+                        "API tokens not read again (SIGHUP): the tokens in force stay"
+                    ),
+                }
+            }
+        });
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = (config, source);
+    }
 }
 
 /// BBR (version 1, Linux's `tcp_bbr`) takes a bandwidth cap that drops packets for a
@@ -150,6 +192,7 @@ pub async fn run(
         ready,
     } = instance;
     let bus = bus::start(&config, controller.clone()).await?;
+    reload_tokens_on_hangup(&config, Arc::clone(&tokens));
 
     let stamps = {
         let guard = match store.lock() {

@@ -68,7 +68,7 @@ use axum::Router;
 use serde::{Deserialize, Serialize};
 
 pub use auth::{
-    authorize, Actor, Scope, Scopes, Tokens, TokensError, MAX_NAME_LEN, MAX_TOKEN_LEN,
+    authorize, Actor, Scope, Scopes, TokenSource, Tokens, TokensError, MAX_NAME_LEN, MAX_TOKEN_LEN,
     MIN_TOKEN_LEN,
 };
 pub use error::{etag, ApiError, ErrorBody};
@@ -94,7 +94,7 @@ pub struct ApiState {
     pub store: Arc<Mutex<Store>>,
     pub fleet: Arc<Fleet>,
     pub metrics: Arc<Metrics>,
-    pub tokens: Arc<Tokens>,
+    pub tokens: Arc<TokenSource>,
     /// The service's clocks: `mono_ns` ages perceptions, `wall_ns` stamps audit entries.
     pub now: Arc<dyn Fn() -> Now + Send + Sync>,
     /// Called once per successful write, after the store and the settings, with the

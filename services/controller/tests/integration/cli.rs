@@ -380,3 +380,83 @@ fn acl_refuses_a_registry_that_would_give_two_identities_one_name() {
         &["/nonexistent/fleet.toml"],
     );
 }
+
+/// The status of one HTTP request to `addr`, or `None` where nothing answered.
+#[cfg(unix)]
+fn http_status(addr: &str, path: &str, token: &str) -> Option<u16> {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(addr).ok()?;
+    stream
+        .set_read_timeout(Some(std::time::Duration::from_secs(5)))
+        .ok()?;
+    write!(
+        stream,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nAuthorization: Bearer {token}\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut reply = String::new();
+    stream.read_to_string(&mut reply).ok()?;
+    reply.split_whitespace().nth(1)?.parse().ok()
+}
+
+#[cfg(unix)]
+#[test]
+fn serve_reads_its_tokens_again_on_sighup() {
+    use std::time::{Duration, Instant};
+    let old = "old-0123456789abcdef";
+    let new = "new-fedcba9876543210";
+    let dir = TempDir::new("token-rotation");
+    let tokens = dir.write("tokens", &format!("auditor:audit.read:{old}\n"));
+    let addr = {
+        let probe = std::net::TcpListener::bind("127.0.0.1:0").expect("a loopback port");
+        probe.local_addr().expect("its address").to_string()
+    };
+    let mut child = Command::new(env!("CARGO_BIN_EXE_crosswalk-controller"))
+        .args(["serve", "--http", &addr, "--listen", "tcp/127.0.0.1:0"])
+        .arg("--no-multicast-scouting")
+        .arg("--data-dir")
+        .arg(dir.0.join("data"))
+        .arg("--api-tokens-file")
+        .arg(&tokens)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start crosswalk-controller serve");
+    let until = |wanted: &[(&str, u16)], within: Duration| {
+        let deadline = Instant::now() + within;
+        loop {
+            let now: Vec<Option<u16>> = wanted
+                .iter()
+                .map(|(token, _)| http_status(&addr, "/v1/audit", token))
+                .collect();
+            if wanted
+                .iter()
+                .zip(&now)
+                .all(|((_, s), got)| *got == Some(*s))
+            {
+                return;
+            }
+            assert!(Instant::now() < deadline, "wanted {wanted:?}, got {now:?}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    let hangup = |pid: u32| {
+        let sent = Command::new("kill")
+            .args(["-HUP", &pid.to_string()])
+            .status()
+            .expect("kill -HUP");
+        assert!(sent.success());
+    };
+    until(&[(old, 200), (new, 403)], Duration::from_secs(30));
+    // Rotated: the new token in, the old one out, at the next SIGHUP.
+    dir.write("tokens", &format!("auditor:audit.read:{new}\n"));
+    hangup(child.id());
+    until(&[(old, 403), (new, 200)], Duration::from_secs(10));
+    // A file that cannot be used leaves the tokens in force as they were.
+    dir.write("tokens", "auditor:audit.read:short\n");
+    hangup(child.id());
+    std::thread::sleep(Duration::from_millis(500));
+    until(&[(old, 403), (new, 200)], Duration::from_secs(1));
+    let _ = child.kill();
+    let _ = child.wait();
+}

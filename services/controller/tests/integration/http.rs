@@ -15,7 +15,7 @@ use tower::ServiceExt;
 
 use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
 use crosswalk_controller::http::{
-    router, serve, settings_from_store, ApiState, ConfigChange, Tokens, MAX_BODY_BYTES,
+    router, serve, settings_from_store, ApiState, ConfigChange, TokenSource, Tokens, MAX_BODY_BYTES,
 };
 use crosswalk_controller::metrics::Metrics;
 use crosswalk_controller::pomdp_tables::PomdpTables;
@@ -92,7 +92,7 @@ fn state_in(dir: &Path, tokens: Tokens) -> (ApiState, Arc<Mutex<Vec<ConfigChange
         store: Arc::new(Mutex::new(store)),
         fleet: Arc::new(Fleet::new(FleetLimits::default())),
         metrics: Arc::new(Metrics::default()),
-        tokens: Arc::new(tokens),
+        tokens: Arc::new(TokenSource::new(tokens)),
         now: Arc::new(|| Now {
             mono_ns: 10_000_000_000,
             wall_ns: WALL_NS,

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::{Arc, Mutex};
 
 use crosswalk_controller::fleet::{Fleet, FleetLimits, Now, PerceptionOutcome};
-use crosswalk_controller::http::{settings_from_store, ApiState, Tokens};
+use crosswalk_controller::http::{settings_from_store, ApiState, TokenSource, Tokens};
 use crosswalk_controller::metrics::Metrics;
 use crosswalk_controller::pomdp_tables::PomdpTables;
 use crosswalk_controller::settings::LiveSettings;
@@ -81,7 +81,7 @@ impl Fixture {
             store: Arc::new(Mutex::new(store)),
             fleet: Arc::new(Fleet::new(FleetLimits::default())),
             metrics: Arc::new(Metrics::default()),
-            tokens: Arc::new(tokens),
+            tokens: Arc::new(TokenSource::new(tokens)),
             now: Arc::new(|| Now {
                 mono_ns: 10_000_000_000,
                 wall_ns: WALL_NS,
