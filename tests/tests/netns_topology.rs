@@ -739,6 +739,14 @@ fn ms_after(t: u64, since: u64) -> f64 {
     (t as f64 - since as f64) / 1e6
 }
 
+/// A fresh directory for one test's files (kept when it fails, for the post-mortem).
+fn scratch_dir(tag: char) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}-{tag}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    dir
+}
+
 /// The deployment's fleet registry, `deploy/zenoh/fleet.toml`.
 fn fleet_registry() -> crosswalk_bus::acl::Registry {
     let path = repo_root().join(FLEET);
@@ -898,9 +906,7 @@ fn two_shards_behind_a_router_with_access_control_survive_kills_and_restarts() {
     let zenohd = crosswalk_tests::zenohd();
     let controller_bin = workspace_bin("crosswalk-controller");
     let sim_bin = workspace_bin("crosswalk-fleet-sim");
-    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}-t", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let dir = scratch_dir('t');
 
     let deployment = Deployment::prepare(&net, &dir);
     let passwords = &deployment.passwords;
@@ -1114,9 +1120,7 @@ fn a_vehicle_removed_from_the_registry_is_refused_once_the_router_restarts() {
     };
     let zenohd = crosswalk_tests::zenohd();
     let controller_bin = workspace_bin("crosswalk-controller");
-    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}-v", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let dir = scratch_dir('v');
     let deployment = Deployment::prepare(&net, &dir);
     let passwords = &deployment.passwords;
     let endpoint = net.router_endpoint(TEST_LINK);
@@ -1318,9 +1322,7 @@ fn a_shard_behind_a_lossy_capped_and_cut_link_keeps_its_fleet_commanded() {
     let zenohd = crosswalk_tests::zenohd();
     let controller_bin = workspace_bin("crosswalk-controller");
     let sim_bin = workspace_bin("crosswalk-fleet-sim");
-    let dir = std::env::temp_dir().join(format!("crosswalk-netns-{}-f", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let dir = scratch_dir('f');
     let deployment = Deployment::prepare(&net, &dir);
     net.spawn(
         ROUTER,

@@ -403,14 +403,17 @@ impl<'k> AclBuilder<'k> {
         let told = self.rule("told-declarations", "egress", &DECLARATIONS, &all);
         let told_tokens = self.rule("told-tokens", "egress", &["liveliness_token"], &all);
 
-        // Controllers and monitors: told everything, may listen anywhere.
+        // Controllers and monitors: sent everything, may listen anywhere.
         let deliver = self.rule(
             "deliver-all",
             "egress",
-            &["put", "delete", "query", "reply", "liveliness_token"],
+            &["put", "delete", "query", "reply"],
             &all,
         );
         let listen = self.rule("listen-all", "ingress", &LISTEN, &all);
+        // zenoh-ext's advanced publishers: the cached mode and configuration topics.
+        let mode_cache = format!("{}/@adv/**", k.mode("*"));
+        let config_cache = format!("{}/@adv/**", k.config_changes());
         let controller_put = self.rule(
             "controller-put",
             "ingress",
@@ -419,10 +422,10 @@ impl<'k> AclBuilder<'k> {
                 k.command("*"),
                 k.batch_command("*"),
                 k.mode("*"),
-                format!("{}/@adv/**", k.mode("*")),
+                mode_cache.clone(),
                 k.pong("*"),
                 k.config_changes(),
-                format!("{}/@adv/**", k.config_changes()),
+                config_cache.clone(),
             ],
         );
         let controller_serve = self.rule(
@@ -432,19 +435,15 @@ impl<'k> AclBuilder<'k> {
             &[
                 k.status("*"),
                 k.info("*"),
-                format!("{}/@adv/**", k.mode("*")),
-                format!("{}/@adv/**", k.config_changes()),
+                mode_cache.clone(),
+                config_cache.clone(),
             ],
         );
         let controller_tokens = self.rule(
             "controller-liveliness",
             "ingress",
             &["liveliness_token"],
-            &[
-                k.controllers(),
-                format!("{}/@adv/**", k.mode("*")),
-                format!("{}/@adv/**", k.config_changes()),
-            ],
+            &[k.controllers(), mode_cache.clone(), config_cache.clone()],
         );
         // A perception bridge may ask a controller what it is and measure the round trip.
         let ask = self.rule(
@@ -635,10 +634,11 @@ mod tests {
         serde_json::from_str(&json).unwrap()
     }
 
-    /// Zenoh's decision for a message of `user`'s (default deny; allowed when a rule of
-    /// the user's policy with that flow and message has a key expression including it).
+    /// Zenoh's decision for a message of `user`'s on `key` under the default prefix
+    /// (default deny; allowed when a rule of the user's policy with that flow and
+    /// message has a key expression including it).
     fn allowed(acl: &Value, user: &str, flow: &str, message: &str, key: &str) -> bool {
-        let key = KeyExpr::try_from(key).unwrap();
+        let key = KeyExpr::try_from(format!("crosswalk/v1/{key}")).unwrap();
         let subjects: Vec<&str> = acl["subjects"]
             .as_array()
             .unwrap()
@@ -681,10 +681,7 @@ mod tests {
         let config = config(FLEET);
         let acl = &config["access_control"];
         assert_eq!(acl["default_permission"], "deny");
-        let p = "crosswalk/v1";
-        let may = |user, flow, message, key: &str| {
-            allowed(acl, user, flow, message, &format!("{p}/{key}"))
-        };
+        let may = |user, flow, message, key| allowed(acl, user, flow, message, key);
         assert!(may("car-1", "ingress", "put", "vehicle/car-1/perception"));
         assert!(!may("car-1", "ingress", "put", "vehicle/car-2/perception"));
         assert!(!may("car-1", "ingress", "put", "vehicle/car-1/command"));
@@ -736,9 +733,7 @@ mod tests {
     fn a_gateway_speaks_for_the_vehicles_under_its_prefixes_and_no_other() {
         let config = config(FLEET);
         let acl = &config["access_control"];
-        let may = |user, flow, message, key: &str| {
-            allowed(acl, user, flow, message, &format!("crosswalk/v1/{key}"))
-        };
+        let may = |user, flow, message, key| allowed(acl, user, flow, message, key);
         assert!(may(
             "depot",
             "ingress",
@@ -780,9 +775,7 @@ mod tests {
     fn controllers_command_monitors_read_and_neither_poses_as_a_vehicle() {
         let config = config(FLEET);
         let acl = &config["access_control"];
-        let may = |user, flow, message, key: &str| {
-            allowed(acl, user, flow, message, &format!("crosswalk/v1/{key}"))
-        };
+        let may = |user, flow, message, key| allowed(acl, user, flow, message, key);
         assert!(may("controller", "ingress", "put", "vehicle/car-1/command"));
         assert!(may("controller", "ingress", "put", "batch/depot/command"));
         assert!(may(

@@ -32,8 +32,8 @@ pub fn clearance_m(
     )
 }
 
-/// Whether a vehicle that drives on under `DRIVING`'s speed control (towards
-/// `speed_limit_mps` at `speed_gain_per_s`, never harder than `a_cmf` either way) keeps
+/// Whether a vehicle that drives on under `DRIVING`'s speed control
+/// ([`Params::driving_accel_mps2`]) keeps
 /// at least `margin_m` from every one of `pedestrians`: [`clearance_m`]'s look-ahead
 /// with that speed control, given up at the first step closer than `margin_m`.
 pub fn driving_keeps_m(
@@ -44,15 +44,11 @@ pub fn driving_keeps_m(
     margin_m: f64,
     params: &Params,
 ) -> bool {
-    let (k_s, v_lim, a_cmf) = (
-        params.speed_gain_per_s,
-        params.speed_limit_mps,
-        params.comfort_accel_mps2,
-    );
-    look_ahead_m(scene, start, pedestrians, lead_s, margin_m, |car| {
-        let accel = (-k_s * (car.speed_mps - v_lim)).clamp(-a_cmf, a_cmf);
-        car.advance(accel, LOOKAHEAD_STEP_S)
-    }) >= margin_m
+    // Most passes are settled by the bound, without the look-ahead's few hundred steps.
+    driving_surely_clears(scene, start, pedestrians, lead_s, margin_m, params)
+        || look_ahead_m(scene, start, pedestrians, lead_s, margin_m, |car| {
+            car.advance(params.driving_accel_mps2(car.speed_mps), LOOKAHEAD_STEP_S)
+        }) >= margin_m
 }
 
 /// Whether a vehicle driving on under `DRIVING`'s speed control surely keeps more than
@@ -61,7 +57,7 @@ pub fn driving_keeps_m(
 /// line by the time that speed would take it there, and until then no pedestrian,
 /// walking on from `lead_s`, comes within `margin_m` of its lane-wide band. A `false`
 /// says only that the look-ahead must decide.
-pub fn driving_surely_clears(
+fn driving_surely_clears(
     scene: &Scene,
     start: Kinematics,
     pedestrians: &[PedestrianTrack],
@@ -219,12 +215,7 @@ mod tests {
                                 lead_s,
                                 f64::NEG_INFINITY,
                                 |car| {
-                                    let accel = (-params.speed_gain_per_s
-                                        * (car.speed_mps - params.speed_limit_mps))
-                                        .clamp(
-                                            -params.comfort_accel_mps2,
-                                            params.comfort_accel_mps2,
-                                        );
+                                    let accel = params.driving_accel_mps2(car.speed_mps);
                                     car.advance(accel, LOOKAHEAD_STEP_S)
                                 },
                             );

@@ -195,6 +195,14 @@ impl Params {
         speed_mps * speed_mps / (2.0 * p.comfort_accel_mps2) + p.brake_delay_s * speed_mps
     }
 
+    /// `DRIVING`'s speed control (SPEC section 3.3): towards `v_limit` at `k_s`, never
+    /// harder than `a_cmf` either way.
+    pub fn driving_accel_mps2(&self, speed_mps: f64) -> f64 {
+        let p = &self.0;
+        (-p.speed_gain_per_s * (speed_mps - p.speed_limit_mps))
+            .clamp(-p.comfort_accel_mps2, p.comfort_accel_mps2)
+    }
+
     /// `d_max = v^2 / (2 a_max) + t_delay v`.
     pub fn max_stop_distance_m(&self, speed_mps: f64) -> f64 {
         let p = &self.0;

@@ -5,7 +5,7 @@
 //! the current mode, then compute the new mode's command (SPEC section 3.3).
 
 use super::contract::{clear_distance_m, fallback_at, Fallback};
-use super::escape::{clearance_m, driving_keeps_m, driving_surely_clears};
+use super::escape::{clearance_m, driving_keeps_m};
 use super::geometry::{PedestrianTrack, RoadGeometry};
 use super::history::{CommandHistory, Kinematics};
 use super::mode::{Cause, Command, InputField, Mode, Reason};
@@ -651,17 +651,15 @@ fn decide_while_driving(
 /// from where the vehicle now is, keeps `min_clearance_m` from every relevant pedestrian
 /// (SPEC section 8.19). The time advantage assumes the vehicle keeps its speed; one
 /// whose commands are lost slows on their fallbacks, and the margin `tau_max` no longer
-/// covers the crossing. Most ticks settle it without the look-ahead.
+/// covers the crossing.
 fn pass_keeps_clear(
     scene: &Scene,
     predicted: Kinematics,
     relevant: &[PedestrianTrack],
     params: &Params,
 ) -> bool {
-    let lead_s = params.brake_delay_s;
-    let margin_m = params.min_clearance_m;
-    driving_surely_clears(scene, predicted, relevant, lead_s, margin_m, params)
-        || driving_keeps_m(scene, predicted, relevant, lead_s, margin_m, params)
+    let (lead_s, margin_m) = (params.brake_delay_s, params.min_clearance_m);
+    driving_keeps_m(scene, predicted, relevant, lead_s, margin_m, params)
 }
 
 /// `guarded`: the vehicle cannot stop at the stopping point. Speed up at `a_cmf` if that
@@ -792,7 +790,7 @@ fn mode_command(
     let a_cmf = params.comfort_accel_mps2;
     // DRIVING also acts on the predicted speed: with a brake delay, feedback on the
     // measured speed alone oscillates once `k_s * t_delay` nears pi / 2.
-    let driving = (-k_s * (predicted.speed_mps - params.speed_limit_mps)).clamp(-a_cmf, a_cmf);
+    let driving = params.driving_accel_mps2(predicted.speed_mps);
     let d = predicted.distance_to_stop_m;
     let v = predicted.speed_mps;
     match state.mode {

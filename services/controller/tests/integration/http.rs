@@ -617,8 +617,8 @@ async fn a_token_does_only_what_its_scopes_grant() {
     ))
     .unwrap();
     let api = Api::with_tokens("scopes", tokens);
-    let as_ops = [("authorization", bearer(rules_only))];
-    let as_ops: Vec<(&str, &str)> = as_ops.iter().map(|(k, v)| (*k, v.as_str())).collect();
+    let ops_header = bearer(rules_only);
+    let as_ops = [("authorization", ops_header.as_str())];
     // Outside its scope: 403 naming the scope it needed, with RFC 6750's challenge.
     let reply = api
         .send(json_request(
@@ -660,8 +660,8 @@ async fn a_token_does_only_what_its_scopes_grant() {
         .send(json_request(Method::PUT, "/v1/rules/CA", &rule, &as_ops))
         .await;
     assert_eq!(reply.status, StatusCode::OK, "{:?}", reply.json());
-    let as_auditor = [("authorization", bearer(auditor))];
-    let as_auditor: Vec<(&str, &str)> = as_auditor.iter().map(|(k, v)| (*k, v.as_str())).collect();
+    let auditor_header = bearer(auditor);
+    let as_auditor = [("authorization", auditor_header.as_str())];
     let reply = api
         .send(json_request(
             Method::GET,
