@@ -1,7 +1,7 @@
 # The Kubernetes deployment: `kubectl apply -k deploy` (see deploy/README.md).
 #
 # It sits here, above deploy/k8s/, so that the ConfigMaps are generated from
-# deploy/zenoh/*.json5 themselves (kustomize reads no file outside its own folder): there
+# deploy/zenoh/ themselves (kustomize reads no file outside its own folder): there
 # is no copy of the Zenoh configuration to drift. The generated names carry a hash of the
 # content, and kustomize rewrites the Deployments' references to them, so a changed
 # configuration rolls the pods.
@@ -28,3 +28,4 @@ configMapGenerator:
   - name: zenoh-client-config
     files:
       - zenoh.json5=zenoh/client.json5
+      - fleet.toml=zenoh/fleet.toml

@@ -60,6 +60,8 @@ services:
       - controller
       - --zenoh-password-file
       - /run/secrets/zenoh-controller-password
+      - --fleet-registry
+      - /etc/crosswalk/fleet.toml
     environment:
       ZENOH_CONFIG: /etc/crosswalk/zenoh.json5
       RUST_LOG: info
@@ -67,6 +69,12 @@ services:
       - type: bind
         source: ../zenoh/client.json5
         target: /etc/crosswalk/zenoh.json5
+        read_only: true
+      # Whose vehicles a gateway's batches may carry: the registry the router's access
+      # control is made from.
+      - type: bind
+        source: ../zenoh/fleet.toml
+        target: /etc/crosswalk/fleet.toml
         read_only: true
       - type: volume
         source: controller-a-data
@@ -115,6 +123,8 @@ services:
       - controller
       - --zenoh-password-file
       - /run/secrets/zenoh-controller-password
+      - --fleet-registry
+      - /etc/crosswalk/fleet.toml
     environment:
       ZENOH_CONFIG: /etc/crosswalk/zenoh.json5
       RUST_LOG: info
@@ -122,6 +132,12 @@ services:
       - type: bind
         source: ../zenoh/client.json5
         target: /etc/crosswalk/zenoh.json5
+        read_only: true
+      # Whose vehicles a gateway's batches may carry: the registry the router's access
+      # control is made from.
+      - type: bind
+        source: ../zenoh/fleet.toml
+        target: /etc/crosswalk/fleet.toml
         read_only: true
       - type: volume
         source: controller-b-data

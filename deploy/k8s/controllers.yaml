@@ -55,6 +55,8 @@ spec:
             - controller
             - --zenoh-password-file
             - /run/secrets/zenoh-controller-password
+            - --fleet-registry
+            - /etc/crosswalk/fleet.toml
           env:
             - name: ZENOH_CONFIG
               value: /etc/crosswalk/zenoh.json5
@@ -120,6 +122,10 @@ spec:
             items:
               - key: zenoh.json5
                 path: zenoh.json5
+              # Whose vehicles a gateway's batches may carry: the registry the
+              # router's access control is made from.
+              - key: fleet.toml
+                path: fleet.toml
         - name: zenoh-password
           secret:
             secretName: crosswalk-zenoh
@@ -200,6 +206,8 @@ spec:
             - controller
             - --zenoh-password-file
             - /run/secrets/zenoh-controller-password
+            - --fleet-registry
+            - /etc/crosswalk/fleet.toml
           env:
             - name: ZENOH_CONFIG
               value: /etc/crosswalk/zenoh.json5
@@ -265,6 +273,10 @@ spec:
             items:
               - key: zenoh.json5
                 path: zenoh.json5
+              # Whose vehicles a gateway's batches may carry: the registry the
+              # router's access control is made from.
+              - key: fleet.toml
+                path: fleet.toml
         - name: zenoh-password
           secret:
             secretName: crosswalk-zenoh

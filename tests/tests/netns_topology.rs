@@ -891,6 +891,8 @@ impl Deployment {
             s("127.0.0.1:8080"),
             s("--data-dir"),
             dir.join(format!("data-{shard}")).display().to_string(),
+            s("--fleet-registry"),
+            repo_root().join(FLEET).display().to_string(),
         ]
     }
 }

@@ -110,6 +110,22 @@ pub struct Gateway {
     vehicle_prefixes: Vec<String>,
 }
 
+impl Gateway {
+    /// The gateway's user name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Whether `vehicle_id` is one of the gateway's vehicles (starts with one of its
+    /// prefixes): the only vehicles its batches may carry. The router cannot see inside a
+    /// batch, so the controller checks this for each perception in it.
+    pub fn speaks_for(&self, vehicle_id: &str) -> bool {
+        self.vehicle_prefixes
+            .iter()
+            .any(|prefix| vehicle_id.starts_with(prefix.as_str()))
+    }
+}
+
 /// One vehicle on its own keys; its id is its user name.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -225,6 +241,21 @@ impl Registry {
             }
         }
         Ok(())
+    }
+
+    /// The key prefix the registry's rules are under.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The gateway that may put batches from `source` (`batch/<source>/perception`): the
+    /// one named `source`, else the one with a vehicle prefix `source` starts with.
+    /// `None`: no identity may, so the router lets no such batch through.
+    pub fn batch_gateway(&self, source: &str) -> Option<&Gateway> {
+        self.gateway
+            .iter()
+            .find(|g| g.name == source)
+            .or_else(|| self.gateway.iter().find(|g| g.speaks_for(source)))
     }
 
     /// The number of identities.
@@ -769,6 +800,28 @@ mod tests {
             "declare_subscriber",
             "vehicle/*/command"
         ));
+    }
+
+    #[test]
+    fn the_batches_a_gateway_may_put_are_the_ones_the_controller_answers_for_it() {
+        let registry = Registry::parse(FLEET).unwrap();
+        let config = config(FLEET);
+        let acl = &config["access_control"];
+        for source in ["depot", "d-7", "d-", "car-1", "other", "dep"] {
+            let router_lets_in = allowed(
+                acl,
+                "depot",
+                "ingress",
+                "put",
+                &format!("batch/{source}/perception"),
+            );
+            let gateway = registry.batch_gateway(source).map(Gateway::name);
+            assert_eq!(router_lets_in, gateway == Some("depot"), "{source}");
+        }
+        let depot = registry.batch_gateway("depot").unwrap();
+        assert!(depot.speaks_for("d-17") && depot.speaks_for("d-"));
+        // What the router cannot see: the ids inside the batch.
+        assert!(!depot.speaks_for("car-1") && !depot.speaks_for("x-d-1") && !depot.speaks_for(""));
     }
 
     #[test]

@@ -79,6 +79,7 @@ impl CliError {
             | CliError::ReadFleet { .. }
             | CliError::BadFleet { .. }
             | CliError::Service(ServiceError::Tokens(_))
+            | CliError::Service(ServiceError::Registry { .. })
             | CliError::Service(ServiceError::Bus(BusError::Config(_))) => 2,
             CliError::Runtime(_)
             | CliError::Service(_)

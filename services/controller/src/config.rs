@@ -63,6 +63,12 @@ pub struct ServeArgs {
     /// API tokens for writes, comma separated (`name:scopes:token,name:token,...`).
     #[arg(long, env = "CROSSWALK_API_TOKENS", hide_env_values = true)]
     pub api_tokens: Option<String>,
+    /// The fleet registry the router's access control is made from (`acl --fleet`): with
+    /// it, a batch is answered only for the vehicles its gateway speaks for (the ids
+    /// under the gateway's `vehicle_prefixes`), which the router cannot check because the
+    /// ids are inside the message. Read again on SIGHUP.
+    #[arg(long, env = "CROSSWALK_FLEET_REGISTRY")]
+    pub fleet_registry: Option<PathBuf>,
     #[command(flatten)]
     pub ros2: Ros2Args,
 }
@@ -203,6 +209,7 @@ pub struct ServiceConfig {
     pub data_dir: PathBuf,
     pub api_tokens_file: Option<PathBuf>,
     pub api_tokens: Option<String>,
+    pub fleet_registry: Option<PathBuf>,
     pub ros2: Ros2Options,
 }
 
@@ -282,6 +289,7 @@ impl ServeArgs {
             data_dir: self.data_dir,
             api_tokens_file: self.api_tokens_file,
             api_tokens: self.api_tokens,
+            fleet_registry: self.fleet_registry,
             ros2,
         })
     }

@@ -10,6 +10,7 @@ pub mod config;
 pub mod fleet;
 pub mod http;
 pub mod intake;
+pub mod live;
 pub mod metrics;
 pub mod pomdp_tables;
 pub mod service;

@@ -18,6 +18,11 @@ pub enum Rejection {
     Batch(BatchFault),
     /// A batch from a new source while the instance already answers as many as it may.
     BatchSources,
+    /// A batch from a source that no gateway of the fleet registry may put.
+    BatchSource,
+    /// A perception in a batch for a vehicle its gateway does not speak for (not under
+    /// one of the gateway's prefixes in the fleet registry).
+    BatchVehicle,
     /// A ROS 2 sample refused before it became a perception.
     Ros2(Ros2Fault),
 }
@@ -54,12 +59,14 @@ impl Rejection {
             Rejection::Batch(BatchFault::Payload) => "batch_payload",
             Rejection::Batch(BatchFault::Size) => "batch_size",
             Rejection::BatchSources => "batch_sources",
+            Rejection::BatchSource => "batch_source",
+            Rejection::BatchVehicle => "batch_vehicle",
             Rejection::Ros2(fault) => fault.as_str(),
         }
     }
 }
 
-const REJECTION_LABELS: [&str; 22] = [
+const REJECTION_LABELS: [&str; 24] = [
     "payload",
     "vehicle_id",
     "state_code",
@@ -77,6 +84,8 @@ const REJECTION_LABELS: [&str; 22] = [
     "batch_payload",
     "batch_size",
     "batch_sources",
+    "batch_source",
+    "batch_vehicle",
     "ros2_cdr",
     "ros2_type_hash",
     "ros2_attachment",
@@ -435,12 +444,20 @@ mod tests {
             Rejection::Batch(BatchFault::Payload),
             Rejection::Batch(BatchFault::Size),
             Rejection::BatchSources,
+            Rejection::BatchSource,
+            Rejection::BatchVehicle,
         ] {
             m.count_rejection(rejection);
         }
         assert_eq!(m.rejections("other"), 0);
         let text = m.render(0);
-        for label in ["batch_payload", "batch_size", "batch_sources"] {
+        for label in [
+            "batch_payload",
+            "batch_size",
+            "batch_sources",
+            "batch_source",
+            "batch_vehicle",
+        ] {
             assert!(
                 text.contains(&format!(
                     "crosswalk_perceptions_rejected_total{{field=\"{label}\"}} 1"

@@ -6,6 +6,7 @@
 //! service in-process on `127.0.0.1:0` and stop it when they are done.
 
 use std::future::Future;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -16,11 +17,13 @@ use crate::clock::Clock;
 use crate::config::ServiceConfig;
 use crate::fleet::{Fleet, FleetLimits};
 use crate::http::{self, ApiState, TokenSource, Tokens, TokensError};
+use crate::live::Live;
 use crate::metrics::Metrics;
 use crate::pomdp_tables::PomdpTables;
 use crate::settings::LiveSettings;
 use crate::store::Store;
 use crate::sync::{self, SyncContext};
+use crosswalk_bus::acl::Registry;
 use crosswalk_law::policy::pomdp::PedestrianRates;
 use crosswalk_law::policy::PolicyKind;
 use crosswalk_law::rule_table::RuleTable;
@@ -45,6 +48,8 @@ pub enum ServiceError {
     Sync(#[source] zenoh::Error),
     #[error("POMDP: {0}")]
     Pomdp(#[from] crosswalk_law::policy::pomdp::PomdpError),
+    #[error("--fleet-registry {}: {message}", path.display())]
+    Registry { path: PathBuf, message: String },
 }
 
 fn duration_ns(d: std::time::Duration) -> u64 {
@@ -89,6 +94,12 @@ pub fn open(
     if tokens.is_empty() {
         tracing::warn!("no API tokens configured: the operator API refuses every write");
     }
+    let registry = load_registry(config)?;
+    if registry.is_none() {
+        tracing::info!(
+            "no fleet registry (--fleet-registry): batches are answered for any vehicle in them"
+        );
+    }
     warn_on_bbr();
     let controller = Controller {
         settings: Arc::new(LiveSettings::new(settings)),
@@ -102,6 +113,7 @@ pub fn open(
         })),
         metrics: Arc::new(Metrics::default()),
         clock: Clock::new(),
+        registry: Arc::new(Live::new(registry)),
     };
     Ok(Instance {
         controller,
@@ -123,9 +135,34 @@ fn load_tokens(config: &ServiceConfig) -> Result<Tokens, TokensError> {
     Ok(tokens)
 }
 
-/// On SIGHUP, reads the API tokens again and puts them in force; a file that cannot be
-/// used is logged and the tokens in force stay.
-fn reload_tokens_on_hangup(config: &ServiceConfig, source: Arc<TokenSource>) {
+/// The fleet registry of `--fleet-registry`, checked against the service's prefix.
+fn load_registry(config: &ServiceConfig) -> Result<Option<Registry>, ServiceError> {
+    let Some(path) = &config.fleet_registry else {
+        return Ok(None);
+    };
+    let invalid = |message: String| ServiceError::Registry {
+        path: path.clone(),
+        message,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| invalid(e.to_string()))?;
+    let registry = Registry::parse(&text).map_err(|e| invalid(e.to_string()))?;
+    if registry.prefix() != config.keys.prefix() {
+        return Err(invalid(format!(
+            "its prefix is {:?}, this controller's --prefix {:?}",
+            registry.prefix(),
+            config.keys.prefix()
+        )));
+    }
+    Ok(Some(registry))
+}
+
+/// On SIGHUP, reads the API tokens and the fleet registry again and puts them in force;
+/// a file that cannot be used is logged and what is in force from it stays.
+fn reload_on_hangup(
+    config: &ServiceConfig,
+    tokens: Arc<TokenSource>,
+    registry: Arc<Live<Option<Registry>>>,
+) {
     #[cfg(unix)]
     {
         let mut hangups = match tokio::signal::unix::signal(
@@ -133,7 +170,7 @@ fn reload_tokens_on_hangup(config: &ServiceConfig, source: Arc<TokenSource>) {
         ) {
             Ok(stream) => stream,
             Err(err) => {
-                tracing::warn!(error = %err, "cannot listen for SIGHUP: API tokens are read at start only");
+                tracing::warn!(error = %err, "cannot listen for SIGHUP: API tokens and the fleet registry are read at start only");
                 return;
             }
         };
@@ -141,21 +178,36 @@ fn reload_tokens_on_hangup(config: &ServiceConfig, source: Arc<TokenSource>) {
         tokio::spawn(async move {
             while hangups.recv().await.is_some() {
                 match load_tokens(&config) {
-                    Ok(tokens) => {
-                        tracing::info!(tokens = tokens.len(), "API tokens read again (SIGHUP)");
-                        source.replace(tokens);
+                    Ok(read) => {
+                        tracing::info!(tokens = read.len(), "API tokens read again (SIGHUP)");
+                        tokens.replace(read);
                     }
                     Err(err) => tracing::error!(
                         error = %err,
                         "API tokens not read again (SIGHUP): the tokens in force stay"
                     ),
                 }
+                if config.fleet_registry.is_some() {
+                    match load_registry(&config) {
+                        Ok(read) => {
+                            tracing::info!(
+                                identities = read.as_ref().map_or(0, Registry::identities),
+                                "fleet registry read again (SIGHUP)"
+                            );
+                            registry.replace(read);
+                        }
+                        Err(err) => tracing::error!(
+                            error = %err,
+                            "fleet registry not read again (SIGHUP): the registry in force stays"
+                        ),
+                    }
+                }
             }
         });
     }
     #[cfg(not(unix))]
     {
-        let _ = (config, source);
+        let _ = (config, tokens, registry);
     }
 }
 
@@ -192,7 +244,11 @@ pub async fn run(
         ready,
     } = instance;
     let bus = bus::start(&config, controller.clone()).await?;
-    reload_tokens_on_hangup(&config, Arc::clone(&tokens));
+    reload_on_hangup(
+        &config,
+        Arc::clone(&tokens),
+        Arc::clone(&controller.registry),
+    );
 
     let stamps = {
         let guard = match store.lock() {

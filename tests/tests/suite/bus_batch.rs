@@ -416,3 +416,121 @@ async fn a_source_past_the_limit_is_refused_before_its_vehicles_are_taken_on() {
     gateway.close().await.ok();
     controller.stop().await;
 }
+
+const REGISTRY: &str = r#"
+    [router]
+    listen = ["tcp/[::]:7447"]
+    users_file = "/run/secrets/zenoh-users"
+
+    [[controller]]
+    name = "controller"
+
+    [[gateway]]
+    name = "depot"
+    vehicle_prefixes = ["d-"]
+
+    [[vehicle]]
+    id = "car-1"
+"#;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_gateway_is_answered_only_for_the_vehicles_the_fleet_registry_gives_it() {
+    let dir = crosswalk_tests::temp_dir("registry");
+    std::fs::create_dir_all(&dir).unwrap();
+    let registry = dir.join("fleet.toml");
+    std::fs::write(&registry, REGISTRY).unwrap();
+    let registry_arg = registry.to_string_lossy().into_owned();
+    let controller = RunningController::start(&[
+        "--instance-id",
+        "batch-registry",
+        "--stale-after-ms",
+        "30000",
+        "--fleet-registry",
+        &registry_arg,
+    ])
+    .await;
+    let gateway = peer(&[&controller.endpoint]).await;
+    let (_replies_sub, mut replies) = listen(&gateway, "crosswalk/v1/batch/*/command").await;
+    let (_own_sub, mut own) = listen(&gateway, "crosswalk/v1/vehicle/car-1/command").await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let metrics = &controller.controller.metrics;
+
+    // car-1 on its own key, a pedestrian ahead.
+    send(&gateway, &perception("car-1", 5, 20.0, 4.5, &[(-1.0, 1.2)])).await;
+    let command = car_1_answered(&mut own, 5).await;
+    assert_eq!(command.mode(), wire::Mode::Yielding);
+
+    // The depot's batch speaks for car-1 too, with a later sequence and an empty road:
+    // refused, counted, and car-1's own next perception is still the one applied.
+    send_batch(
+        &gateway,
+        "depot",
+        vec![
+            perception("car-1", 100, 20.0, 4.5, &[]),
+            perception("d-1", 1, 30.0, 4.5, &[]),
+        ],
+    )
+    .await;
+    let answer = next_batch(&mut replies, "depot").await;
+    let ids: Vec<&str> = answer
+        .commands
+        .iter()
+        .map(|c| c.vehicle_id.as_str())
+        .collect();
+    assert_eq!(ids, ["d-1"]);
+    assert_eq!(metrics.rejections("batch_vehicle"), 1);
+    send(&gateway, &perception("car-1", 6, 19.5, 4.4, &[(-1.0, 1.2)])).await;
+    let command = car_1_answered(&mut own, 6).await;
+    assert_eq!(command.mode(), wire::Mode::Yielding);
+
+    // A source no gateway may put (a router without the registry's access control let
+    // it through): refused whole, none of its vehicles taken on.
+    send_batch(
+        &gateway,
+        "rogue",
+        vec![perception("d-2", 1, 30.0, 4.5, &[])],
+    )
+    .await;
+    wait_until("the rogue batch counted", || {
+        metrics.rejections("batch_source") == 1
+    })
+    .await;
+    assert_eq!(controller.controller.fleet.len(), 2);
+
+    // The registry in force is the one read last (SIGHUP): with the depot's prefix
+    // taken away, its vehicles are refused from the next batch on.
+    controller.controller.registry.replace(Some(
+        crosswalk_bus::acl::Registry::parse(&REGISTRY.replace(r#"["d-"]"#, r#"["e-"]"#)).unwrap(),
+    ));
+    send_batch(
+        &gateway,
+        "depot",
+        vec![
+            perception("d-1", 2, 29.9, 4.5, &[]),
+            perception("e-1", 1, 30.0, 4.5, &[]),
+        ],
+    )
+    .await;
+    let answer = loop {
+        let answer = next_batch(&mut replies, "depot").await;
+        if answer.commands.iter().any(|c| c.vehicle_id == "e-1") {
+            break answer;
+        }
+    };
+    assert_eq!(answer.commands.len(), 1, "{answer:?}");
+    assert_eq!(metrics.rejections("batch_vehicle"), 2);
+    gateway.close().await.ok();
+    controller.stop().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+async fn car_1_answered(
+    own: &mut UnboundedReceiver<(String, Vec<u8>)>,
+    sequence: u64,
+) -> wire::AccelerationCommand {
+    next_matching(own, WAIT, move |_, payload| {
+        let command = decode_command(payload);
+        (command.perception_sequence == sequence).then_some(command)
+    })
+    .await
+}

@@ -113,7 +113,7 @@ impl Shared {
         if last == 0 || now.saturating_sub(last) >= 1_000_000_000 {
             self.last_batch_warning_ns
                 .store(now.max(1), Ordering::Relaxed);
-            tracing::warn!(source = %source, reason = %detail, "perception batch refused");
+            tracing::warn!(source = %source, reason = %detail, "perception batch, or a perception in it, refused");
         }
     }
 
@@ -157,6 +157,22 @@ impl Shared {
         metrics
             .perceptions_received
             .fetch_add(batch.perceptions.len() as u64, Ordering::Relaxed);
+        let registry = controller.registry.current();
+        let gateway = match registry.as_ref() {
+            None => None,
+            Some(registry) => match registry.batch_gateway(source) {
+                Some(gateway) => Some(gateway),
+                None => {
+                    // Past a router whose access control is not the registry's.
+                    self.refuse_batch(
+                        source,
+                        Rejection::BatchSource,
+                        "no gateway of the fleet registry puts this source's batches",
+                    );
+                    return;
+                }
+            },
+        };
         // Before any perception is stepped: a vehicle stepped but never answered would
         // have its fail-safe commands sent on keys of its own.
         let full = {
@@ -175,6 +191,16 @@ impl Shared {
             let vehicle_id = perception.vehicle_id.as_str();
             if !self.serves(vehicle_id) {
                 metrics.count_rejection(Rejection::Invalid(InputField::VehicleId));
+                continue;
+            }
+            if gateway.is_some_and(|gateway| !gateway.speaks_for(vehicle_id)) {
+                // Another identity's vehicle: taking it on would let this gateway
+                // move that vehicle's sequence on and have its commands sent here.
+                self.refuse_batch(
+                    source,
+                    Rejection::BatchVehicle,
+                    "a vehicle in the batch is not one its gateway speaks for",
+                );
                 continue;
             }
             let outcome = controller

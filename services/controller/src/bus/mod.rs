@@ -49,8 +49,10 @@ use crate::clock::Clock;
 use crate::config::ServiceConfig;
 use crate::fleet::Fleet;
 use crate::intake::IntakeLimits;
+use crate::live::Live;
 use crate::metrics::Metrics;
 use crate::settings::LiveSettings;
+use crosswalk_bus::acl::Registry;
 
 mod batch_routes;
 mod decisions;
@@ -98,6 +100,10 @@ pub struct Controller {
     pub fleet: Arc<Fleet>,
     pub metrics: Arc<Metrics>,
     pub clock: Clock,
+    /// The fleet registry (`--fleet-registry`), which says whose vehicles a batch may
+    /// carry; `None`: any batch is answered for every vehicle in it that this instance
+    /// serves.
+    pub registry: Arc<Live<Option<Registry>>>,
 }
 
 struct Shared {

@@ -143,44 +143,9 @@ impl Scopes {
     }
 }
 
-/// The tokens in force, replaced whole when the operator rotates them: a request checks
-/// its token against the set in force when it arrives, so a token rotated out is refused
-/// from the replacement on.
-pub struct TokenSource {
-    current: std::sync::RwLock<std::sync::Arc<Tokens>>,
-}
-
-impl TokenSource {
-    pub fn new(tokens: Tokens) -> TokenSource {
-        TokenSource {
-            current: std::sync::RwLock::new(std::sync::Arc::new(tokens)),
-        }
-    }
-
-    /// The tokens in force now.
-    pub fn current(&self) -> std::sync::Arc<Tokens> {
-        let guard = match self.current.read() {
-            Ok(guard) => guard,
-            Err(poisoned) => poisoned.into_inner(),
-        };
-        std::sync::Arc::clone(&guard)
-    }
-
-    /// Puts `tokens` in force.
-    pub fn replace(&self, tokens: Tokens) {
-        let mut guard = match self.current.write() {
-            Ok(guard) => guard,
-            Err(poisoned) => poisoned.into_inner(),
-        };
-        *guard = std::sync::Arc::new(tokens);
-    }
-}
-
-impl fmt::Debug for TokenSource {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        self.current().fmt(f)
-    }
-}
+/// The tokens in force, replaced whole when the operator rotates them (SIGHUP): a
+/// request checks its token against the set in force when it arrives.
+pub type TokenSource = crate::live::Live<Tokens>;
 
 /// A token file or value that cannot be used.
 #[derive(Debug, thiserror::Error)]
