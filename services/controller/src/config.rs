@@ -56,13 +56,17 @@ pub struct ServeArgs {
     /// Where the rules, parameters and audit log are kept (SQLite).
     #[arg(long, default_value = "crosswalk-data")]
     pub data_dir: PathBuf,
-    /// File of API tokens for writes, one `name:scopes:token`, `name:token` (every scope)
+    /// File of API tokens, one `name:scopes:token`, `name:token` (every scope)
     /// or bare token per line.
     #[arg(long, env = "CROSSWALK_API_TOKENS_FILE")]
     pub api_tokens_file: Option<PathBuf>,
-    /// API tokens for writes, comma separated (`name:scopes:token,name:token,...`).
+    /// API tokens, comma separated (`name:scopes:token,name:token,...`).
     #[arg(long, env = "CROSSWALK_API_TOKENS", hide_env_values = true)]
     pub api_tokens: Option<String>,
+    /// Reading the vehicles, rules, parameters and metrics needs a token with the `read`
+    /// scope (health, readiness and the API document stay open for probes).
+    #[arg(long)]
+    pub api_reads_need_token: bool,
     /// The fleet registry the router's access control is made from (`acl --fleet`): with
     /// it, a batch is answered only for the vehicles its gateway speaks for (the ids
     /// under the gateway's `vehicle_prefixes`), which the router cannot check because the
@@ -209,6 +213,7 @@ pub struct ServiceConfig {
     pub data_dir: PathBuf,
     pub api_tokens_file: Option<PathBuf>,
     pub api_tokens: Option<String>,
+    pub api_reads_need_token: bool,
     pub fleet_registry: Option<PathBuf>,
     pub ros2: Ros2Options,
 }
@@ -289,6 +294,7 @@ impl ServeArgs {
             data_dir: self.data_dir,
             api_tokens_file: self.api_tokens_file,
             api_tokens: self.api_tokens,
+            api_reads_need_token: self.api_reads_need_token,
             fleet_registry: self.fleet_registry,
             ros2,
         })

@@ -283,6 +283,7 @@ pub async fn run(
             now: Arc::new(move || clock.now()),
             on_change,
             ready: Arc::clone(&ready),
+            reads_need_token: config.api_reads_need_token,
         };
         let mut stopped = http_stopped;
         tokio::spawn(http::serve(listener, state, async move {

@@ -68,6 +68,16 @@ pub mod action {
     pub const DELETE_RULE: &str = "delete_rule";
     /// The controller parameters were written (`target` = `params`).
     pub const PUT_PARAMS: &str = "put_params";
+
+    /// The operator API scope a token needs for `action`, which the token that made an
+    /// entry therefore held (`None`: an action this version does not know).
+    pub fn scope(action: &str) -> Option<&'static str> {
+        match action {
+            PUT_RULE | DELETE_RULE => Some("rules.write"),
+            PUT_PARAMS => Some("params.write"),
+            _ => None,
+        }
+    }
 }
 
 /// The `target` of params audit entries.
@@ -213,6 +223,8 @@ pub struct AuditEntry {
     pub actor: String,
     /// One of the [`action`] constants.
     pub action: String,
+    /// The scope under which the actor's token made the change ([`action::scope`]).
+    pub scope: Option<&'static str>,
     /// `rules/<STATE>` or `params`.
     pub target: String,
     /// The revision the write created.
@@ -513,13 +525,15 @@ impl Store {
             let before: Option<String> = row.get(5)?;
             let after: Option<String> = row.get(6)?;
             let revision: i64 = row.get(7)?;
+            let action: String = row.get(3)?;
             let what = |column: &str| format!("audit row {id}: {column}");
             entries.push(AuditEntry {
                 id,
                 at_ns: u64::try_from(at_ns)
                     .map_err(|_| corrupt(format!("{} = {at_ns} is negative", what("at_ns"))))?,
                 actor: row.get(2)?,
-                action: row.get(3)?,
+                scope: action::scope(&action),
+                action,
                 target: row.get(4)?,
                 revision: u64::try_from(revision).map_err(|_| {
                     corrupt(format!("{} = {revision} is negative", what("revision")))

@@ -1,6 +1,9 @@
 //! Bearer tokens for the operator API.
 //!
-//! Writes (and reading the audit log) need `Authorization: Bearer <token>`. Tokens come
+//! Writes (and reading the audit log) need `Authorization: Bearer <token>`; so do the
+//! other reads (vehicles, rules, parameters, metrics) when the controller runs with
+//! `--api-reads-need-token`, while health, readiness and the API document stay open for
+//! probes. Tokens come
 //! from a file ([`Tokens::from_file`], [`Tokens::parse`]) or an environment variable's
 //! value ([`Tokens::from_env_value`]); each has a name, which the audit log records as
 //! the actor, and scopes ([`Scope`]): what it may do. A token without the scope a
@@ -11,9 +14,11 @@
 //! # Formats
 //!
 //! File: one entry per line, `name:scopes:token`, `name:token` or a bare `token` (named
-//! `token-N`, N counting entries from 1); `scopes` is one or more of `rules.write`,
-//! `params.write` and `audit.read` joined by `+`, or `all`; an entry without scopes has
-//! all of them. Blank lines and lines starting with `#` are ignored (there are no
+//! `token-N`, N counting entries from 1); `scopes` is one or more of `read`,
+//! `rules.write`, `params.write` and `audit.read` joined by `+`, or `all`; an entry
+//! without scopes has all of them. The scopes are independent: a token for a dashboard
+//! is `read`, one for an operator who edits rules behind `--api-reads-need-token` is
+//! `read+rules.write`. Blank lines and lines starting with `#` are ignored (there are no
 //! trailing comments: `#` may be part of a token). Environment value: the same entries
 //! separated by commas.
 //!
@@ -56,6 +61,9 @@ struct Entry {
 /// What a token may do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Scope {
+    /// Read the vehicles, the rules, the parameters and the metrics, when the controller
+    /// runs with `--api-reads-need-token` (else anyone may).
+    Read,
     /// Set and delete states' rules (`PUT`, `DELETE /v1/rules/{state}`).
     RulesWrite,
     /// Replace the controller parameters (`PUT /v1/params`).
@@ -65,11 +73,17 @@ pub enum Scope {
 }
 
 impl Scope {
-    pub const ALL: [Scope; 3] = [Scope::RulesWrite, Scope::ParamsWrite, Scope::AuditRead];
+    pub const ALL: [Scope; 4] = [
+        Scope::Read,
+        Scope::RulesWrite,
+        Scope::ParamsWrite,
+        Scope::AuditRead,
+    ];
 
     /// The scope's name in a token file.
     pub fn as_str(self) -> &'static str {
         match self {
+            Scope::Read => "read",
             Scope::RulesWrite => "rules.write",
             Scope::ParamsWrite => "params.write",
             Scope::AuditRead => "audit.read",
@@ -87,6 +101,9 @@ impl Scope {
     /// The `WWW-Authenticate` challenge of a token that lacks this scope (RFC 6750).
     fn challenge(self) -> &'static str {
         match self {
+            Scope::Read => {
+                "Bearer realm=\"crosswalk\", error=\"insufficient_scope\", scope=\"read\""
+            }
             Scope::RulesWrite => {
                 "Bearer realm=\"crosswalk\", error=\"insufficient_scope\", scope=\"rules.write\""
             }
@@ -105,7 +122,7 @@ impl Scope {
 pub struct Scopes(u8);
 
 impl Scopes {
-    pub const ALL: Scopes = Scopes(0b111);
+    pub const ALL: Scopes = Scopes(0b1111);
 
     pub fn contains(self, scope: Scope) -> bool {
         self.0 & scope.bit() != 0
@@ -126,7 +143,9 @@ impl Scopes {
                 } else {
                     "an unknown scope".to_owned()
                 };
-                format!("{named} (the scopes are rules.write, params.write, audit.read, or all)")
+                format!(
+                    "{named} (the scopes are read, rules.write, params.write, audit.read, or all)"
+                )
             })?;
             bits |= scope.bit();
         }
@@ -394,6 +413,23 @@ impl Needs for ParamsWrite {
 }
 impl Needs for AuditRead {
     const SCOPE: Scope = Scope::AuditRead;
+}
+
+/// A request that reads the fleet, the rules, the parameters or the metrics: let through
+/// unless the controller runs with `--api-reads-need-token`, and then only with a token
+/// that grants [`Scope::Read`].
+#[derive(Debug, Clone, Copy)]
+pub struct Reader;
+
+impl FromRequestParts<ApiState> for Reader {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &ApiState) -> Result<Self, ApiError> {
+        if state.reads_need_token {
+            authorize(&state.tokens.current(), &parts.headers, Scope::Read)?;
+        }
+        Ok(Reader)
+    }
 }
 
 /// The authenticated caller of a request whose token grants `N`'s scope: the token's

@@ -32,7 +32,7 @@ pub struct ErrorBody {
     /// header); GET the resource again, or retry with this ETag in `If-Match`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub current_etag: Option<String>,
-    /// For `insufficient_scope`: the scope the request needed (`rules.write`,
+    /// For `insufficient_scope`: the scope the request needed (`read`, `rules.write`,
     /// `params.write`, `audit.read`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub scope: Option<String>,

@@ -3,20 +3,22 @@
 //!
 //! | route | method | token | what |
 //! | --- | --- | --- | --- |
-//! | `/v1/rules` | GET | | every state's effective rule |
-//! | `/v1/rules/{state}` | GET | | one state's rule, `ETag` = its revision |
-//! | `/v1/rules/{state}` | PUT | yes | override it (body: a rule) |
-//! | `/v1/rules/{state}` | DELETE | yes | restore the shipped row (and return it) |
-//! | `/v1/params` | GET | | the controller parameters, `ETag` = their revision |
-//! | `/v1/params` | PUT | yes | replace them, validated as a whole |
-//! | `/v1/vehicles`, `/v1/vehicles/{id}` | GET | | mode, reason, perception age, last command |
-//! | `/v1/audit?limit=&before=` | GET | yes | who changed what, newest first |
+//! | `/v1/rules` | GET | read* | every state's effective rule |
+//! | `/v1/rules/{state}` | GET | read* | one state's rule, `ETag` = its revision |
+//! | `/v1/rules/{state}` | PUT | rules.write | override it (body: a rule) |
+//! | `/v1/rules/{state}` | DELETE | rules.write | restore the shipped row (and return it) |
+//! | `/v1/params` | GET | read* | the controller parameters, `ETag` = their revision |
+//! | `/v1/params` | PUT | params.write | replace them, validated as a whole |
+//! | `/v1/vehicles`, `/v1/vehicles/{id}` | GET | read* | mode, reason, perception age, last command |
+//! | `/v1/audit?limit=&before=` | GET | audit.read | who changed what, newest first |
 //! | `/healthz`, `/readyz` | GET | | liveness; readiness (503 until the service is ready) |
-//! | `/metrics` | GET | | Prometheus text |
+//! | `/metrics` | GET | read* | Prometheus text |
 //! | `/openapi.json`, `/docs` | GET | | the OpenAPI 3.1 document, a page that renders it |
 //!
-//! Reading the audit log needs a token too: it names the token holders and when they
-//! acted, which is for operators only.
+//! The token column is the scope a request's token must grant. read*: only when the
+//! controller runs with `--api-reads-need-token`; without it anyone who reaches the port
+//! may read. Reading the audit log always needs a token: it names the token holders and
+//! when they acted, which is for operators only.
 //!
 //! # Writes
 //!
@@ -102,6 +104,9 @@ pub struct ApiState {
     pub on_change: Arc<dyn Fn(ConfigChange) + Send + Sync>,
     /// `/readyz` answers 200 while this is true, 503 otherwise.
     pub ready: Arc<AtomicBool>,
+    /// Whether reading the vehicles, rules, parameters and metrics needs a token with
+    /// the `read` scope (`--api-reads-need-token`).
+    pub reads_need_token: bool,
 }
 
 impl std::fmt::Debug for ApiState {
@@ -111,6 +116,7 @@ impl std::fmt::Debug for ApiState {
             .field("fleet", &self.fleet)
             .field("tokens", &self.tokens)
             .field("ready", &self.ready)
+            .field("reads_need_token", &self.reads_need_token)
             .finish_non_exhaustive()
     }
 }

@@ -364,6 +364,9 @@ pub struct AuditEntryDoc {
     pub actor: String,
     /// `put_rule`, `delete_rule` or `put_params`.
     pub action: String,
+    /// The scope the token acted under: `rules.write` for the rules' actions,
+    /// `params.write` for `put_params`.
+    pub scope: Option<String>,
     /// `rules/<STATE>` or `params`.
     pub target: String,
     /// The revision the change created.

@@ -10,7 +10,7 @@ use axum::Json;
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use super::auth::{Actor, AuditRead};
+use super::auth::{Actor, AuditRead, Reader};
 use super::error::ApiError;
 use super::{with_store, ApiState};
 use crate::store::{AuditEntry, MAX_AUDIT_PAGE};
@@ -79,10 +79,15 @@ pub async fn readyz(State(state): State<ApiState>) -> Response {
     path = "/metrics",
     operation_id = "metrics",
     tag = "operations",
-    responses((status = 200, description = "Prometheus text exposition format 0.0.4",
-        content_type = "text/plain; version=0.0.4", body = String))
+    responses(
+        (status = 200, description = "Prometheus text exposition format 0.0.4",
+            content_type = "text/plain; version=0.0.4", body = String),
+        (status = 401, description = "No bearer token, when the controller runs with --api-reads-need-token", body = super::ErrorBody),
+        (status = 403, description = "With --api-reads-need-token: a wrong token, no token configured, or a token without the read scope (`insufficient_scope`)", body = super::ErrorBody),
+    ),
+    security((), ("bearer" = []))
 )]
-pub async fn metrics(State(state): State<ApiState>) -> Response {
+pub async fn metrics(_reader: Reader, State(state): State<ApiState>) -> Response {
     let text = state.metrics.render(state.fleet.len());
     (
         [(

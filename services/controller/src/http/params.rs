@@ -4,7 +4,7 @@ use axum::extract::State;
 use axum::response::Response;
 use axum::Json;
 
-use super::auth::{Actor, ParamsWrite};
+use super::auth::{Actor, ParamsWrite, Reader};
 use super::error::ApiError;
 use super::extract::{IfMatch, JsonBody};
 use super::{with_etag, with_store, ApiState, ConfigChange};
@@ -21,9 +21,12 @@ use crosswalk_law::ControllerParams;
     responses(
         (status = 200, description = "The parameters in force", body = super::openapi::ParamsDoc,
             headers(("ETag" = String, description = "The parameters' revision, quoted (\"0\": the defaults)"))),
-    )
+        (status = 401, description = "No bearer token, when the controller runs with --api-reads-need-token", body = super::ErrorBody),
+        (status = 403, description = "With --api-reads-need-token: a wrong token, no token configured, or a token without the read scope (`insufficient_scope`)", body = super::ErrorBody),
+    ),
+    security((), ("bearer" = []))
 )]
-pub async fn get(State(state): State<ApiState>) -> Response {
+pub async fn get(_reader: Reader, State(state): State<ApiState>) -> Response {
     let settings = state.settings.snapshot();
     with_etag(settings.params_revision(), Json(*settings.params().get()))
 }

@@ -7,7 +7,7 @@ use axum::response::Response;
 use axum::Json;
 use serde::Serialize;
 
-use super::auth::{Actor, RulesWrite};
+use super::auth::{Actor, Reader, RulesWrite};
 use super::error::{unknown_state, ApiError};
 use super::extract::{IfMatch, JsonBody};
 use super::{with_etag, with_store, ApiState, ConfigChange};
@@ -44,9 +44,14 @@ fn rule_response(rule: EffectiveRule) -> Response {
     path = "/v1/rules",
     operation_id = "list_rules",
     tag = "rules",
-    responses((status = 200, description = "The 51 effective rules", body = super::openapi::RuleListDoc))
+    responses(
+        (status = 200, description = "The 51 effective rules", body = super::openapi::RuleListDoc),
+        (status = 401, description = "No bearer token, when the controller runs with --api-reads-need-token", body = super::ErrorBody),
+        (status = 403, description = "With --api-reads-need-token: a wrong token, no token configured, or a token without the read scope (`insufficient_scope`)", body = super::ErrorBody),
+    ),
+    security((), ("bearer" = []))
 )]
-pub async fn list(State(state): State<ApiState>) -> Json<RuleList> {
+pub async fn list(_reader: Reader, State(state): State<ApiState>) -> Json<RuleList> {
     Json(RuleList {
         rules: state.settings.snapshot().rules(),
     })
@@ -64,9 +69,13 @@ pub async fn list(State(state): State<ApiState>) -> Json<RuleList> {
             headers(("ETag" = String, description = "The rule's revision, quoted (\"0\": the shipped row)"))),
         (status = 400, description = "The path's percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 404, description = "Not a state of the table", body = super::ErrorBody),
-    )
+        (status = 401, description = "No bearer token, when the controller runs with --api-reads-need-token", body = super::ErrorBody),
+        (status = 403, description = "With --api-reads-need-token: a wrong token, no token configured, or a token without the read scope (`insufficient_scope`)", body = super::ErrorBody),
+    ),
+    security((), ("bearer" = []))
 )]
 pub async fn get(
+    _reader: Reader,
     State(state): State<ApiState>,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Response, ApiError> {

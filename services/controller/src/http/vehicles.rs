@@ -5,6 +5,7 @@ use axum::extract::{Path, State};
 use axum::Json;
 use serde::Serialize;
 
+use super::auth::Reader;
 use super::error::ApiError;
 use super::ApiState;
 use crate::fleet::VehicleSummary;
@@ -21,9 +22,14 @@ pub struct VehicleList {
     path = "/v1/vehicles",
     operation_id = "list_vehicles",
     tag = "vehicles",
-    responses((status = 200, description = "Every vehicle this instance controls", body = super::openapi::VehicleListDoc))
+    responses(
+        (status = 200, description = "Every vehicle this instance controls", body = super::openapi::VehicleListDoc),
+        (status = 401, description = "No bearer token, when the controller runs with --api-reads-need-token", body = super::ErrorBody),
+        (status = 403, description = "With --api-reads-need-token: a wrong token, no token configured, or a token without the read scope (`insufficient_scope`)", body = super::ErrorBody),
+    ),
+    security((), ("bearer" = []))
 )]
-pub async fn list(State(state): State<ApiState>) -> Json<VehicleList> {
+pub async fn list(_reader: Reader, State(state): State<ApiState>) -> Json<VehicleList> {
     let now = (state.now)();
     Json(VehicleList {
         vehicles: state.fleet.summaries(now),
@@ -41,9 +47,13 @@ pub async fn list(State(state): State<ApiState>) -> Json<VehicleList> {
         (status = 200, description = "The vehicle", body = super::openapi::VehicleDoc),
         (status = 400, description = "The path's percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 404, description = "This instance does not control such a vehicle", body = super::ErrorBody),
-    )
+        (status = 401, description = "No bearer token, when the controller runs with --api-reads-need-token", body = super::ErrorBody),
+        (status = 403, description = "With --api-reads-need-token: a wrong token, no token configured, or a token without the read scope (`insufficient_scope`)", body = super::ErrorBody),
+    ),
+    security((), ("bearer" = []))
 )]
 pub async fn get(
+    _reader: Reader,
     State(state): State<ApiState>,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<Json<VehicleSummary>, ApiError> {

@@ -99,6 +99,7 @@ fn state_in(dir: &Path, tokens: Tokens) -> (ApiState, Arc<Mutex<Vec<ConfigChange
         }),
         on_change: Arc::new(move |change| sink.lock().unwrap().push(change)),
         ready: Arc::new(AtomicBool::new(true)),
+        reads_need_token: false,
     };
     (state, changes)
 }
@@ -672,6 +673,7 @@ async fn a_token_does_only_what_its_scopes_grant() {
         .await;
     assert_eq!(reply.status, StatusCode::OK);
     assert_eq!(reply.json()["entries"][0]["actor"], "ops");
+    assert_eq!(reply.json()["entries"][0]["scope"], "rules.write");
     // The auditor may read the log and change nothing.
     let reply = api
         .send(json_request(
@@ -692,6 +694,82 @@ async fn a_token_does_only_what_its_scopes_grant() {
             .rule(code_ca())
             .unwrap()
             .overridden
+    );
+}
+
+#[tokio::test]
+async fn behind_reads_need_token_only_a_read_token_reads_and_probes_stay_open() {
+    let reader = "read-0123456789abcdef";
+    let writer = "rules-0123456789abcdef";
+    let tokens = Tokens::parse(&format!(
+        "dashboard:read:{reader}\nops:rules.write:{writer}\n"
+    ))
+    .unwrap();
+    let mut api = Api::with_tokens("reads-need-token", tokens);
+    let reads = [
+        "/v1/rules",
+        "/v1/rules/CA",
+        "/v1/params",
+        "/v1/vehicles",
+        "/v1/vehicles/car-1",
+        "/metrics",
+    ];
+    // Open by default: no token, any token.
+    for uri in reads {
+        let reply = api.get(uri).await;
+        assert_ne!(reply.status, StatusCode::UNAUTHORIZED, "{uri}");
+        assert_ne!(reply.status, StatusCode::FORBIDDEN, "{uri}");
+    }
+    api.state.reads_need_token = true;
+    let as_reader = bearer(reader);
+    let as_writer = bearer(writer);
+    for uri in reads {
+        let reply = api.get(uri).await;
+        reply.assert_error(StatusCode::UNAUTHORIZED, "unauthorized");
+        let reply = api
+            .send(json_request(
+                Method::GET,
+                uri,
+                &Value::Null,
+                &[("authorization", as_writer.as_str())],
+            ))
+            .await;
+        let body = reply.assert_error(StatusCode::FORBIDDEN, "insufficient_scope");
+        assert_eq!(body["scope"], "read", "{uri}: {body}");
+        let reply = api
+            .send(json_request(
+                Method::GET,
+                uri,
+                &Value::Null,
+                &[("authorization", as_reader.as_str())],
+            ))
+            .await;
+        // The read itself: the rule, the params, the lists; a vehicle this API has
+        // never heard of is still 404.
+        let expected = if uri == "/v1/vehicles/car-1" {
+            StatusCode::NOT_FOUND
+        } else {
+            StatusCode::OK
+        };
+        assert_eq!(reply.status, expected, "{uri}");
+    }
+    // Probes and the document stay open, so an orchestrator needs no token.
+    for uri in ["/healthz", "/readyz", "/openapi.json", "/docs"] {
+        assert_eq!(api.get(uri).await.status, StatusCode::OK, "{uri}");
+    }
+    // The read scope writes nothing.
+    let (rule, _) = stop_half_lane();
+    let reply = api
+        .send(json_request(
+            Method::PUT,
+            "/v1/rules/CA",
+            &rule,
+            &[("authorization", as_reader.as_str())],
+        ))
+        .await;
+    assert_eq!(
+        reply.assert_error(StatusCode::FORBIDDEN, "insufficient_scope")["scope"],
+        "rules.write"
     );
 }
 

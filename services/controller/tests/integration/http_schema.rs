@@ -70,8 +70,13 @@ struct Operation {
     path: String,
     /// The documented responses by status.
     responses: BTreeMap<u16, Value>,
-    /// Whether the operation declares a security requirement (a bearer token).
+    /// Whether the operation needs a bearer token (a security requirement without the
+    /// empty alternative).
     secured: bool,
+    /// Whether the operation may need a token, by the service's configuration: a
+    /// bearer requirement beside the empty one (the reads, behind
+    /// `--api-reads-need-token`).
+    token_optional: bool,
     params: Vec<Param>,
     /// The schema of the JSON request body, if the operation takes one.
     body: Option<Value>,
@@ -124,7 +129,7 @@ impl Doc {
     }
 
     fn operations(&self) -> Vec<Operation> {
-        let global_security = self.0.get("security").is_some_and(non_empty_array);
+        let global_security = self.0.get("security").is_some_and(requires_token);
         let mut operations = Vec::new();
         let paths = self.0["paths"].as_object().expect("the document has paths");
         for (path, item) in paths {
@@ -147,9 +152,17 @@ impl Doc {
                     })
                     .collect();
                 let secured = match op.get("security") {
-                    Some(security) => non_empty_array(security),
+                    Some(security) => requires_token(security),
                     None => global_security,
                 };
+                let token_optional = !secured
+                    && op
+                        .get("security")
+                        .and_then(Value::as_array)
+                        .is_some_and(|a| {
+                            a.iter()
+                                .any(|r| r.as_object().is_some_and(|o| !o.is_empty()))
+                        });
                 let params = op
                     .get("parameters")
                     .and_then(Value::as_array)
@@ -184,6 +197,7 @@ impl Doc {
                     path: path.clone(),
                     responses,
                     secured,
+                    token_optional,
                     params,
                     body,
                 });
@@ -554,6 +568,16 @@ impl Doc {
 
 fn non_empty_array(value: &Value) -> bool {
     value.as_array().is_some_and(|a| !a.is_empty())
+}
+
+/// Whether a security requirement list makes a token necessary: some requirement, and
+/// none of them empty (`{}`, OpenAPI's "no token is fine too").
+fn requires_token(security: &Value) -> bool {
+    non_empty_array(security)
+        && security.as_array().is_some_and(|a| {
+            a.iter()
+                .all(|r| r.as_object().is_some_and(|o| !o.is_empty()))
+        })
 }
 
 fn types_of(schema: &Value) -> Option<Vec<String>> {
@@ -2010,6 +2034,24 @@ async fn every_documented_operation_keeps_the_documents_promises() {
         harness.fixture.state.ready.store(true, Ordering::Release);
         harness.baseline = harness.snapshot().await;
     }
+    // 401 and 403 on the reads: when the service runs with --api-reads-need-token, the
+    // operations whose token is optional need one.
+    harness.fixture.state.reads_need_token = true;
+    harness.app = router(harness.fixture.state.clone());
+    for op in ops.iter().filter(|op| op.token_optional) {
+        let mut cases = harness.cases_of(op).await;
+        cases.truncate(1);
+        let secured = Operation {
+            secured: true,
+            ..op.clone()
+        };
+        for case in &mut cases {
+            case.label = "reads need a token".into();
+            harness.run(&secured, case).await;
+        }
+    }
+    harness.fixture.state.reads_need_token = false;
+    harness.app = router(harness.fixture.state.clone());
 
     // Every operation was exercised, every documented status seen.
     for op in &harness.ops {

@@ -88,6 +88,7 @@ impl Fixture {
             }),
             on_change: Arc::new(|_| {}),
             ready: Arc::new(AtomicBool::new(true)),
+            reads_need_token: false,
         };
         Fixture { state, _dir: dir }
     }
