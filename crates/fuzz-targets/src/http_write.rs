@@ -125,6 +125,7 @@ pub(crate) fn api_state(dir: &std::path::Path) -> ApiState {
         }),
         on_change: Arc::new(|_| {}),
         ready: Arc::new(AtomicBool::new(true)),
+        reads_need_token: false,
     }
 }
 

@@ -80,6 +80,7 @@ impl CliError {
             | CliError::BadFleet { .. }
             | CliError::Service(ServiceError::Tokens(_))
             | CliError::Service(ServiceError::Registry { .. })
+            | CliError::Service(ServiceError::Tls(_))
             | CliError::Service(ServiceError::Bus(BusError::Config(_))) => 2,
             CliError::Runtime(_)
             | CliError::Service(_)
@@ -140,6 +141,14 @@ enum Command {
         /// Give up after this long, ms.
         #[arg(long, default_value_t = 2000)]
         timeout_ms: u64,
+        /// For an https URL: the CA certificates (PEM) to check the server's certificate
+        /// with; no other is trusted.
+        #[arg(long)]
+        ca_file: Option<PathBuf>,
+        /// For an https URL: the name the server's certificate must carry, when it is
+        /// not the URL's host (e.g. probing 127.0.0.1 of a server named in DNS).
+        #[arg(long, requires = "ca_file")]
+        server_name: Option<String>,
     },
     /// Make the Zenoh router's configuration, its access control included, from a fleet
     /// registry (TOML: controllers, monitors, gateways, vehicles); see docs/service.md,
@@ -182,8 +191,18 @@ pub fn main() -> i32 {
         }
     };
     let done = match cli.command {
-        Command::Healthcheck { url, timeout_ms } => {
-            return healthcheck(&url, Duration::from_millis(timeout_ms))
+        Command::Healthcheck {
+            url,
+            timeout_ms,
+            ca_file,
+            server_name,
+        } => {
+            return healthcheck(
+                &url,
+                Duration::from_millis(timeout_ms),
+                ca_file.as_deref(),
+                server_name,
+            )
         }
         Command::Serve {
             args,
@@ -205,15 +224,37 @@ pub fn main() -> i32 {
 
 /// 0 when `url` answers 200; 1 when it answers anything else or nothing; 2 for a URL
 /// that is not one.
-fn healthcheck(url: &str, timeout: Duration) -> i32 {
-    match crate::http::probe::get_status(url, timeout) {
+fn healthcheck(
+    url: &str,
+    timeout: Duration,
+    ca_file: Option<&Path>,
+    server_name: Option<String>,
+) -> i32 {
+    use crate::http::probe::{self, ProbeError, ProbeTls};
+    let tls = match ca_file.map(|path| ProbeTls::from_ca_file(path, server_name)) {
+        None => None,
+        Some(Ok(tls)) => Some(tls),
+        Some(Err(err)) => {
+            eprintln!("error: --ca-file: {err}");
+            return 2;
+        }
+    };
+    if tls.is_some() && url.starts_with("http://") {
+        eprintln!("error: --ca-file is for https:// URLs");
+        return 2;
+    }
+    match probe::get_status(url, timeout, tls.as_ref()) {
         Ok(200) => 0,
         Ok(status) => {
             eprintln!("unhealthy: {url} answered {status}");
             1
         }
-        Err(crate::http::probe::ProbeError::BadUrl(message)) => {
+        Err(ProbeError::BadUrl(message)) => {
             eprintln!("error: --url: {message}");
+            2
+        }
+        Err(ProbeError::Tls(message)) if tls.is_none() => {
+            eprintln!("error: {message}");
             2
         }
         Err(err) => {

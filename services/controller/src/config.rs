@@ -63,6 +63,13 @@ pub struct ServeArgs {
     /// API tokens, comma separated (`name:scopes:token,name:token,...`).
     #[arg(long, env = "CROSSWALK_API_TOKENS", hide_env_values = true)]
     pub api_tokens: Option<String>,
+    /// Serve the operator API over TLS with this certificate chain (PEM, the server's
+    /// certificate first); needs --api-tls-key. Read again on SIGHUP.
+    #[arg(long, requires = "api_tls_key")]
+    pub api_tls_cert: Option<PathBuf>,
+    /// The private key of --api-tls-cert (PEM: PKCS #8, PKCS #1 or SEC 1).
+    #[arg(long, requires = "api_tls_cert")]
+    pub api_tls_key: Option<PathBuf>,
     /// Reading the vehicles, rules, parameters and metrics needs a token with the `read`
     /// scope (health, readiness and the API document stay open for probes).
     #[arg(long)]
@@ -214,6 +221,8 @@ pub struct ServiceConfig {
     pub api_tokens_file: Option<PathBuf>,
     pub api_tokens: Option<String>,
     pub api_reads_need_token: bool,
+    /// The API's certificate chain and key files: `None`, plain HTTP.
+    pub api_tls: Option<(PathBuf, PathBuf)>,
     pub fleet_registry: Option<PathBuf>,
     pub ros2: Ros2Options,
 }
@@ -295,6 +304,7 @@ impl ServeArgs {
             api_tokens_file: self.api_tokens_file,
             api_tokens: self.api_tokens,
             api_reads_need_token: self.api_reads_need_token,
+            api_tls: self.api_tls_cert.zip(self.api_tls_key),
             fleet_registry: self.fleet_registry,
             ros2,
         })

@@ -16,6 +16,7 @@ use crate::bus::{self, BusError, Controller};
 use crate::clock::Clock;
 use crate::config::ServiceConfig;
 use crate::fleet::{Fleet, FleetLimits};
+use crate::http::tls::ApiTls;
 use crate::http::{self, ApiState, TokenSource, Tokens, TokensError};
 use crate::live::Live;
 use crate::metrics::Metrics;
@@ -48,6 +49,8 @@ pub enum ServiceError {
     Sync(#[source] zenoh::Error),
     #[error("POMDP: {0}")]
     Pomdp(#[from] crosswalk_law::policy::pomdp::PomdpError),
+    #[error("operator API TLS: {0}")]
+    Tls(#[from] http::tls::TlsError),
     #[error("--fleet-registry {}: {message}", path.display())]
     Registry { path: PathBuf, message: String },
 }
@@ -61,6 +64,8 @@ pub struct Instance {
     pub controller: Controller,
     pub store: Arc<Mutex<Store>>,
     pub tokens: Arc<TokenSource>,
+    /// The API's TLS (`--api-tls-cert`); `None`: plain HTTP.
+    pub tls: Option<Arc<ApiTls>>,
     pub ready: Arc<AtomicBool>,
 }
 
@@ -94,6 +99,10 @@ pub fn open(
     if tokens.is_empty() {
         tracing::warn!("no API tokens configured: the operator API refuses every write");
     }
+    let tls = match &config.api_tls {
+        Some((cert, key)) => Some(Arc::new(ApiTls::load(cert, key)?)),
+        None => None,
+    };
     let registry = load_registry(config)?;
     if registry.is_none() {
         tracing::info!(
@@ -119,6 +128,7 @@ pub fn open(
         controller,
         store: Arc::new(Mutex::new(store)),
         tokens: Arc::new(TokenSource::new(tokens)),
+        tls,
         ready: Arc::new(AtomicBool::new(false)),
     })
 }
@@ -156,11 +166,13 @@ fn load_registry(config: &ServiceConfig) -> Result<Option<Registry>, ServiceErro
     Ok(Some(registry))
 }
 
-/// On SIGHUP, reads the API tokens and the fleet registry again and puts them in force;
-/// a file that cannot be used is logged and what is in force from it stays.
+/// On SIGHUP, reads the API tokens, the API's certificate and the fleet registry again
+/// and puts them in force; a file that cannot be used is logged and what is in force
+/// from it stays.
 fn reload_on_hangup(
     config: &ServiceConfig,
     tokens: Arc<TokenSource>,
+    tls: Option<Arc<ApiTls>>,
     registry: Arc<Live<Option<Registry>>>,
 ) {
     #[cfg(unix)]
@@ -187,6 +199,15 @@ fn reload_on_hangup(
                         "API tokens not read again (SIGHUP): the tokens in force stay"
                     ),
                 }
+                if let Some(tls) = &tls {
+                    match tls.reload() {
+                        Ok(()) => tracing::info!("API certificate read again (SIGHUP)"),
+                        Err(err) => tracing::error!(
+                            error = %err,
+                            "API certificate not read again (SIGHUP): the certificate in force stays"
+                        ),
+                    }
+                }
                 if config.fleet_registry.is_some() {
                     match load_registry(&config) {
                         Ok(read) => {
@@ -207,7 +228,7 @@ fn reload_on_hangup(
     }
     #[cfg(not(unix))]
     {
-        let _ = (config, tokens, registry);
+        let _ = (config, tokens, tls, registry);
     }
 }
 
@@ -241,12 +262,14 @@ pub async fn run(
         controller,
         store,
         tokens,
+        tls,
         ready,
     } = instance;
     let bus = bus::start(&config, controller.clone()).await?;
     reload_on_hangup(
         &config,
         Arc::clone(&tokens),
+        tls.clone(),
         Arc::clone(&controller.registry),
     );
 
@@ -286,9 +309,14 @@ pub async fn run(
             reads_need_token: config.api_reads_need_token,
         };
         let mut stopped = http_stopped;
-        tokio::spawn(http::serve(listener, state, async move {
+        let stop = async move {
             let _ = stopped.changed().await;
-        }))
+        };
+        let limits = http::ServeLimits::default();
+        match tls {
+            Some(tls) => tokio::spawn(http::serve_tls(listener, state, limits, tls, stop)),
+            None => tokio::spawn(http::serve_with(listener, state, limits, stop)),
+        }
     });
     ready.store(true, Ordering::SeqCst);
 

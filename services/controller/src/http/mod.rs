@@ -53,6 +53,7 @@ mod ops;
 mod params;
 pub mod probe;
 mod rules;
+pub mod tls;
 mod vehicles;
 
 use std::future::Future;
@@ -329,8 +330,32 @@ pub async fn serve_with(
     limits: ServeLimits,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    serve_on(listener, state, limits, None, shutdown).await
+}
+
+/// [`serve_with`] over TLS: each connection's handshake, with the certificate in force
+/// when it starts, must end within [`ServeLimits::header_read_timeout`], as a request's
+/// head must, else the connection is closed.
+pub async fn serve_tls(
+    listener: tokio::net::TcpListener,
+    state: ApiState,
+    limits: ServeLimits,
+    tls: Arc<tls::ApiTls>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    serve_on(listener, state, limits, Some(tls), shutdown).await
+}
+
+async fn serve_on(
+    listener: tokio::net::TcpListener,
+    state: ApiState,
+    limits: ServeLimits,
+    tls: Option<Arc<tls::ApiTls>>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
     if let Ok(addr) = listener.local_addr() {
-        tracing::info!(%addr, ?limits, "operator HTTP API listening");
+        let scheme = if tls.is_some() { "https" } else { "http" };
+        tracing::info!(%addr, scheme, ?limits, "operator HTTP API listening");
     }
     let app = router(state).layer(axum::Extension(BodyReadTimeout(limits.body_read_timeout)));
     let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections.max(1)));
@@ -365,13 +390,33 @@ pub async fn serve_with(
         };
         // Forget the connections that have ended, so the set holds only live ones.
         while connections.try_join_next().is_some() {}
-        connections.spawn(serve_connection(
-            stream,
-            app.clone(),
-            limits.header_read_timeout,
-            closing_seen.clone(),
-            slot,
-        ));
+        let (app, closing) = (app.clone(), closing_seen.clone());
+        let timeout = limits.header_read_timeout;
+        match &tls {
+            None => {
+                connections.spawn(serve_connection(stream, app, timeout, closing, slot));
+            }
+            Some(tls) => {
+                let acceptor = tls.acceptor();
+                connections.spawn(async move {
+                    let mut stopping = closing.clone();
+                    let handshake = tokio::select! {
+                        handshake = tokio::time::timeout(timeout, acceptor.accept(stream)) => handshake,
+                        _ = stopping.changed() => return,
+                    };
+                    match handshake {
+                        Ok(Ok(stream)) => {
+                            serve_connection(stream, app, timeout, closing, slot).await;
+                        }
+                        // A client that does not speak TLS, or distrusts the certificate.
+                        Ok(Err(err)) => {
+                            tracing::debug!(error = %err, "operator API TLS handshake failed");
+                        }
+                        Err(_) => tracing::debug!("operator API TLS handshake timed out"),
+                    }
+                });
+            }
+        }
     }
     drop(listener);
     drop(closing);
@@ -394,13 +439,15 @@ fn is_connection_error(err: &std::io::Error) -> bool {
 /// `closing` says the server stops (then the request in flight is finished first).
 /// `_slot` is the connection's place under [`ServeLimits::max_connections`], given back
 /// when this returns.
-async fn serve_connection(
-    stream: tokio::net::TcpStream,
+async fn serve_connection<S>(
+    stream: S,
     app: Router,
     header_read_timeout: Duration,
     mut closing: tokio::sync::watch::Receiver<()>,
     _slot: tokio::sync::OwnedSemaphorePermit,
-) {
+) where
+    S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin + Send + 'static,
+{
     let mut builder = hyper::server::conn::http1::Builder::new();
     builder
         .timer(hyper_util::rt::TokioTimer::new())

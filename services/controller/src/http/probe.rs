@@ -1,9 +1,16 @@
-//! A minimal HTTP/1.1 GET for `crosswalk-controller healthcheck`: container images carry
-//! no curl, and the probe must not pull an HTTP client stack into the service.
+//! A minimal HTTP/1.1 GET, plain or over TLS, for `crosswalk-controller healthcheck`:
+//! container images carry no curl, and the probe must not pull an HTTP client stack into
+//! the service.
 
 use std::io::{Read, Write};
 use std::net::{TcpStream, ToSocketAddrs};
+use std::path::Path;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+
+use rustls::{ClientConfig, ClientConnection, RootCertStore, StreamOwned};
+use rustls_pki_types::pem::PemObject;
+use rustls_pki_types::{CertificateDer, ServerName};
 
 #[derive(Debug, thiserror::Error)]
 pub enum ProbeError {
@@ -15,16 +22,31 @@ pub enum ProbeError {
     NoStatus,
     #[error("no answer within {0:?}")]
     Timeout(Duration),
+    /// The CA file cannot be used, or an https URL came without one.
+    #[error("{0}")]
+    Tls(String),
 }
 
-/// `http://host:port/path` split into the address to connect to, the Host header and
-/// the path.
-fn split_url(url: &str) -> Result<(String, String), ProbeError> {
-    let rest = url.strip_prefix("http://").ok_or_else(|| {
-        ProbeError::BadUrl(format!(
-            "{url:?}: only http:// URLs (like http://127.0.0.1:8080/healthz)"
-        ))
-    })?;
+/// A URL split up: whether it is https, the address to connect to (also the Host
+/// header), the host alone (the name the certificate is checked for) and the path.
+#[derive(Debug, PartialEq, Eq)]
+struct Target {
+    https: bool,
+    authority: String,
+    host: String,
+    path: String,
+}
+
+fn split_url(url: &str) -> Result<Target, ProbeError> {
+    let (https, rest) = if let Some(rest) = url.strip_prefix("http://") {
+        (false, rest)
+    } else if let Some(rest) = url.strip_prefix("https://") {
+        (true, rest)
+    } else {
+        return Err(ProbeError::BadUrl(format!(
+            "{url:?}: only http:// and https:// URLs (like http://127.0.0.1:8080/healthz)"
+        )));
+    };
     let (authority, path) = match rest.find('/') {
         Some(i) => (&rest[..i], &rest[i..]),
         None => (rest, "/"),
@@ -34,54 +56,152 @@ fn split_url(url: &str) -> Result<(String, String), ProbeError> {
             "{url:?} has no host or a bad path"
         )));
     }
-    let authority = if authority
+    let has_port = authority
         .rsplit_once(':')
-        .is_some_and(|(_, p)| !p.contains(']'))
-    {
-        authority.to_owned()
+        .is_some_and(|(_, p)| !p.contains(']'));
+    let (host, authority) = if has_port {
+        let (host, _) = authority.rsplit_once(':').unwrap_or((authority, ""));
+        (host, authority.to_owned())
     } else {
-        format!("{authority}:80")
+        (
+            authority,
+            format!("{authority}:{}", if https { 443 } else { 80 }),
+        )
     };
-    Ok((authority, path.to_owned()))
+    Ok(Target {
+        https,
+        authority,
+        host: host
+            .trim_start_matches('[')
+            .trim_end_matches(']')
+            .to_owned(),
+        path: path.to_owned(),
+    })
 }
 
-/// The status code `url` answers a GET with.
-pub fn get_status(url: &str, timeout: Duration) -> Result<u16, ProbeError> {
-    let (authority, path) = split_url(url)?;
+/// How the probe checks an https server: the CA certificates it trusts, and the name
+/// the server's certificate must carry when it is not the URL's host (a probe of
+/// 127.0.0.1 in the server's own container, say).
+#[derive(Debug, Clone)]
+pub struct ProbeTls {
+    config: Arc<ClientConfig>,
+    server_name: Option<String>,
+}
+
+impl ProbeTls {
+    /// Trusts the CA certificates in `ca_file` (PEM) and no other.
+    pub fn from_ca_file(
+        ca_file: &Path,
+        server_name: Option<String>,
+    ) -> Result<ProbeTls, ProbeError> {
+        let bad = |message: String| ProbeError::Tls(format!("{}: {message}", ca_file.display()));
+        let mut roots = RootCertStore::empty();
+        for certificate in CertificateDer::pem_file_iter(ca_file).map_err(|e| bad(e.to_string()))? {
+            roots
+                .add(certificate.map_err(|e| bad(e.to_string()))?)
+                .map_err(|e| bad(e.to_string()))?;
+        }
+        if roots.is_empty() {
+            return Err(bad("no PEM certificate in it".to_owned()));
+        }
+        // ring, as the server's side (http::tls).
+        #[allow(deprecated)]
+        let provider = Arc::new(rustls::crypto::ring::default_provider());
+        let config = ClientConfig::builder_with_provider(provider)
+            .with_safe_default_protocol_versions()
+            .map_err(|e| bad(e.to_string()))?
+            .with_root_certificates(roots)
+            .with_no_client_auth();
+        Ok(ProbeTls {
+            config: Arc::new(config),
+            server_name,
+        })
+    }
+}
+
+/// A connection the probe reads and writes, with its socket for the timeouts.
+trait Connection: Read + Write {
+    fn socket(&self) -> &TcpStream;
+}
+
+impl Connection for TcpStream {
+    fn socket(&self) -> &TcpStream {
+        self
+    }
+}
+
+impl Connection for StreamOwned<ClientConnection, TcpStream> {
+    fn socket(&self) -> &TcpStream {
+        &self.sock
+    }
+}
+
+/// The status code `url` answers a GET with; an https URL needs `tls`.
+pub fn get_status(url: &str, timeout: Duration, tls: Option<&ProbeTls>) -> Result<u16, ProbeError> {
+    let target = split_url(url)?;
+    if target.https && tls.is_none() {
+        return Err(ProbeError::Tls(format!(
+            "{url:?} is https: give the CA certificate to check the server with (--ca-file)"
+        )));
+    }
     let deadline = Instant::now() + timeout;
-    let address = authority
+    let address = target
+        .authority
         .to_socket_addrs()
-        .map_err(|e| ProbeError::BadUrl(format!("{authority}: {e}")))?
+        .map_err(|e| ProbeError::BadUrl(format!("{}: {e}", target.authority)))?
         .next()
-        .ok_or_else(|| ProbeError::BadUrl(format!("{authority}: no address")))?;
-    let mut stream = TcpStream::connect_timeout(&address, timeout)?;
+        .ok_or_else(|| ProbeError::BadUrl(format!("{}: no address", target.authority)))?;
+    let tcp = TcpStream::connect_timeout(&address, timeout)?;
+    let mut connection: Box<dyn Connection> = match tls.filter(|_| target.https) {
+        None => Box::new(tcp),
+        Some(tls) => {
+            let name = tls
+                .server_name
+                .clone()
+                .unwrap_or_else(|| target.host.clone());
+            let name = ServerName::try_from(name)
+                .map_err(|e| ProbeError::BadUrl(format!("server name: {e}")))?;
+            let client = ClientConnection::new(Arc::clone(&tls.config), name)
+                .map_err(|e| ProbeError::Tls(e.to_string()))?;
+            Box::new(StreamOwned::new(client, tcp))
+        }
+    };
     let left = || {
         deadline
             .checked_duration_since(Instant::now())
             .filter(|d| !d.is_zero())
             .ok_or(ProbeError::Timeout(timeout))
     };
-    stream.set_write_timeout(Some(left()?))?;
+    let timed_out = |e: &std::io::Error| {
+        matches!(
+            e.kind(),
+            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+        )
+    };
+    connection.socket().set_write_timeout(Some(left()?))?;
+    connection.socket().set_read_timeout(Some(left()?))?;
     // One write: `write!` on a socket sends each fragment on its own, and a server that
-    // answers after the first and closes makes the next a broken pipe.
+    // answers after the first and closes makes the next a broken pipe. Over TLS the
+    // write runs the handshake first.
     let request = format!(
-        "GET {path} HTTP/1.1\r\nHost: {authority}\r\nConnection: close\r\nUser-Agent: crosswalk-healthcheck\r\n\r\n"
+        "GET {} HTTP/1.1\r\nHost: {}\r\nConnection: close\r\nUser-Agent: crosswalk-healthcheck\r\n\r\n",
+        target.path, target.authority
     );
-    stream.write_all(request.as_bytes())?;
+    match connection
+        .write_all(request.as_bytes())
+        .and_then(|()| connection.flush())
+    {
+        Ok(()) => {}
+        Err(e) if timed_out(&e) => return Err(ProbeError::Timeout(timeout)),
+        Err(e) => return Err(e.into()),
+    }
     let mut head = Vec::with_capacity(64);
     let mut buffer = [0u8; 256];
     while !head.contains(&b'\n') && head.len() < 4096 {
-        stream.set_read_timeout(Some(left()?))?;
-        let n = match stream.read(&mut buffer) {
+        connection.socket().set_read_timeout(Some(left()?))?;
+        let n = match connection.read(&mut buffer) {
             Ok(n) => n,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                return Err(ProbeError::Timeout(timeout))
-            }
+            Err(e) if timed_out(&e) => return Err(ProbeError::Timeout(timeout)),
             Err(e) => return Err(e.into()),
         };
         if n == 0 {
@@ -118,11 +238,25 @@ mod tests {
             ("http://[::1]/x", "[::1]:80", "/x"),
         ];
         for (url, authority, path) in cases {
-            let (a, p) = split_url(url).unwrap();
-            assert_eq!((a.as_str(), p.as_str()), (authority, path), "{url}");
+            let target = split_url(url).unwrap();
+            assert!(!target.https, "{url}");
+            assert_eq!(
+                (target.authority.as_str(), target.path.as_str()),
+                (authority, path),
+                "{url}"
+            );
         }
+        let target = split_url("https://[::1]/readyz").unwrap();
+        assert!(target.https);
+        assert_eq!(
+            (target.authority.as_str(), target.host.as_str()),
+            ("[::1]:443", "::1")
+        );
+        let target = split_url("https://controller.local:8443").unwrap();
+        assert_eq!(target.host, "controller.local");
+        assert_eq!(target.authority, "controller.local:8443");
         for bad in [
-            "https://127.0.0.1/healthz",
+            "ftp://127.0.0.1/healthz",
             "127.0.0.1:8080",
             "http:///x",
             "http://h/a b",
@@ -162,10 +296,10 @@ mod tests {
             }
         });
         let url = format!("http://127.0.0.1:{port}/healthz");
-        assert_eq!(get_status(&url, Duration::from_secs(2)).unwrap(), 200);
-        assert_eq!(get_status(&url, Duration::from_secs(2)).unwrap(), 503);
+        assert_eq!(get_status(&url, Duration::from_secs(2), None).unwrap(), 200);
+        assert_eq!(get_status(&url, Duration::from_secs(2), None).unwrap(), 503);
         assert!(matches!(
-            get_status(&url, Duration::from_millis(100)),
+            get_status(&url, Duration::from_millis(100), None),
             Err(ProbeError::Timeout(_))
         ));
         server.join().unwrap();

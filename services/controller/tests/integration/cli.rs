@@ -460,3 +460,162 @@ fn serve_reads_its_tokens_again_on_sighup() {
     let _ = child.kill();
     let _ = child.wait();
 }
+
+/// A CA and a server certificate it signs for `localhost` and 127.0.0.1, as PEM: (CA
+/// certificate, server certificate, server key).
+fn test_certificates(ca_name: &str) -> (String, String, String) {
+    use rcgen::{BasicConstraints, CertificateParams, CertifiedIssuer, DnType, IsCa, KeyPair};
+    let mut ca = CertificateParams::new(Vec::<String>::new()).expect("CA parameters");
+    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca.distinguished_name.push(DnType::CommonName, ca_name);
+    let ca = CertifiedIssuer::self_signed(ca, KeyPair::generate().expect("a CA key"))
+        .expect("the CA certificate");
+    let key = KeyPair::generate().expect("a server key");
+    let server = CertificateParams::new(vec!["localhost".to_owned(), "127.0.0.1".to_owned()])
+        .expect("server parameters")
+        .signed_by(&key, &ca)
+        .expect("the server certificate");
+    (ca.pem(), server.pem(), key.serialize_pem())
+}
+
+#[cfg(unix)]
+#[test]
+fn serve_speaks_tls_with_its_certificate_and_takes_a_renewed_one_on_sighup() {
+    use std::time::{Duration, Instant};
+    let dir = TempDir::new("api-tls");
+    let (ca_1, cert_1, key_1) = test_certificates("crosswalk test CA 1");
+    let (ca_2, cert_2, key_2) = test_certificates("crosswalk test CA 2");
+    let ca_1 = dir.write("ca-1.pem", &ca_1);
+    let ca_2 = dir.write("ca-2.pem", &ca_2);
+    let cert = dir.write("server.pem", &cert_1);
+    let key = dir.write("server.key", &key_1);
+    let addr = {
+        let probe = std::net::TcpListener::bind("127.0.0.1:0").expect("a loopback port");
+        probe.local_addr().expect("its address").to_string()
+    };
+    let mut child = Command::new(env!("CARGO_BIN_EXE_crosswalk-controller"))
+        .args(["serve", "--http", &addr, "--listen", "tcp/127.0.0.1:0"])
+        .arg("--no-multicast-scouting")
+        .arg("--data-dir")
+        .arg(dir.0.join("data"))
+        .arg("--api-tls-cert")
+        .arg(&cert)
+        .arg("--api-tls-key")
+        .arg(&key)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start crosswalk-controller serve");
+    let https = format!("https://{addr}/healthz");
+    let probe = |url: &str, ca: &Path, server_name: Option<&str>| {
+        let mut args: Vec<&OsStr> = vec![
+            OsStr::new("healthcheck"),
+            OsStr::new("--url"),
+            OsStr::new(url),
+            OsStr::new("--ca-file"),
+            ca.as_os_str(),
+        ];
+        if let Some(name) = server_name {
+            args.extend([OsStr::new("--server-name"), OsStr::new(name)]);
+        }
+        controller(&args).status.code()
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while probe(&https, &ca_1, None) != Some(0) {
+        assert!(Instant::now() < deadline, "no TLS answer from {https}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The name checked is the URL's host, or the one given.
+    assert_eq!(probe(&https, &ca_1, Some("localhost")), Some(0));
+    assert_eq!(probe(&https, &ca_1, Some("controller.example")), Some(1));
+    // A certificate from another CA is not trusted; plain HTTP gets no answer.
+    assert_eq!(probe(&https, &ca_2, None), Some(1));
+    assert_eq!(http_status(&addr, "/healthz", "none"), None);
+
+    // Renewed: a SIGHUP puts the new certificate in force for new connections.
+    dir.write("server.pem", &cert_2);
+    dir.write("server.key", &key_2);
+    let sent = Command::new("kill")
+        .args(["-HUP", &child.id().to_string()])
+        .status()
+        .expect("kill -HUP");
+    assert!(sent.success());
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while probe(&https, &ca_2, None) != Some(0) {
+        assert!(
+            Instant::now() < deadline,
+            "the renewed certificate is not served"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(probe(&https, &ca_1, None), Some(1));
+    // A key that does not belong to the certificate leaves the one in force.
+    dir.write("server.key", &key_1);
+    let sent = Command::new("kill")
+        .args(["-HUP", &child.id().to_string()])
+        .status()
+        .expect("kill -HUP");
+    assert!(sent.success());
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(probe(&https, &ca_2, None), Some(0));
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
+#[test]
+fn serve_refuses_tls_files_it_cannot_use_and_healthcheck_https_without_a_ca() {
+    let dir = TempDir::new("api-tls-bad");
+    let (ca, cert, key) = test_certificates("crosswalk test CA");
+    let (_, _, other_key) = test_certificates("another CA");
+    let cert = dir.write("server.pem", &cert);
+    let key = dir.write("server.key", &key);
+    let other_key = dir.write("other.key", &other_key);
+    let not_pem = dir.write("garbage.pem", "not a certificate\n");
+    let ca = dir.write("ca.pem", &ca);
+    let data = dir.0.join("data");
+    let serve = |cert: &Path, key: &Path| -> Vec<std::ffi::OsString> {
+        vec![
+            "serve".into(),
+            "--http".into(),
+            "127.0.0.1:0".into(),
+            "--listen".into(),
+            "tcp/127.0.0.1:0".into(),
+            "--no-multicast-scouting".into(),
+            "--data-dir".into(),
+            data.clone().into(),
+            "--api-tls-cert".into(),
+            cert.into(),
+            "--api-tls-key".into(),
+            key.into(),
+        ]
+    };
+    assert_refused(
+        &serve(&not_pem, &key),
+        &["garbage.pem", "no PEM certificate"],
+    );
+    assert_refused(&serve(&cert, &not_pem), &["garbage.pem"]);
+    assert_refused(&serve(&cert, &other_key), &["TLS"]);
+    // One without the other.
+    assert_refused(
+        &[
+            OsStr::new("serve"),
+            OsStr::new("--api-tls-cert"),
+            cert.as_os_str(),
+        ],
+        &["--api-tls-key"],
+    );
+    assert_refused(
+        &["healthcheck", "--url", "https://127.0.0.1:1/healthz"],
+        &["--ca-file"],
+    );
+    assert_refused(
+        &[
+            OsStr::new("healthcheck"),
+            OsStr::new("--url"),
+            OsStr::new("http://127.0.0.1:1/healthz"),
+            OsStr::new("--ca-file"),
+            ca.as_os_str(),
+        ],
+        &["https"],
+    );
+}
