@@ -22,6 +22,7 @@ use crosswalk_law::{
 use crosswalk_law::policy::HybridLaw;
 
 pub use crate::contact::{Escape, EscapeMargins};
+use crate::perception::{run_trial_sensed, Sensor};
 use crate::scenario::{lane_name, Profile, Side};
 use crate::trial::{run_trial, Crossing, SharedApproach, TrialConfig, TrialOutcome};
 
@@ -156,14 +157,17 @@ struct StepOff {
 }
 
 /// Cruises the plant with no command (what the controller commands at its speed limit
-/// while the pedestrian waits on the curb, where it is not relevant) until the
-/// pedestrian steps off. `None` when it waits for the vehicle to pass instead.
-fn step_off(config: &TrialConfig) -> Option<StepOff> {
+/// while the pedestrian waits on the curb, where it is not relevant, or is not seen)
+/// until the pedestrian has stepped off and `sensor` can perceive her. `None` when she
+/// waits for the vehicle to pass instead, or the vehicle has cleared the crosswalk
+/// before she could be perceived (holding its speed then avoids her).
+fn step_off(config: &TrialConfig, sensor: &Sensor) -> Option<StepOff> {
     let mut crossing = Crossing::new(config);
     while !crossing.is_over() {
         let seen = crossing.observe();
         if let Some(ped) = seen.pedestrian {
-            if ped.lateral_velocity_mps != 0.0 {
+            if ped.lateral_velocity_mps != 0.0 && sensor.perceivable(config, ped.lateral_position_m)
+            {
                 return Some(StepOff {
                     distance_to_stop_m: seen.distance_to_stop_m,
                     speed_mps: seen.speed_mps,
@@ -233,7 +237,15 @@ impl EscapeMotion {
 
 /// The escapes' margins in this cell.
 pub fn escape_margins(config: &TrialConfig) -> EscapeMargins {
-    let Some(start) = step_off(config) else {
+    escape_margins_seen(config, &Sensor::PERFECT)
+}
+
+/// The escapes' margins in this cell when the pedestrian is perceived through `sensor`:
+/// each escape starts from the first instant she has stepped off and can be perceived,
+/// and acts after the sensor's latency and the actuation delay. Noise and dropouts do
+/// not move that instant: the pedestrian could have been perceived then.
+pub fn escape_margins_seen(config: &TrialConfig, sensor: &Sensor) -> EscapeMargins {
+    let Some(start) = step_off(config, sensor) else {
         return EscapeMargins {
             brake_m: f64::INFINITY,
             hold_m: f64::INFINITY,
@@ -248,7 +260,7 @@ pub fn escape_margins(config: &TrialConfig) -> EscapeMargins {
         centre_y_m: road.lane_centre_m(config.ego_lane),
     };
     let walking_line_m = road.walking_line_x_m(params.stop_offset_m);
-    let delay_steps = (config.plant_delay_s / config.step_s).round();
+    let delay_steps = ((config.plant_delay_s + sensor.latency_s) / config.step_s).round();
     let margin = |accel_mps2: f64| {
         let motion = EscapeMotion {
             front_x0_m: -start.distance_to_stop_m,
@@ -426,7 +438,7 @@ fn evaluate_gaps(
 }
 
 /// A cell where a profile made contact although an escape existed.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AvoidableContact {
     pub decision: DecisionProfile,
     #[serde(flatten)]
@@ -497,6 +509,215 @@ pub fn summarise(results: &[CellResult], decisions: &[DecisionProfile]) -> Envel
     summary
 }
 
+/// One perception condition of the extended envelope (SPEC section 5.7): a sensor, and
+/// how many seeds each cell runs with (the worst seed counts).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Condition {
+    pub name: String,
+    #[serde(flatten)]
+    pub sensor: Sensor,
+    pub seeds: u64,
+}
+
+/// Seeds each cell of a random condition runs with.
+pub const SEEDS_PER_CELL: u64 = 3;
+
+/// The perception conditions: the perfect sensor, each imperfection alone at each of its
+/// levels, and all of them at their worst together.
+pub fn perception_conditions() -> Vec<Condition> {
+    let perfect = Sensor::PERFECT;
+    let mut sensors = vec![("perfect".to_owned(), perfect)];
+    for latency_s in [0.05, 0.10, 0.15] {
+        sensors.push((
+            format!("latency {:.0} ms", latency_s * 1e3),
+            Sensor {
+                latency_s,
+                ..perfect
+            },
+        ));
+    }
+    for position_sigma_m in [0.15, 0.3] {
+        sensors.push((
+            format!("position noise {position_sigma_m} m"),
+            Sensor {
+                position_sigma_m,
+                ..perfect
+            },
+        ));
+    }
+    for velocity_sigma_mps in [0.25, 0.5] {
+        sensors.push((
+            format!("velocity noise {velocity_sigma_mps} m/s"),
+            Sensor {
+                velocity_sigma_mps,
+                ..perfect
+            },
+        ));
+    }
+    for dropout in [0.1, 0.3] {
+        sensors.push((
+            format!("dropouts {:.0} %", dropout * 100.0),
+            Sensor { dropout, ..perfect },
+        ));
+    }
+    for within_m in [1.5, 0.5] {
+        sensors.push((
+            format!("seen within {within_m} m of the lane"),
+            Sensor {
+                seen_within_m: Some(within_m),
+                ..perfect
+            },
+        ));
+    }
+    sensors.push((
+        "all at their worst".to_owned(),
+        Sensor {
+            latency_s: 0.15,
+            position_sigma_m: 0.3,
+            velocity_sigma_mps: 0.5,
+            dropout: 0.3,
+            seen_within_m: Some(0.5),
+        },
+    ));
+    sensors
+        .into_iter()
+        .map(|(name, sensor)| Condition {
+            name,
+            seeds: if sensor.is_random() {
+                SEEDS_PER_CELL
+            } else {
+                1
+            },
+            sensor,
+        })
+        .collect()
+}
+
+/// What one profile did over one condition's cells.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConditionRun {
+    pub decision: DecisionProfile,
+    pub contacts_in_avoidable: usize,
+    pub contacts_in_unavoidable: usize,
+    /// The closest it came to the pedestrian in an avoidable cell, over every seed, m.
+    pub min_margin_m: f64,
+    /// Its average speed over the cells and seeds, m/s.
+    pub mean_speed_mps: f64,
+    /// Up to 20 avoidable cells with a contact, closest escape first.
+    pub avoidable_contacts: Vec<AvoidableContact>,
+}
+
+/// One condition's verdict.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConditionSummary {
+    #[serde(flatten)]
+    pub condition: Condition,
+    pub cells: usize,
+    pub avoidable: usize,
+    pub runs: Vec<ConditionRun>,
+}
+
+/// The seed of a cell's `k`-th run: fixed by the cell's place in the grid, so a cell
+/// draws the same noise whatever else runs.
+fn cell_seed(cell_index: usize, k: u64) -> u64 {
+    k.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ cell_index as u64
+}
+
+/// Every condition over `cells`, each profile of `decisions` in each, on `threads`.
+pub fn run_perception_envelope(
+    cells: &[Cell],
+    decisions: &[DecisionProfile],
+    rule: RightOfWayRule,
+    conditions: &[Condition],
+    threads: usize,
+) -> Result<Vec<ConditionSummary>, ParamsError> {
+    conditions
+        .iter()
+        .map(|condition| run_condition(cells, decisions, rule, condition, threads))
+        .collect()
+}
+
+/// A cell under one condition: avoidable, then per profile (contact in any seed, the
+/// closest over the seeds, the mean speed over the seeds).
+type CellVerdict = (Cell, EscapeMargins, Vec<(bool, f64, f64)>);
+
+fn run_condition(
+    cells: &[Cell],
+    decisions: &[DecisionProfile],
+    rule: RightOfWayRule,
+    condition: &Condition,
+    threads: usize,
+) -> Result<ConditionSummary, ParamsError> {
+    let verdicts = crate::parallel::map_indexed(cells.len(), threads, |i| {
+        let cell = &cells[i];
+        let physics = cell.trial_config(DecisionProfile::Guarded, rule)?;
+        let escapes = escape_margins_seen(&physics, &condition.sensor);
+        let runs = decisions
+            .iter()
+            .map(|&decision| {
+                let config = cell.trial_config(decision, rule)?;
+                let (mut contact, mut closest, mut speed) = (false, f64::INFINITY, 0.0);
+                for k in 0..condition.seeds {
+                    let outcome =
+                        run_trial_sensed(&config, condition.sensor, cell_seed(i, k), &HybridLaw);
+                    contact |= outcome.collision;
+                    closest = closest.min(outcome.min_distance_m);
+                    speed += outcome.avg_speed_mps;
+                }
+                Ok((contact, closest, speed / condition.seeds as f64))
+            })
+            .collect::<Result<Vec<_>, ParamsError>>()?;
+        Ok::<CellVerdict, ParamsError>((*cell, escapes, runs))
+    })
+    .into_iter()
+    .collect::<Result<Vec<_>, ParamsError>>()?;
+    let runs = decisions
+        .iter()
+        .enumerate()
+        .map(|(d, &decision)| {
+            let mut run = ConditionRun {
+                decision,
+                contacts_in_avoidable: 0,
+                contacts_in_unavoidable: 0,
+                min_margin_m: f64::INFINITY,
+                mean_speed_mps: 0.0,
+                avoidable_contacts: Vec::new(),
+            };
+            for (cell, escapes, per_decision) in &verdicts {
+                let (contact, closest, speed) = per_decision[d];
+                run.mean_speed_mps += speed / verdicts.len().max(1) as f64;
+                if escapes.avoidable() {
+                    run.min_margin_m = run.min_margin_m.min(closest);
+                }
+                match (contact, escapes.avoidable()) {
+                    (true, true) => {
+                        run.contacts_in_avoidable += 1;
+                        let (best_escape, best_escape_margin_m) = escapes.best();
+                        run.avoidable_contacts.push(AvoidableContact {
+                            decision,
+                            cell: *cell,
+                            best_escape,
+                            best_escape_margin_m,
+                        });
+                    }
+                    (true, false) => run.contacts_in_unavoidable += 1,
+                    _ => {}
+                }
+            }
+            run.avoidable_contacts
+                .sort_by(|a, b| b.best_escape_margin_m.total_cmp(&a.best_escape_margin_m));
+            run.avoidable_contacts.truncate(LISTED_CONTACTS);
+            run
+        })
+        .collect();
+    Ok(ConditionSummary {
+        condition: condition.clone(),
+        cells: verdicts.len(),
+        avoidable: verdicts.iter().filter(|v| v.1.avoidable()).count(),
+        runs,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -565,6 +786,109 @@ mod tests {
         assert_eq!(m.brake_m, 0.0, "{m:?}");
         assert!((m.hold_m - 3.75).abs() < 0.1, "{m:?}");
         assert!(m.avoidable());
+    }
+
+    #[test]
+    fn a_late_perception_starts_each_escape_later() {
+        // 2 s at 4.5 m/s, lane A: braking from the step-off stops well short. 150 ms of
+        // latency carry the car 0.675 m further before the brake acts.
+        let c = cell(2.0, 0, Side::Same, 4.5, 0.0);
+        let config = c
+            .trial_config(DecisionProfile::Guarded, RightOfWayRule::CONSERVATIVE)
+            .unwrap();
+        let perfect = escape_margins_seen(&config, &Sensor::PERFECT);
+        assert_eq!(perfect, escape_margins(&config));
+        let late = escape_margins_seen(
+            &config,
+            &Sensor {
+                latency_s: 0.15,
+                ..Sensor::PERFECT
+            },
+        );
+        assert!(
+            (perfect.brake_m - late.brake_m - 0.675).abs() < 0.02,
+            "{perfect:?} {late:?}"
+        );
+        // Noise and dropouts do not move the instant she could have been perceived.
+        let noisy = Sensor {
+            position_sigma_m: 0.3,
+            velocity_sigma_mps: 0.5,
+            dropout: 0.3,
+            ..Sensor::PERFECT
+        };
+        assert_eq!(escape_margins_seen(&config, &noisy), perfect);
+    }
+
+    #[test]
+    fn a_pedestrian_seen_late_leaves_the_brake_less_room() {
+        // Lane A at 12 m/s with a 0.5 s delay, 1.5 s gap: seen from the curb (1 m
+        // back), braking stops some 4 m short of her path. Seen only within 0.5 m of
+        // the lane, she is perceived 0.42 s later, 5 m further on.
+        let c = cell(1.5, 0, Side::Same, 12.0, 0.5);
+        let config = c
+            .trial_config(DecisionProfile::Guarded, RightOfWayRule::CONSERVATIVE)
+            .unwrap();
+        let seen_early = escape_margins(&config);
+        let hidden = Sensor {
+            seen_within_m: Some(0.5),
+            ..Sensor::PERFECT
+        };
+        let seen_late = escape_margins_seen(&config, &hidden);
+        assert!(seen_early.brake_m > 3.0, "{seen_early:?}");
+        assert!(
+            seen_late.brake_m < seen_early.brake_m - 3.0,
+            "{seen_early:?} {seen_late:?}"
+        );
+    }
+
+    #[test]
+    fn every_perception_condition_runs_its_cells_with_each_profile() {
+        let cells: Vec<Cell> = [0.5, 2.0, 5.0]
+            .into_iter()
+            .map(|gap| cell(gap, 0, Side::Same, 6.0, 0.1))
+            .collect();
+        let conditions = perception_conditions();
+        assert_eq!(conditions[0].sensor, Sensor::PERFECT);
+        let decisions = [DecisionProfile::Paper, DecisionProfile::Guarded];
+        let verdicts = run_perception_envelope(
+            &cells,
+            &decisions,
+            RightOfWayRule::CONSERVATIVE,
+            &conditions,
+            2,
+        )
+        .unwrap();
+        assert_eq!(verdicts.len(), conditions.len());
+        for verdict in &verdicts {
+            assert_eq!(verdict.cells, 3);
+            assert_eq!(verdict.runs.len(), 2);
+            let random = verdict.condition.sensor.is_random();
+            assert_eq!(
+                verdict.condition.seeds,
+                if random { SEEDS_PER_CELL } else { 1 }
+            );
+        }
+        // The perfect sensor's verdict is the envelope's own.
+        let plain = run_envelope(&cells, &decisions, RightOfWayRule::CONSERVATIVE, 1).unwrap();
+        let summary = summarise(&plain, &decisions);
+        for run in &verdicts[0].runs {
+            let name = run.decision.as_str();
+            assert_eq!(
+                run.contacts_in_avoidable,
+                summary.contacts_in_avoidable[name]
+            );
+            assert_eq!(run.min_margin_m, summary.min_margin_m[name]);
+        }
+        // Seeded: the same run twice is the same verdict.
+        let again = run_perception_envelope(
+            &cells,
+            &decisions,
+            RightOfWayRule::CONSERVATIVE,
+            &conditions,
+            1,
+        )
+        .unwrap();
+        assert_eq!(again, verdicts);
     }
 
     #[test]

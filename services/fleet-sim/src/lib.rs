@@ -13,6 +13,7 @@ pub mod output;
 pub mod paper_trials;
 pub mod parallel;
 pub mod pedestrian;
+pub mod perception;
 pub mod plant;
 pub mod scenario;
 pub mod study;

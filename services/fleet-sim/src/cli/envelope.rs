@@ -8,7 +8,10 @@ use clap::Args;
 use serde::Serialize;
 
 use super::{check_seconds, print_json, rule_for, threads, usage, CliError, ProfilesArg};
-use crate::envelope::{run_envelope, summarise, CellResult, EnvelopeGrid, EnvelopeSummary};
+use crate::envelope::{
+    perception_conditions, run_envelope, run_perception_envelope, summarise, Cell, CellResult,
+    ConditionSummary, EnvelopeGrid, EnvelopeSummary,
+};
 use crate::output::write_table_and_summary;
 use crate::scenario::lane_name;
 
@@ -27,7 +30,13 @@ pub(crate) struct EnvelopeArgs {
     delay_step: f64,
     #[arg(long, default_value = "CA")]
     state: String,
-    /// Write envelope.csv, summary.json and the heat maps here.
+    /// Run the grid under each imperfect-perception condition (latency, noise,
+    /// dropouts, a pedestrian seen late, all together) instead of the perfect sensor
+    /// alone: one verdict per condition (SPEC section 5.7).
+    #[arg(long)]
+    perception: bool,
+    /// Write envelope.csv, summary.json and the heat maps here (with --perception:
+    /// perception.csv and summary.json).
     #[arg(long)]
     out: Option<PathBuf>,
     #[arg(long)]
@@ -60,6 +69,9 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
     let grid = EnvelopeGrid::new(gap_step, speed_step, delay_step);
     let cells = grid.cells();
     let threads = threads();
+    if args.perception {
+        return run_perception(&args, &grid, &cells, rule, threads, out);
+    }
     let started = std::time::Instant::now();
     let results = run_envelope(&cells, decisions, rule, threads)?;
     let seconds = started.elapsed().as_secs_f64();
@@ -175,3 +187,151 @@ fn write_envelope(
     crate::figures::envelope_figures(results, dir)?;
     Ok(())
 }
+
+/// `envelope --perception --json`: one verdict per condition, then the run's size.
+#[derive(Serialize)]
+struct PerceptionJson<'a> {
+    conditions: &'a [ConditionSummary],
+    cells_per_condition: usize,
+    crossings: usize,
+    seconds: f64,
+    threads: usize,
+    state: String,
+    grid: &'a EnvelopeGrid,
+}
+
+fn run_perception(
+    args: &EnvelopeArgs,
+    grid: &EnvelopeGrid,
+    cells: &[Cell],
+    rule: crosswalk_law::RightOfWayRule,
+    threads: usize,
+    out: &mut dyn Write,
+) -> Result<(), CliError> {
+    let decisions = args.decision.profiles();
+    let conditions = perception_conditions();
+    let started = std::time::Instant::now();
+    let verdicts = run_perception_envelope(cells, decisions, rule, &conditions, threads)?;
+    let seconds = started.elapsed().as_secs_f64();
+    let crossings = conditions
+        .iter()
+        .map(|c| c.seeds as usize * cells.len() * decisions.len())
+        .sum();
+    let summary = PerceptionJson {
+        conditions: &verdicts,
+        cells_per_condition: cells.len(),
+        crossings,
+        seconds,
+        threads,
+        state: args.state.to_uppercase(),
+        grid,
+    };
+    if let Some(dir) = &args.out {
+        let rows = verdicts.iter().flat_map(|v| {
+            v.runs.iter().map(move |run| {
+                let s = &v.condition.sensor;
+                vec![
+                    v.condition.name.clone(),
+                    format!("{:.3}", s.latency_s),
+                    format!("{:.2}", s.position_sigma_m),
+                    format!("{:.2}", s.velocity_sigma_mps),
+                    format!("{:.2}", s.dropout),
+                    s.seen_within_m.map_or(String::new(), |m| format!("{m:.2}")),
+                    v.condition.seeds.to_string(),
+                    v.cells.to_string(),
+                    v.avoidable.to_string(),
+                    run.decision.as_str().to_owned(),
+                    run.contacts_in_avoidable.to_string(),
+                    run.contacts_in_unavoidable.to_string(),
+                    format!("{:.4}", run.min_margin_m),
+                    format!("{:.4}", run.mean_speed_mps),
+                ]
+            })
+        });
+        write_table_and_summary(dir, "perception.csv", &PERCEPTION_HEADER, rows, &summary)?;
+    }
+    if args.json {
+        return print_json(out, &summary);
+    }
+    writeln!(
+        out,
+        "{} conditions x {} cells, {} crossings in {:.1} s on {} threads, state {}",
+        verdicts.len(),
+        cells.len(),
+        crossings,
+        seconds,
+        threads,
+        summary.state
+    )?;
+    writeln!(
+        out,
+        "{:<34}  {:>9}  {:<8}  {:>19}  {:>21}  {:>16}  {:>10}",
+        "condition",
+        "avoidable",
+        "decision",
+        "contacts avoidable",
+        "contacts unavoidable",
+        "closest avoid.",
+        "mean speed"
+    )?;
+    for v in &verdicts {
+        for run in &v.runs {
+            writeln!(
+                out,
+                "{:<34}  {:>9}  {:<8}  {:>19}  {:>21}  {:>14.3} m  {:>6.3} m/s",
+                v.condition.name,
+                v.avoidable,
+                run.decision.as_str(),
+                run.contacts_in_avoidable,
+                run.contacts_in_unavoidable,
+                run.min_margin_m,
+                run.mean_speed_mps
+            )?;
+        }
+    }
+    for v in &verdicts {
+        for run in &v.runs {
+            for c in run.avoidable_contacts.iter().take(3) {
+                writeln!(
+                    out,
+                    "  {}, {} contact: gap {:.2} s, {} lanes, lane {}, {} side, {:.1} m/s, delay {:.2} s ({} would have kept {:.2} m)",
+                    v.condition.name,
+                    c.decision.as_str(),
+                    c.cell.gap_s,
+                    c.cell.lanes,
+                    lane_name(c.cell.lane),
+                    c.cell.side.as_str(),
+                    c.cell.speed_limit_mps,
+                    c.cell.delay_s,
+                    c.best_escape.as_str(),
+                    c.best_escape_margin_m
+                )?;
+            }
+        }
+    }
+    if let Some(dir) = &args.out {
+        writeln!(
+            out,
+            "wrote {0}/perception.csv and {0}/summary.json",
+            dir.display()
+        )?;
+    }
+    Ok(())
+}
+
+const PERCEPTION_HEADER: [&str; 14] = [
+    "condition",
+    "latency_s",
+    "position_sigma_m",
+    "velocity_sigma_mps",
+    "dropout",
+    "seen_within_m",
+    "seeds",
+    "cells",
+    "avoidable",
+    "decision",
+    "contacts_in_avoidable",
+    "contacts_in_unavoidable",
+    "min_margin_m",
+    "mean_speed_mps",
+];
