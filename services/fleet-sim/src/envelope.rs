@@ -126,10 +126,21 @@ impl Cell {
         decision: DecisionProfile,
         rule: RightOfWayRule,
     ) -> Result<TrialConfig, ParamsError> {
+        self.trial_config_told(decision, rule, self.delay_s)
+    }
+
+    /// [`Cell::trial_config`] with the controller told a delay of `told_delay_s` (its
+    /// `t_delay`), the plant's own staying the cell's.
+    pub fn trial_config_told(
+        &self,
+        decision: DecisionProfile,
+        rule: RightOfWayRule,
+        told_delay_s: f64,
+    ) -> Result<TrialConfig, ParamsError> {
         let params = ControllerParams {
             decision,
             speed_limit_mps: self.speed_limit_mps,
-            brake_delay_s: self.delay_s,
+            brake_delay_s: told_delay_s,
             ..Profile::Simulation.params()
         }
         .validate()?;
@@ -516,6 +527,9 @@ pub struct Condition {
     pub name: String,
     #[serde(flatten)]
     pub sensor: Sensor,
+    /// The controller's `t_delay` is the actuation delay plus the sensor's latency (the
+    /// whole loop's delay), rather than the actuation delay alone.
+    pub latency_told: bool,
     pub seeds: u64,
 }
 
@@ -530,6 +544,18 @@ pub fn perception_conditions() -> Vec<Condition> {
     for latency_s in [0.05, 0.10, 0.15] {
         sensors.push((
             format!("latency {:.0} ms", latency_s * 1e3),
+            Sensor {
+                latency_s,
+                ..perfect
+            },
+        ));
+    }
+    let mut told = Vec::new();
+    for latency_s in [0.05, 0.10, 0.15] {
+        let name = format!("latency {:.0} ms, told", latency_s * 1e3);
+        told.push(name.clone());
+        sensors.push((
+            name,
             Sensor {
                 latency_s,
                 ..perfect
@@ -582,6 +608,7 @@ pub fn perception_conditions() -> Vec<Condition> {
     sensors
         .into_iter()
         .map(|(name, sensor)| Condition {
+            latency_told: told.contains(&name),
             name,
             seeds: if sensor.is_random() {
                 SEEDS_PER_CELL
@@ -655,7 +682,12 @@ fn run_condition(
         let runs = decisions
             .iter()
             .map(|&decision| {
-                let config = cell.trial_config(decision, rule)?;
+                let told_delay_s = if condition.latency_told {
+                    cell.delay_s + condition.sensor.latency_s
+                } else {
+                    cell.delay_s
+                };
+                let config = cell.trial_config_told(decision, rule, told_delay_s)?;
                 let (mut contact, mut closest, mut speed) = (false, f64::INFINITY, 0.0);
                 for k in 0..condition.seeds {
                     let outcome =

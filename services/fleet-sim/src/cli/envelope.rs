@@ -233,6 +233,7 @@ fn run_perception(
                 vec![
                     v.condition.name.clone(),
                     format!("{:.3}", s.latency_s),
+                    v.condition.latency_told.to_string(),
                     format!("{:.2}", s.position_sigma_m),
                     format!("{:.2}", s.velocity_sigma_mps),
                     format!("{:.2}", s.dropout),
@@ -319,9 +320,10 @@ fn run_perception(
     Ok(())
 }
 
-const PERCEPTION_HEADER: [&str; 14] = [
+const PERCEPTION_HEADER: [&str; 15] = [
     "condition",
     "latency_s",
+    "latency_told",
     "position_sigma_m",
     "velocity_sigma_mps",
     "dropout",
