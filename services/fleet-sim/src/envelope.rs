@@ -22,7 +22,7 @@ use crosswalk_law::{
 use crosswalk_law::policy::HybridLaw;
 
 pub use crate::contact::{Escape, EscapeMargins};
-use crate::perception::{run_trial_sensed, Sensor};
+use crate::perception::{run_trial_sensed, Sensing, Sensor};
 use crate::scenario::{lane_name, Profile, Side};
 use crate::trial::{run_trial, Crossing, SharedApproach, TrialConfig, TrialOutcome};
 
@@ -169,16 +169,27 @@ struct StepOff {
 
 /// Cruises the plant with no command (what the controller commands at its speed limit
 /// while the pedestrian waits on the curb, where it is not relevant, or is not seen)
-/// until the pedestrian has stepped off and `sensor` can perceive her. `None` when she
+/// until the pedestrian has stepped off and `sensor` perceives her: she is perceivable
+/// and the frame is not one `seed`'s draws drop. `None` when she
 /// waits for the vehicle to pass instead, or the vehicle has cleared the crosswalk
 /// before she could be perceived (holding its speed then avoids her).
-fn step_off(config: &TrialConfig, sensor: &Sensor) -> Option<StepOff> {
+fn step_off(config: &TrialConfig, sensor: &Sensor, seed: u64) -> Option<StepOff> {
     let mut crossing = Crossing::new(config);
+    // The sensor's draws do not depend on the vehicle: this one drops the frames the
+    // crossing's own sensor drops. Without latency, its frame is the one just taken.
+    let mut sensing = Sensing::new(
+        Sensor {
+            latency_s: 0.0,
+            ..*sensor
+        },
+        config,
+        seed,
+    );
     while !crossing.is_over() {
         let seen = crossing.observe();
+        let delivered = sensing.perceive(seen).pedestrian.is_some();
         if let Some(ped) = seen.pedestrian {
-            if ped.lateral_velocity_mps != 0.0 && sensor.perceivable(config, ped.lateral_position_m)
-            {
+            if ped.lateral_velocity_mps != 0.0 && delivered {
                 return Some(StepOff {
                     distance_to_stop_m: seen.distance_to_stop_m,
                     speed_mps: seen.speed_mps,
@@ -248,15 +259,17 @@ impl EscapeMotion {
 
 /// The escapes' margins in this cell.
 pub fn escape_margins(config: &TrialConfig) -> EscapeMargins {
-    escape_margins_seen(config, &Sensor::PERFECT)
+    escape_margins_seen(config, &Sensor::PERFECT, 0)
 }
 
 /// The escapes' margins in this cell when the pedestrian is perceived through `sensor`:
 /// each escape starts from the first instant she has stepped off and can be perceived,
-/// and acts after the sensor's latency and the actuation delay. Noise and dropouts do
-/// not move that instant: the pedestrian could have been perceived then.
-pub fn escape_margins_seen(config: &TrialConfig, sensor: &Sensor) -> EscapeMargins {
-    let Some(start) = step_off(config, sensor) else {
+/// and acts after the sensor's latency and the actuation delay. Under dropouts that is
+/// the first frame the sensor, with `seed`, delivers her in: a controller cannot act on
+/// a frame it never got. Noise does not move the instant: she was perceived then,
+/// however inexactly.
+pub fn escape_margins_seen(config: &TrialConfig, sensor: &Sensor, seed: u64) -> EscapeMargins {
+    let Some(start) = step_off(config, sensor, seed) else {
         return EscapeMargins {
             brake_m: f64::INFINITY,
             hold_m: f64::INFINITY,
@@ -664,9 +677,10 @@ pub fn run_perception_envelope(
         .collect()
 }
 
-/// A cell under one condition: avoidable, then per profile (contact in any seed, the
-/// closest over the seeds, the mean speed over the seeds).
-type CellVerdict = (Cell, EscapeMargins, Vec<(bool, f64, f64)>);
+/// A cell under one condition: whether it was avoidable for every seed, and per profile
+/// (a contact in a seed for which it was avoidable, a contact in one for which it was
+/// not, the closest approach over the avoidable seeds, the mean speed over all seeds).
+type CellVerdict = (Cell, EscapeMargins, bool, Vec<(bool, bool, f64, f64)>);
 
 fn run_condition(
     cells: &[Cell],
@@ -678,7 +692,11 @@ fn run_condition(
     let verdicts = crate::parallel::map_indexed(cells.len(), threads, |i| {
         let cell = &cells[i];
         let physics = cell.trial_config(DecisionProfile::Guarded, rule)?;
-        let escapes = escape_margins_seen(&physics, &condition.sensor);
+        let seeds: Vec<u64> = (0..condition.seeds).map(|k| cell_seed(i, k)).collect();
+        let escapes: Vec<EscapeMargins> = seeds
+            .iter()
+            .map(|&seed| escape_margins_seen(&physics, &condition.sensor, seed))
+            .collect();
         let runs = decisions
             .iter()
             .map(|&decision| {
@@ -688,18 +706,32 @@ fn run_condition(
                     cell.delay_s
                 };
                 let config = cell.trial_config_told(decision, rule, told_delay_s)?;
-                let (mut contact, mut closest, mut speed) = (false, f64::INFINITY, 0.0);
-                for k in 0..condition.seeds {
-                    let outcome =
-                        run_trial_sensed(&config, condition.sensor, cell_seed(i, k), &HybridLaw);
-                    contact |= outcome.collision;
-                    closest = closest.min(outcome.min_distance_m);
-                    speed += outcome.avg_speed_mps;
+                let mut verdict = (false, false, f64::INFINITY, 0.0);
+                for (&seed, escapes) in seeds.iter().zip(&escapes) {
+                    let outcome = run_trial_sensed(&config, condition.sensor, seed, &HybridLaw);
+                    if escapes.avoidable() {
+                        verdict.0 |= outcome.collision;
+                        verdict.2 = verdict.2.min(outcome.min_distance_m);
+                    } else {
+                        verdict.1 |= outcome.collision;
+                    }
+                    verdict.3 += outcome.avg_speed_mps / seeds.len() as f64;
                 }
-                Ok((contact, closest, speed / condition.seeds as f64))
+                Ok(verdict)
             })
             .collect::<Result<Vec<_>, ParamsError>>()?;
-        Ok::<CellVerdict, ParamsError>((*cell, escapes, runs))
+        // The tightest seed's escapes, for the listing.
+        let tightest = escapes
+            .iter()
+            .copied()
+            .min_by(|a, b| a.best().1.total_cmp(&b.best().1))
+            .unwrap_or(EscapeMargins {
+                brake_m: f64::INFINITY,
+                hold_m: f64::INFINITY,
+                throttle_m: f64::INFINITY,
+            });
+        let avoidable = escapes.iter().all(EscapeMargins::avoidable);
+        Ok::<CellVerdict, ParamsError>((*cell, tightest, avoidable, runs))
     })
     .into_iter()
     .collect::<Result<Vec<_>, ParamsError>>()?;
@@ -715,25 +747,21 @@ fn run_condition(
                 mean_speed_mps: 0.0,
                 avoidable_contacts: Vec::new(),
             };
-            for (cell, escapes, per_decision) in &verdicts {
-                let (contact, closest, speed) = per_decision[d];
+            for (cell, escapes, _, per_decision) in &verdicts {
+                let (in_avoidable, in_unavoidable, closest, speed) = per_decision[d];
                 run.mean_speed_mps += speed / verdicts.len().max(1) as f64;
-                if escapes.avoidable() {
-                    run.min_margin_m = run.min_margin_m.min(closest);
-                }
-                match (contact, escapes.avoidable()) {
-                    (true, true) => {
-                        run.contacts_in_avoidable += 1;
-                        let (best_escape, best_escape_margin_m) = escapes.best();
-                        run.avoidable_contacts.push(AvoidableContact {
-                            decision,
-                            cell: *cell,
-                            best_escape,
-                            best_escape_margin_m,
-                        });
-                    }
-                    (true, false) => run.contacts_in_unavoidable += 1,
-                    _ => {}
+                run.min_margin_m = run.min_margin_m.min(closest);
+                if in_avoidable {
+                    run.contacts_in_avoidable += 1;
+                    let (best_escape, best_escape_margin_m) = escapes.best();
+                    run.avoidable_contacts.push(AvoidableContact {
+                        decision,
+                        cell: *cell,
+                        best_escape,
+                        best_escape_margin_m,
+                    });
+                } else if in_unavoidable {
+                    run.contacts_in_unavoidable += 1;
                 }
             }
             run.avoidable_contacts
@@ -745,7 +773,7 @@ fn run_condition(
     Ok(ConditionSummary {
         condition: condition.clone(),
         cells: verdicts.len(),
-        avoidable: verdicts.iter().filter(|v| v.1.avoidable()).count(),
+        avoidable: verdicts.iter().filter(|v| v.2).count(),
         runs,
     })
 }
@@ -828,7 +856,7 @@ mod tests {
         let config = c
             .trial_config(DecisionProfile::Guarded, RightOfWayRule::CONSERVATIVE)
             .unwrap();
-        let perfect = escape_margins_seen(&config, &Sensor::PERFECT);
+        let perfect = escape_margins_seen(&config, &Sensor::PERFECT, 0);
         assert_eq!(perfect, escape_margins(&config));
         let late = escape_margins_seen(
             &config,
@@ -836,19 +864,33 @@ mod tests {
                 latency_s: 0.15,
                 ..Sensor::PERFECT
             },
+            0,
         );
         assert!(
             (perfect.brake_m - late.brake_m - 0.675).abs() < 0.02,
             "{perfect:?} {late:?}"
         );
-        // Noise and dropouts do not move the instant she could have been perceived.
+        // Noise does not move the instant she was first perceived; a dropped frame does,
+        // to the next one delivered, and only for the seeds that drop it.
         let noisy = Sensor {
             position_sigma_m: 0.3,
             velocity_sigma_mps: 0.5,
+            ..Sensor::PERFECT
+        };
+        assert_eq!(escape_margins_seen(&config, &noisy, 5), perfect);
+        let dropping = Sensor {
             dropout: 0.3,
             ..Sensor::PERFECT
         };
-        assert_eq!(escape_margins_seen(&config, &noisy), perfect);
+        let margins: Vec<f64> = (0..40)
+            .map(|seed| escape_margins_seen(&config, &dropping, seed).brake_m)
+            .collect();
+        assert!(margins.iter().all(|m| *m <= perfect.brake_m), "{margins:?}");
+        assert!(margins.contains(&perfect.brake_m), "{margins:?}");
+        assert!(
+            margins.iter().any(|m| *m < perfect.brake_m - 0.04),
+            "{margins:?}"
+        );
     }
 
     #[test]
@@ -865,7 +907,7 @@ mod tests {
             seen_within_m: Some(0.5),
             ..Sensor::PERFECT
         };
-        let seen_late = escape_margins_seen(&config, &hidden);
+        let seen_late = escape_margins_seen(&config, &hidden, 0);
         assert!(seen_early.brake_m > 3.0, "{seen_early:?}");
         assert!(
             seen_late.brake_m < seen_early.brake_m - 3.0,

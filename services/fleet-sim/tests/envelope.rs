@@ -132,3 +132,52 @@ fn the_envelope_sharing_approaches_gives_each_cell_run_alone() {
         );
     }
 }
+
+/// The perception conditions `guarded` is shown to handle (SPEC section 5.7, and
+/// docs/safety.md): dropouts of 10 %, a pedestrian seen only within 1.5 m of the ego's
+/// lane, and latency when the controller's `t_delay` covers it. On the test grid's gaps with
+/// fewer speeds and delays: no contact where one was avoidable, under each.
+#[test]
+fn guarded_makes_no_avoidable_contact_under_the_perception_it_is_shown_to_handle() {
+    use crosswalk_fleet_sim::envelope::{perception_conditions, run_perception_envelope};
+    let grid = EnvelopeGrid {
+        speed_limits_mps: vec![3.0, 4.5, 7.0, 11.0, 15.0],
+        delays_s: vec![0.0, 0.25, 0.5],
+        ..test_grid()
+    };
+    let cells = grid.cells();
+    let handled: Vec<_> = perception_conditions()
+        .into_iter()
+        .filter(|c| {
+            let s = &c.sensor;
+            let noise_ok =
+                s.position_sigma_m == 0.0 && s.velocity_sigma_mps == 0.0 && s.dropout <= 0.1;
+            let latency_ok = s.latency_s == 0.0 || c.latency_told;
+            let late_ok = s.seen_within_m.is_none_or(|m| m >= 1.5);
+            noise_ok && latency_ok && late_ok
+        })
+        .collect();
+    let names: Vec<&str> = handled.iter().map(|c| c.name.as_str()).collect();
+    assert_eq!(handled.len(), 6, "{names:?}");
+    let verdicts = run_perception_envelope(
+        &cells,
+        &[DecisionProfile::Guarded],
+        RightOfWayRule::CONSERVATIVE,
+        &handled,
+        threads(),
+    )
+    .expect("valid grid");
+    for verdict in &verdicts {
+        let run = &verdict.runs[0];
+        assert_eq!(
+            run.contacts_in_avoidable, 0,
+            "{}: {:#?}",
+            verdict.condition.name, run.avoidable_contacts
+        );
+        assert!(
+            verdict.avoidable * 100 > verdict.cells * 97,
+            "{}",
+            verdict.condition.name
+        );
+    }
+}
