@@ -655,6 +655,26 @@ pub struct ConditionSummary {
     pub cells: usize,
     pub avoidable: usize,
     pub runs: Vec<ConditionRun>,
+    /// Each cell's verdict, for the heat maps.
+    #[serde(skip)]
+    pub cell_results: Vec<CellResult>,
+}
+
+impl Condition {
+    /// The condition's name as a file name: `latency-100-ms-told`.
+    pub fn slug(&self) -> String {
+        let mut slug = String::new();
+        for c in self.name.chars() {
+            if c.is_ascii_alphanumeric() {
+                slug.push(c.to_ascii_lowercase());
+            } else if c == '.' {
+                slug.push('_');
+            } else if !slug.ends_with('-') && !slug.is_empty() {
+                slug.push('-');
+            }
+        }
+        slug.trim_end_matches('-').to_owned()
+    }
 }
 
 /// The seed of a cell's `k`-th run: fixed by the cell's place in the grid, so a cell
@@ -680,7 +700,18 @@ pub fn run_perception_envelope(
 /// A cell under one condition: whether it was avoidable for every seed, and per profile
 /// (a contact in a seed for which it was avoidable, a contact in one for which it was
 /// not, the closest approach over the avoidable seeds, the mean speed over all seeds).
-type CellVerdict = (Cell, EscapeMargins, bool, Vec<(bool, bool, f64, f64)>);
+type CellVerdict = (Cell, EscapeMargins, bool, Vec<SeedsVerdict>);
+
+/// One profile in one cell over its seeds.
+#[derive(Debug, Clone, Copy)]
+struct SeedsVerdict {
+    contact_in_avoidable: bool,
+    contact_in_unavoidable: bool,
+    closest_in_avoidable_m: f64,
+    closest_m: f64,
+    mean_speed_mps: f64,
+    peak_accel_mps2: f64,
+}
 
 fn run_condition(
     cells: &[Cell],
@@ -706,16 +737,26 @@ fn run_condition(
                     cell.delay_s
                 };
                 let config = cell.trial_config_told(decision, rule, told_delay_s)?;
-                let mut verdict = (false, false, f64::INFINITY, 0.0);
+                let mut verdict = SeedsVerdict {
+                    contact_in_avoidable: false,
+                    contact_in_unavoidable: false,
+                    closest_in_avoidable_m: f64::INFINITY,
+                    closest_m: f64::INFINITY,
+                    mean_speed_mps: 0.0,
+                    peak_accel_mps2: 0.0,
+                };
                 for (&seed, escapes) in seeds.iter().zip(&escapes) {
                     let outcome = run_trial_sensed(&config, condition.sensor, seed, &HybridLaw);
                     if escapes.avoidable() {
-                        verdict.0 |= outcome.collision;
-                        verdict.2 = verdict.2.min(outcome.min_distance_m);
+                        verdict.contact_in_avoidable |= outcome.collision;
+                        verdict.closest_in_avoidable_m =
+                            verdict.closest_in_avoidable_m.min(outcome.min_distance_m);
                     } else {
-                        verdict.1 |= outcome.collision;
+                        verdict.contact_in_unavoidable |= outcome.collision;
                     }
-                    verdict.3 += outcome.avg_speed_mps / seeds.len() as f64;
+                    verdict.closest_m = verdict.closest_m.min(outcome.min_distance_m);
+                    verdict.mean_speed_mps += outcome.avg_speed_mps / seeds.len() as f64;
+                    verdict.peak_accel_mps2 = verdict.peak_accel_mps2.max(outcome.peak_accel_mps2);
                 }
                 Ok(verdict)
             })
@@ -748,10 +789,10 @@ fn run_condition(
                 avoidable_contacts: Vec::new(),
             };
             for (cell, escapes, _, per_decision) in &verdicts {
-                let (in_avoidable, in_unavoidable, closest, speed) = per_decision[d];
-                run.mean_speed_mps += speed / verdicts.len().max(1) as f64;
-                run.min_margin_m = run.min_margin_m.min(closest);
-                if in_avoidable {
+                let seen = per_decision[d];
+                run.mean_speed_mps += seen.mean_speed_mps / verdicts.len().max(1) as f64;
+                run.min_margin_m = run.min_margin_m.min(seen.closest_in_avoidable_m);
+                if seen.contact_in_avoidable {
                     run.contacts_in_avoidable += 1;
                     let (best_escape, best_escape_margin_m) = escapes.best();
                     run.avoidable_contacts.push(AvoidableContact {
@@ -760,7 +801,7 @@ fn run_condition(
                         best_escape,
                         best_escape_margin_m,
                     });
-                } else if in_unavoidable {
+                } else if seen.contact_in_unavoidable {
                     run.contacts_in_unavoidable += 1;
                 }
             }
@@ -770,11 +811,36 @@ fn run_condition(
             run
         })
         .collect();
+    // For the heat maps: a contact where the cell was avoidable for the seed that made
+    // it is drawn as one where an escape existed.
+    let cell_results = verdicts
+        .iter()
+        .map(|(cell, escapes, avoidable, per_decision)| {
+            let runs = decisions
+                .iter()
+                .zip(per_decision)
+                .map(|(&decision, seen)| ProfileRun {
+                    decision,
+                    min_distance_m: seen.closest_m,
+                    contact: seen.contact_in_avoidable || seen.contact_in_unavoidable,
+                    peak_accel_mps2: seen.peak_accel_mps2,
+                })
+                .collect();
+            let any_avoidable_contact = per_decision.iter().any(|s| s.contact_in_avoidable);
+            CellResult {
+                cell: *cell,
+                escapes: *escapes,
+                avoidable: *avoidable || any_avoidable_contact,
+                runs,
+            }
+        })
+        .collect();
     Ok(ConditionSummary {
         condition: condition.clone(),
         cells: verdicts.len(),
         avoidable: verdicts.iter().filter(|v| v.2).count(),
         runs,
+        cell_results,
     })
 }
 
@@ -913,6 +979,27 @@ mod tests {
             seen_late.brake_m < seen_early.brake_m - 3.0,
             "{seen_early:?} {seen_late:?}"
         );
+    }
+
+    #[test]
+    fn condition_names_make_file_names() {
+        let names: Vec<String> = perception_conditions()
+            .iter()
+            .map(Condition::slug)
+            .collect();
+        assert!(
+            names.contains(&"latency-100-ms-told".to_owned()),
+            "{names:?}"
+        );
+        assert!(
+            names.contains(&"position-noise-0_15-m".to_owned()),
+            "{names:?}"
+        );
+        assert!(names.contains(&"dropouts-30".to_owned()), "{names:?}");
+        let mut unique = names.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), names.len());
     }
 
     #[test]

@@ -250,6 +250,10 @@ fn run_perception(
             })
         });
         write_table_and_summary(dir, "perception.csv", &PERCEPTION_HEADER, rows, &summary)?;
+        for verdict in &verdicts {
+            let condition_dir = dir.join(verdict.condition.slug());
+            crate::figures::envelope_figures(&verdict.cell_results, &condition_dir)?;
+        }
     }
     if args.json {
         return print_json(out, &summary);
@@ -313,7 +317,7 @@ fn run_perception(
     if let Some(dir) = &args.out {
         writeln!(
             out,
-            "wrote {0}/perception.csv and {0}/summary.json",
+            "wrote {0}/perception.csv, {0}/summary.json and a folder of heat maps per condition",
             dir.display()
         )?;
     }
