@@ -91,6 +91,9 @@ struct Manoeuvre {
     /// The acceleration `SPEED_UP` holds: `a_cmf`, or up to `a_accel_max` where the
     /// `guarded` profile found `a_cmf` would not clear the pedestrian, m/s^2.
     speed_up_accel_mps2: f64,
+    /// `guarded`: the pedestrian a speed-up was chosen to pass ahead of, and her lateral
+    /// velocity then (id, m/s).
+    speed_up_for: Option<(u64, f64)>,
 }
 
 /// The last valid measurement, dead-reckoned while the input is stale or invalid.
@@ -551,12 +554,14 @@ fn transition(
                     reason_at(cause, rule, measured, params, None),
                 );
             } else if params.decision == DecisionProfile::Guarded
-                && speed_up_not_applied(state, measured, params)
+                && (speed_up_not_applied(state, measured, params)
+                    || speed_up_chosen_on_other_evidence(state, relevant))
             {
                 // Its commands were lost or late, and the vehicle braked on a fallback or
-                // its own brake. Speeding up from where it now stands is not the escape
-                // that was chosen, and may take it into the pedestrian it meant to pass
-                // ahead of: decide afresh, as DRIVING would, from where it is.
+                // its own brake; or the pedestrian it passes ahead of is not walking as
+                // she was when it chose to (SPEC section 8.20). Speeding up from here
+                // is not the escape that was chosen, and may take it into her: decide
+                // afresh, as DRIVING would, from where it is.
                 state.enter(
                     Mode::Driving,
                     reason_at(Cause::NoRelevantPedestrian, rule, measured, params, None),
@@ -618,7 +623,7 @@ fn decide_while_driving(
         DecisionProfile::Paper => {
             if d > 0.0 {
                 let reason = reason_at(Cause::CannotStop, rule, measured, params, Some(urgent));
-                begin_speed_up(state, params.comfort_accel_mps2, reason);
+                begin_speed_up(state, params.comfort_accel_mps2, reason, None);
             } else {
                 state.reason = reason_at(
                     Cause::PastStoppingPoint,
@@ -696,10 +701,14 @@ fn choose_escape(
     };
     let brake = clearance_m(scene, predicted, -params.max_accel_mps2, relevant, lead_s);
     let mut reason = reason_at(Cause::SpeedUpClears, rule, measured, params, Some(urgent));
+    let chosen_for = relevant
+        .iter()
+        .find(|track| track.id == urgent.0)
+        .map(|track| (track.id, track.lateral_velocity_mps));
     reason.speed_up_clearance_m = speed_up;
     reason.brake_clearance_m = brake;
     if speed_up >= params.min_clearance_m {
-        begin_speed_up(state, speed_up_accel, reason);
+        begin_speed_up(state, speed_up_accel, reason, chosen_for);
         return;
     }
     if brake > speed_up {
@@ -720,16 +729,41 @@ fn choose_escape(
         return;
     }
     reason.cause = Cause::LeastBadEscape;
-    begin_speed_up(state, speed_up_accel, reason);
+    begin_speed_up(state, speed_up_accel, reason, chosen_for);
 }
 
-fn begin_speed_up(state: &mut ControllerState, accel_mps2: f64, mut reason: Reason) {
+/// Lateral velocity a pedestrian may change by before a speed-up chosen to pass ahead
+/// of her is decided afresh, m/s (SPEC section 8.20).
+const SPEED_UP_VELOCITY_CHANGE_MPS: f64 = 0.1;
+
+/// `guarded`, in `SPEED_UP`: the pedestrian it was chosen for walks at another lateral
+/// velocity now than when it was chosen (SPEC section 8.20).
+fn speed_up_chosen_on_other_evidence(
+    state: &ControllerState,
+    relevant: &[PedestrianTrack],
+) -> bool {
+    let Some((id, chosen_vy)) = state.manoeuvre.speed_up_for else {
+        return false;
+    };
+    relevant.iter().any(|track| {
+        track.id == id
+            && (track.lateral_velocity_mps - chosen_vy).abs() > SPEED_UP_VELOCITY_CHANGE_MPS
+    })
+}
+
+fn begin_speed_up(
+    state: &mut ControllerState,
+    accel_mps2: f64,
+    mut reason: Reason,
+    chosen_for: Option<(u64, f64)>,
+) {
     reason.speed_up_accel_mps2 = accel_mps2;
     let (entry_distance_m, entry_speed_mps) = (reason.distance_to_stop_m, reason.speed_mps);
     state.enter(Mode::SpeedUp, reason);
     state.manoeuvre.speed_up_accel_mps2 = accel_mps2;
     state.manoeuvre.start_distance_m = entry_distance_m;
     state.manoeuvre.start_speed_mps = entry_speed_mps;
+    state.manoeuvre.speed_up_for = chosen_for;
 }
 
 /// `guarded`, in `SPEED_UP`: the vehicle is not doing the speed-up (SPEC section 8.17).
@@ -776,6 +810,7 @@ fn begin_hard_braking(
         start_speed_mps: predicted.speed_mps,
         target_beyond_stop_m: beyond_stop_m,
         speed_up_accel_mps2: 0.0,
+        speed_up_for: None,
     };
 }
 
@@ -807,6 +842,7 @@ fn mode_command(
                     start_speed_mps: v,
                     target_beyond_stop_m: 0.0,
                     speed_up_accel_mps2: 0.0,
+                    speed_up_for: None,
                 };
             }
             let v_des = (2.0 * a_cmf * (d - m.start_distance_m)

@@ -332,6 +332,30 @@ fn guarded_abandons_a_speed_up_the_vehicle_never_applied() {
     );
 }
 
+#[test]
+fn guarded_decides_a_speed_up_afresh_when_its_pedestrian_walks_faster_than_it_was_chosen_for() {
+    // 1 m before the stopping point at 4.5 m/s it cannot stop there. A pedestrian at the
+    // curb measured at 0.3 m/s toward the road would take 6 s to reach the lane: the
+    // speed-up clears her, and is chosen.
+    let stop = params(DecisionProfile::Guarded);
+    let mut guarded = Loop::new(stop, STOP_FULL);
+    let c = guarded.step(&tick(0.0, 1.0, 4.5, &[walker(1, -1.0, 0.3)]));
+    assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
+    // Measured as chosen (within 0.1 m/s), the speed-up holds.
+    let c = guarded.step(&tick(0.01, 0.955, 4.5, &[walker(1, -0.997, 0.35)]));
+    assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
+    // Now she walks at 1.2 m/s: she reaches the lane in 1.5 s, before the car's rear
+    // passes at either acceleration. Decided afresh, it brakes into the buffer.
+    let c = guarded.step(&tick(0.02, 0.91, 4.5, &[walker(1, -0.994, 1.2)]));
+    assert_eq!(c.mode, Mode::HardBraking, "{c:?}");
+    assert_eq!(c.reason.cause, Cause::BrakeIntoBuffer, "{c:?}");
+    // The paper's profile keeps its speed-up.
+    let mut paper = Loop::new(params(DecisionProfile::Paper), STOP_FULL);
+    paper.step(&tick(0.0, 1.0, 4.5, &[walker(1, -1.0, 0.3)]));
+    let c = paper.step(&tick(0.02, 0.91, 4.5, &[walker(1, -0.994, 1.2)]));
+    assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
+}
+
 // ---- d <= 0 before the crosswalk ----
 
 #[test]
