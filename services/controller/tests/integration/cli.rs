@@ -399,6 +399,38 @@ fn http_status(addr: &str, path: &str, token: &str) -> Option<u16> {
     reply.split_whitespace().nth(1)?.parse().ok()
 }
 
+/// A loopback address nothing listens on now.
+#[cfg(unix)]
+fn free_loopback_addr() -> String {
+    let probe = std::net::TcpListener::bind("127.0.0.1:0").expect("a loopback port");
+    probe.local_addr().expect("its address").to_string()
+}
+
+/// `serve` with its API on `addr`, its store under `dir`, quiet, on a bus of its own,
+/// with `extra` flags.
+#[cfg(unix)]
+fn spawn_serve(dir: &TempDir, addr: &str, extra: &[&OsStr]) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_crosswalk-controller"))
+        .args(["serve", "--http", addr, "--listen", "tcp/127.0.0.1:0"])
+        .arg("--no-multicast-scouting")
+        .arg("--data-dir")
+        .arg(dir.0.join("data"))
+        .args(extra)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("start crosswalk-controller serve")
+}
+
+#[cfg(unix)]
+fn hangup(child: &std::process::Child) {
+    let sent = Command::new("kill")
+        .args(["-HUP", &child.id().to_string()])
+        .status()
+        .expect("kill -HUP");
+    assert!(sent.success());
+}
+
 #[cfg(unix)]
 #[test]
 fn serve_reads_its_tokens_again_on_sighup() {
@@ -407,21 +439,12 @@ fn serve_reads_its_tokens_again_on_sighup() {
     let new = "new-fedcba9876543210";
     let dir = TempDir::new("token-rotation");
     let tokens = dir.write("tokens", &format!("auditor:audit.read:{old}\n"));
-    let addr = {
-        let probe = std::net::TcpListener::bind("127.0.0.1:0").expect("a loopback port");
-        probe.local_addr().expect("its address").to_string()
-    };
-    let mut child = Command::new(env!("CARGO_BIN_EXE_crosswalk-controller"))
-        .args(["serve", "--http", &addr, "--listen", "tcp/127.0.0.1:0"])
-        .arg("--no-multicast-scouting")
-        .arg("--data-dir")
-        .arg(dir.0.join("data"))
-        .arg("--api-tokens-file")
-        .arg(&tokens)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("start crosswalk-controller serve");
+    let addr = free_loopback_addr();
+    let mut child = spawn_serve(
+        &dir,
+        &addr,
+        &[OsStr::new("--api-tokens-file"), tokens.as_os_str()],
+    );
     let until = |wanted: &[(&str, u16)], within: Duration| {
         let deadline = Instant::now() + within;
         loop {
@@ -440,21 +463,14 @@ fn serve_reads_its_tokens_again_on_sighup() {
             std::thread::sleep(Duration::from_millis(100));
         }
     };
-    let hangup = |pid: u32| {
-        let sent = Command::new("kill")
-            .args(["-HUP", &pid.to_string()])
-            .status()
-            .expect("kill -HUP");
-        assert!(sent.success());
-    };
     until(&[(old, 200), (new, 403)], Duration::from_secs(30));
     // Rotated: the new token in, the old one out, at the next SIGHUP.
     dir.write("tokens", &format!("auditor:audit.read:{new}\n"));
-    hangup(child.id());
+    hangup(&child);
     until(&[(old, 403), (new, 200)], Duration::from_secs(10));
     // A file that cannot be used leaves the tokens in force as they were.
     dir.write("tokens", "auditor:audit.read:short\n");
-    hangup(child.id());
+    hangup(&child);
     std::thread::sleep(Duration::from_millis(500));
     until(&[(old, 403), (new, 200)], Duration::from_secs(1));
     let _ = child.kill();
@@ -489,23 +505,17 @@ fn serve_speaks_tls_with_its_certificate_and_takes_a_renewed_one_on_sighup() {
     let ca_2 = dir.write("ca-2.pem", &ca_2);
     let cert = dir.write("server.pem", &cert_1);
     let key = dir.write("server.key", &key_1);
-    let addr = {
-        let probe = std::net::TcpListener::bind("127.0.0.1:0").expect("a loopback port");
-        probe.local_addr().expect("its address").to_string()
-    };
-    let mut child = Command::new(env!("CARGO_BIN_EXE_crosswalk-controller"))
-        .args(["serve", "--http", &addr, "--listen", "tcp/127.0.0.1:0"])
-        .arg("--no-multicast-scouting")
-        .arg("--data-dir")
-        .arg(dir.0.join("data"))
-        .arg("--api-tls-cert")
-        .arg(&cert)
-        .arg("--api-tls-key")
-        .arg(&key)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("start crosswalk-controller serve");
+    let addr = free_loopback_addr();
+    let mut child = spawn_serve(
+        &dir,
+        &addr,
+        &[
+            OsStr::new("--api-tls-cert"),
+            cert.as_os_str(),
+            OsStr::new("--api-tls-key"),
+            key.as_os_str(),
+        ],
+    );
     let https = format!("https://{addr}/healthz");
     let probe = |url: &str, ca: &Path, server_name: Option<&str>| {
         let mut args: Vec<&OsStr> = vec![
@@ -535,11 +545,7 @@ fn serve_speaks_tls_with_its_certificate_and_takes_a_renewed_one_on_sighup() {
     // Renewed: a SIGHUP puts the new certificate in force for new connections.
     dir.write("server.pem", &cert_2);
     dir.write("server.key", &key_2);
-    let sent = Command::new("kill")
-        .args(["-HUP", &child.id().to_string()])
-        .status()
-        .expect("kill -HUP");
-    assert!(sent.success());
+    hangup(&child);
     let deadline = Instant::now() + Duration::from_secs(10);
     while probe(&https, &ca_2, None) != Some(0) {
         assert!(
@@ -551,11 +557,7 @@ fn serve_speaks_tls_with_its_certificate_and_takes_a_renewed_one_on_sighup() {
     assert_eq!(probe(&https, &ca_1, None), Some(1));
     // A key that does not belong to the certificate leaves the one in force.
     dir.write("server.key", &key_1);
-    let sent = Command::new("kill")
-        .args(["-HUP", &child.id().to_string()])
-        .status()
-        .expect("kill -HUP");
-    assert!(sent.success());
+    hangup(&child);
     std::thread::sleep(Duration::from_millis(500));
     assert_eq!(probe(&https, &ca_2, None), Some(0));
     let _ = child.kill();
