@@ -471,6 +471,27 @@ pub struct AvoidableContact {
     pub best_escape_margin_m: f64,
 }
 
+/// `guarded contact: gap 0.25 s, 4 lanes, lane A, same side, 3.0 m/s, delay 0.50 s
+/// (brake would have kept 0.07 m)`, as `envelope` prints it.
+impl std::fmt::Display for AvoidableContact {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let c = &self.cell;
+        write!(
+            f,
+            "{} contact: gap {:.2} s, {} lanes, lane {}, {} side, {:.1} m/s, delay {:.2} s ({} would have kept {:.2} m)",
+            self.decision.as_str(),
+            c.gap_s,
+            c.lanes,
+            lane_name(c.lane),
+            c.side.as_str(),
+            c.speed_limit_mps,
+            c.delay_s,
+            self.best_escape.as_str(),
+            self.best_escape_margin_m
+        )
+    }
+}
+
 /// The envelope's verdict per profile, as `envelope --json` and `summary.json` give it:
 /// the counts of cells and contacts, and the cells that break the claim.
 #[derive(Debug, Clone, Serialize)]

@@ -123,19 +123,7 @@ fn write_text(out: &mut dyn Write, s: &EnvelopeJson<'_>) -> Result<(), CliError>
         )?;
     }
     for c in &v.avoidable_contacts {
-        writeln!(
-            out,
-            "  {} contact: gap {:.2} s, {} lanes, lane {}, {} side, {:.1} m/s, delay {:.2} s ({} would have kept {:.2} m)",
-            c.decision.as_str(),
-            c.cell.gap_s,
-            c.cell.lanes,
-            lane_name(c.cell.lane),
-            c.cell.side.as_str(),
-            c.cell.speed_limit_mps,
-            c.cell.delay_s,
-            c.best_escape.as_str(),
-            c.best_escape_margin_m
-        )?;
+        writeln!(out, "  {c}")?;
     }
     Ok(())
 }
@@ -297,20 +285,7 @@ fn run_perception(
     for v in &verdicts {
         for run in &v.runs {
             for c in run.avoidable_contacts.iter().take(3) {
-                writeln!(
-                    out,
-                    "  {}, {} contact: gap {:.2} s, {} lanes, lane {}, {} side, {:.1} m/s, delay {:.2} s ({} would have kept {:.2} m)",
-                    v.condition.name,
-                    c.decision.as_str(),
-                    c.cell.gap_s,
-                    c.cell.lanes,
-                    lane_name(c.cell.lane),
-                    c.cell.side.as_str(),
-                    c.cell.speed_limit_mps,
-                    c.cell.delay_s,
-                    c.best_escape.as_str(),
-                    c.best_escape_margin_m
-                )?;
+                writeln!(out, "  {}, {c}", v.condition.name)?;
             }
         }
     }
