@@ -144,6 +144,17 @@ impl Api {
             .await
     }
 
+    /// A GET with `token` as its bearer token.
+    async fn get_with_token(&self, uri: &str, token: &str) -> Reply {
+        self.send(
+            request(Method::GET, uri)
+                .header("authorization", bearer(token))
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await
+    }
+
     /// A JSON write with the test token.
     async fn write(&self, method: Method, uri: &str, body: &Value) -> Reply {
         self.send(json_request(
@@ -643,14 +654,7 @@ async fn a_token_does_only_what_its_scopes_grant() {
         Some("Bearer realm=\"crosswalk\", error=\"insufficient_scope\", scope=\"params.write\"")
     );
     assert_eq!(api.state.settings.snapshot().params_revision(), 0);
-    let reply = api
-        .send(json_request(
-            Method::GET,
-            "/v1/audit",
-            &Value::Null,
-            &as_ops,
-        ))
-        .await;
+    let reply = api.get_with_token("/v1/audit", rules_only).await;
     assert_eq!(
         reply.assert_error(StatusCode::FORBIDDEN, "insufficient_scope")["scope"],
         "audit.read"
@@ -663,14 +667,7 @@ async fn a_token_does_only_what_its_scopes_grant() {
     assert_eq!(reply.status, StatusCode::OK, "{:?}", reply.json());
     let auditor_header = bearer(auditor);
     let as_auditor = [("authorization", auditor_header.as_str())];
-    let reply = api
-        .send(json_request(
-            Method::GET,
-            "/v1/audit",
-            &Value::Null,
-            &as_auditor,
-        ))
-        .await;
+    let reply = api.get_with_token("/v1/audit", auditor).await;
     assert_eq!(reply.status, StatusCode::OK);
     assert_eq!(reply.json()["entries"][0]["actor"], "ops");
     assert_eq!(reply.json()["entries"][0]["scope"], "rules.write");
@@ -722,28 +719,13 @@ async fn behind_reads_need_token_only_a_read_token_reads_and_probes_stay_open() 
     }
     api.state.reads_need_token = true;
     let as_reader = bearer(reader);
-    let as_writer = bearer(writer);
     for uri in reads {
         let reply = api.get(uri).await;
         reply.assert_error(StatusCode::UNAUTHORIZED, "unauthorized");
-        let reply = api
-            .send(json_request(
-                Method::GET,
-                uri,
-                &Value::Null,
-                &[("authorization", as_writer.as_str())],
-            ))
-            .await;
+        let reply = api.get_with_token(uri, writer).await;
         let body = reply.assert_error(StatusCode::FORBIDDEN, "insufficient_scope");
         assert_eq!(body["scope"], "read", "{uri}: {body}");
-        let reply = api
-            .send(json_request(
-                Method::GET,
-                uri,
-                &Value::Null,
-                &[("authorization", as_reader.as_str())],
-            ))
-            .await;
+        let reply = api.get_with_token(uri, reader).await;
         // The read itself: the rule, the params, the lists; a vehicle this API has
         // never heard of is still 404.
         let expected = if uri == "/v1/vehicles/car-1" {
@@ -1159,14 +1141,7 @@ async fn the_audit_log_needs_a_token_and_pages_newest_first() {
         &params_json(&ControllerParams::EXPERIMENTAL),
     )
     .await;
-    let audit = |uri: &str| {
-        api.send(
-            request(Method::GET, uri)
-                .header("authorization", bearer(TOKEN))
-                .body(Body::empty())
-                .unwrap(),
-        )
-    };
+    let audit = async |uri: &str| api.get_with_token(uri, TOKEN).await;
     let reply = audit("/v1/audit").await;
     assert_eq!(reply.status, StatusCode::OK);
     let page = reply.json();
@@ -1372,15 +1347,7 @@ async fn the_schemas_describe_what_the_api_returns() {
     assert_eq!(schema_properties(&doc, "Vehicle"), keys(&vehicle));
     let (body, _) = stop_half_lane();
     api.write(Method::PUT, "/v1/rules/CA", &body).await;
-    let page = api
-        .send(
-            request(Method::GET, "/v1/audit?limit=1")
-                .header("authorization", bearer(TOKEN))
-                .body(Body::empty())
-                .unwrap(),
-        )
-        .await
-        .json();
+    let page = api.get_with_token("/v1/audit?limit=1", TOKEN).await.json();
     assert_eq!(
         schema_properties(&doc, "AuditEntry"),
         keys(&page["entries"][0])
