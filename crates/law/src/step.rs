@@ -671,7 +671,9 @@ fn pass_keeps_clear(
 /// keeps `min_clearance_m` from every relevant pedestrian, or else at full throttle
 /// (`a_accel_max`) if that does; otherwise brake at up to `a_max`, into the buffer before
 /// the crosswalk, if that keeps farther away than either; otherwise speed up at
-/// whichever acceleration keeps farther away.
+/// whichever acceleration keeps farther away. Of two speed-ups predicted to pass as
+/// close, full throttle: it leaves the walking line sooner, and the look-ahead's samples
+/// cannot tell the two apart (SPEC section 8.21).
 #[allow(clippy::too_many_arguments)]
 fn choose_escape(
     state: &mut ControllerState,
@@ -694,7 +696,7 @@ fn choose_escape(
     } else {
         f64::NEG_INFINITY
     };
-    let (speed_up_accel, speed_up) = if throttle > comfort {
+    let (speed_up_accel, speed_up) = if throttle >= comfort {
         (a_throttle, throttle)
     } else {
         (a_cmf, comfort)

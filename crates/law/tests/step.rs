@@ -412,6 +412,29 @@ fn guarded_speeds_up_at_full_throttle_where_a_cmf_would_not_clear() {
 }
 
 #[test]
+fn guarded_takes_full_throttle_where_both_speed_ups_are_predicted_to_pass_as_close() {
+    // The erratic-pedestrian envelope's cell (SPEC section 8.21): 13.5 m/s with a 0.5 s
+    // delay, 1.75 m before the stopping point, a runner stepping off the curb at 2 m/s.
+    // Braking stops across her path; both speed-ups are predicted to pass her rear
+    // corner by the same 1 cm; at a_cmf the car meets her, at full throttle it passes.
+    let fast_and_late = ControllerParams {
+        decision: DecisionProfile::Guarded,
+        speed_limit_mps: 13.5,
+        brake_delay_s: 0.5,
+        ..ControllerParams::SIMULATION
+    }
+    .validate()
+    .unwrap();
+    let mut guarded = Loop::new(fast_and_late, STOP_FULL);
+    let c = guarded.step(&tick(0.0, 1.75, 13.5, &[walker(1, -1.0, 2.0)]));
+    assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
+    assert_eq!(c.reason.cause, Cause::LeastBadEscape, "{c:?}");
+    assert!(c.reason.speed_up_clearance_m < 0.05, "{c:?}");
+    assert_eq!(c.reason.speed_up_accel_mps2, 3.0, "{c:?}");
+    assert_eq!(c.accel_mps2, 3.0, "{c:?}");
+}
+
+#[test]
 fn full_throttle_must_lie_between_comfort_and_the_tyre_limit() {
     for throttle in [1.9, 9.5, f64::NAN] {
         let err = ControllerParams {
