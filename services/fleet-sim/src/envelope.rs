@@ -19,11 +19,12 @@ use crosswalk_law::{
     ControllerParams, DecisionProfile, Footprint, Mode, ParamsError, RightOfWayRule, RoadGeometry,
 };
 
-use crosswalk_law::policy::HybridLaw;
+use crosswalk_law::policy::{HybridLaw, PolicyKind};
 
 pub use crate::contact::{Escape, EscapeMargins};
 use crate::perception::{run_trial_sensed, Sensing, Sensor};
 use crate::scenario::{lane_name, Profile, Side};
+use crate::study::Method;
 use crate::trial::{run_trial, Crossing, SharedApproach, TrialConfig, TrialOutcome};
 
 /// The grid's axes. Every combination of gap, speed, delay and (lane count, ego lane,
@@ -91,7 +92,7 @@ impl EnvelopeGrid {
     }
 }
 
-fn road_with(lanes: u8) -> RoadGeometry {
+pub(crate) fn road_with(lanes: u8) -> RoadGeometry {
     RoadGeometry {
         lanes,
         ..Profile::Simulation.road()
@@ -137,8 +138,23 @@ impl Cell {
         rule: RightOfWayRule,
         told_delay_s: f64,
     ) -> Result<TrialConfig, ParamsError> {
+        self.method_config(Method::from(decision), rule, told_delay_s)
+    }
+
+    /// The crossing of this cell as `method` runs it (the hybrid with its decision
+    /// profile, or the POMDP), told a delay of `told_delay_s`.
+    pub fn method_config(
+        &self,
+        method: Method,
+        rule: RightOfWayRule,
+        told_delay_s: f64,
+    ) -> Result<TrialConfig, ParamsError> {
         let params = ControllerParams {
-            decision,
+            decision: method.decision().unwrap_or_default(),
+            policy: match method {
+                Method::Pomdp => PolicyKind::Pomdp,
+                Method::Paper | Method::Guarded => PolicyKind::Hybrid,
+            },
             speed_limit_mps: self.speed_limit_mps,
             brake_delay_s: told_delay_s,
             ..Profile::Simulation.params()
@@ -684,17 +700,7 @@ pub struct ConditionSummary {
 impl Condition {
     /// The condition's name as a file name: `latency-100-ms-told`.
     pub fn slug(&self) -> String {
-        let mut slug = String::new();
-        for c in self.name.chars() {
-            if c.is_ascii_alphanumeric() {
-                slug.push(c.to_ascii_lowercase());
-            } else if c == '.' {
-                slug.push('_');
-            } else if !slug.ends_with('-') && !slug.is_empty() {
-                slug.push('-');
-            }
-        }
-        slug.trim_end_matches('-').to_owned()
+        crate::output::slug(&self.name)
     }
 }
 

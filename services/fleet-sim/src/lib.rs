@@ -6,6 +6,7 @@ pub mod bus_study;
 pub mod cli;
 pub mod contact;
 pub mod envelope;
+pub mod erratic;
 pub mod figures;
 pub mod fit;
 pub mod live;

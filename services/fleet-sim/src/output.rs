@@ -157,6 +157,22 @@ pub fn write_crossings<'a>(
     write_table_and_summary(dir, csv_name, &header, rows, summary)
 }
 
+/// A name as a file name: lower-case letters and digits, `.` as `_`, anything else one
+/// `-` (`latency 100 ms, told` is `latency-100-ms-told`).
+pub fn slug(name: &str) -> String {
+    let mut slug = String::new();
+    for c in name.chars() {
+        if c.is_ascii_alphanumeric() {
+            slug.push(c.to_ascii_lowercase());
+        } else if c == '.' {
+            slug.push('_');
+        } else if !slug.ends_with('-') && !slug.is_empty() {
+            slug.push('-');
+        }
+    }
+    slug.trim_end_matches('-').to_owned()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

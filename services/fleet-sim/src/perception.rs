@@ -93,6 +93,11 @@ impl Sensing {
         }
     }
 
+    /// How many steps old each delivered perception is.
+    pub fn latency_steps(&self) -> usize {
+        self.latency_steps
+    }
+
     /// Takes this step's perception of `truth` and returns what reaches the controller
     /// now: the perception taken `latency` ago (before the first one is that old, the
     /// first one taken).

@@ -8,7 +8,7 @@ use crosswalk_law::{
     Command, Footprint, Inputs, Mode, Params, PedestrianTrack, RightOfWayRule, RoadGeometry, Scene,
 };
 
-use crate::pedestrian::{Pedestrian, Phase};
+use crate::pedestrian::{Behaviour, Pedestrian, Phase};
 use crate::plant::PointMassPlant;
 use crate::scenario::Side;
 
@@ -45,6 +45,8 @@ pub struct TrialConfig {
     /// Actuation delay of the plant, s.
     pub plant_delay_s: f64,
     pub pedestrian_speed_mps: f64,
+    /// What she does once on the road: the paper's pedestrian walks across.
+    pub behaviour: Behaviour,
     /// `s0`: how far back from its curb the pedestrian waits, m.
     pub curb_wait_m: f64,
     pub step_s: f64,
@@ -72,6 +74,7 @@ impl TrialConfig {
             available_gap_s: 8.0,
             plant_delay_s: params.brake_delay_s,
             pedestrian_speed_mps: 1.2,
+            behaviour: Behaviour::Walk,
             curb_wait_m: 1.0,
             step_s: 0.01,
             max_duration_s: 120.0,
@@ -208,7 +211,8 @@ impl Crossing {
             road.roadway_width_m(),
             config.curb_wait_m,
             config.pedestrian_speed_mps,
-        );
+        )
+        .with_behaviour(config.behaviour);
         let scene = Scene::new(&road, config.ego_lane, &config.rule, params);
         let footprint = Footprint {
             length_m: params.vehicle_length_m,
@@ -300,6 +304,12 @@ impl Crossing {
     /// The pedestrian has left the curb: she walks, or has crossed.
     pub fn pedestrian_has_stepped_off(&self) -> bool {
         self.pedestrian.phase != Phase::Waiting
+    }
+
+    /// How many times the pedestrian's motion has changed so far (see
+    /// [`Pedestrian::changes`]).
+    pub fn pedestrian_changes(&self) -> u32 {
+        self.pedestrian.changes()
     }
 
     /// The closest the pedestrian comes to the footprint from this step on, m (0 on

@@ -556,6 +556,125 @@ fn envelope_refuses_steps_out_of_range() {
     assert_usage_error(&["envelope", "--delay-step", "-0.1"], &["--delay-step"]);
     assert_usage_error(&["envelope", "--decision", "pomdp"], &["--decision"]);
     assert_usage_error(&["envelope", "--state", "ZZ"], &["--state"]);
+    assert_usage_error(
+        &["envelope", "--behaviours", "--latency", "0.6"],
+        &["--latency"],
+    );
+    assert_usage_error(&["envelope", "--latency", "0.1"], &["--behaviours"]);
+    assert_usage_error(
+        &["envelope", "--behaviours", "--perception"],
+        &["--perception"],
+    );
+}
+
+/// The coarse grid of the envelope's CLI test, and the folder to write to.
+fn coarse_envelope(dir: &TempDir, extra: &[&str]) -> (Value, std::path::PathBuf) {
+    let out_dir = dir.path().join("envelope");
+    let mut args = vec![
+        "envelope",
+        "--gap-step",
+        "3",
+        "--speed-step",
+        "6",
+        "--delay-step",
+        "0.5",
+        "--json",
+        "--out",
+        out_dir.to_str().expect("utf-8 temp path"),
+    ];
+    args.extend_from_slice(extra);
+    (json_ok(&args), out_dir)
+}
+
+/// A CSV's header and rows (the csv crate checks each row has the header's width).
+fn csv_rows(path: &std::path::Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let mut reader = csv::Reader::from_path(path).expect("the table");
+    let header = reader
+        .headers()
+        .expect("header")
+        .iter()
+        .map(str::to_owned)
+        .collect();
+    let rows = reader
+        .records()
+        .map(|r| r.expect("a row").iter().map(str::to_owned).collect())
+        .collect();
+    (header, rows)
+}
+
+#[test]
+fn envelope_perception_gives_a_verdict_per_condition_and_a_folder_of_heat_maps_each() {
+    let dir = TempDir::new("envelope-perception");
+    let (summary, out_dir) = coarse_envelope(&dir, &["--perception"]);
+    let conditions = summary["conditions"].as_array().expect("conditions");
+    assert_eq!(conditions.len(), 16, "{summary}");
+    assert_eq!(summary["cells_per_condition"], 180);
+    let perfect = &conditions[0];
+    assert_eq!(perfect["name"], "perfect");
+    let guarded = perfect["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["decision"] == "guarded")
+        .expect("guarded's run");
+    assert_eq!(guarded["contacts_in_avoidable"], 0, "{guarded}");
+    let (header, rows) = csv_rows(&out_dir.join("perception.csv"));
+    assert_eq!(header[0], "condition");
+    assert_eq!(rows.len(), 16 * 2, "a row per condition and profile");
+    for slug in ["perfect", "latency-100-ms-told", "dropouts-30"] {
+        let map = out_dir.join(slug).join("envelope_guarded.png");
+        assert!(map.is_file(), "{}", map.display());
+    }
+}
+
+#[test]
+fn envelope_behaviours_judges_each_erratic_pedestrian_for_the_hybrid_and_the_pomdp() {
+    let dir = TempDir::new("envelope-behaviours");
+    let (summary, out_dir) = coarse_envelope(&dir, &["--behaviours", "--latency", "0.1"]);
+    assert_eq!(summary["latency_s"], 0.1);
+    let behaviours = summary["behaviours"].as_array().expect("behaviours");
+    let names: Vec<&str> = behaviours
+        .iter()
+        .map(|b| b["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names.len(), 10, "{names:?}");
+    for expected in [
+        "walks across",
+        "hesitates 2 s at the lane",
+        "stops 5 s in the lane",
+        "turns back past the lane",
+        "runs at 3 m/s from the lane",
+    ] {
+        assert!(names.contains(&expected), "{names:?}");
+    }
+    for behaviour in behaviours {
+        let methods: Vec<&str> = behaviour["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["method"].as_str().unwrap())
+            .collect();
+        assert_eq!(methods, ["paper", "guarded", "pomdp"], "{behaviour}");
+        for run in behaviour["runs"].as_array().unwrap() {
+            for field in [
+                "contacts_avoidable",
+                "contacts_clairvoyant_only",
+                "contacts_unavoidable",
+            ] {
+                assert!(run[field].is_u64(), "{field} in {run}");
+            }
+            if run["method"] == "guarded" {
+                assert_eq!(run["contacts_avoidable"], 0, "{behaviour}");
+            }
+        }
+    }
+    let (header, rows) = csv_rows(&out_dir.join("behaviours.csv"));
+    assert_eq!(&header[..2], ["behaviour", "latency_s"]);
+    assert_eq!(rows.len(), 10 * 3, "a row per behaviour and method");
+    let map = out_dir
+        .join("hesitates-2-s-at-the-lane")
+        .join("envelope_guarded.svg");
+    assert!(map.is_file(), "{}", map.display());
 }
 
 #[test]

@@ -181,3 +181,40 @@ fn guarded_makes_no_avoidable_contact_under_the_perception_it_is_shown_to_handle
         );
     }
 }
+
+/// SPEC section 5.8: with each erratic pedestrian (hesitating at the lane's edge, stopping
+/// in the lane, turning back in it or past it, running from the curb or from the lane),
+/// `guarded` makes no contact that an escape begun at her last change of behaviour would
+/// have avoided. Gaps every 0.25 s to 12 s, since a pause moves her contacts seconds on;
+/// 13.5 m/s for section 8.21's runner.
+#[test]
+fn guarded_makes_no_avoidable_contact_with_an_erratic_pedestrian() {
+    use crosswalk_fleet_sim::erratic::{erratic_behaviours, run_erratic_envelope};
+    use crosswalk_fleet_sim::perception::Sensor;
+    use crosswalk_fleet_sim::study::Method;
+    let grid = EnvelopeGrid {
+        speed_limits_mps: vec![3.0, 4.5, 7.0, 11.0, 13.5, 15.0],
+        delays_s: vec![0.0, 0.25, 0.5],
+        ..EnvelopeGrid::new(0.25, 1.0, 0.5)
+    };
+    let cells = grid.cells();
+    let verdicts = run_erratic_envelope(
+        &cells,
+        &[Method::Guarded],
+        RightOfWayRule::CONSERVATIVE,
+        &erratic_behaviours(),
+        Sensor::PERFECT,
+        threads(),
+    )
+    .expect("valid grid");
+    assert_eq!(verdicts.len(), 10);
+    for verdict in &verdicts {
+        let run = &verdict.runs[0];
+        assert_eq!(
+            run.contacts_avoidable, 0,
+            "{}: {:#?}",
+            verdict.name, run.avoidable_contacts
+        );
+        assert!(verdict.cells >= cells.len() * 2 / 3, "{}", verdict.name);
+    }
+}

@@ -12,8 +12,11 @@ use crate::envelope::{
     perception_conditions, run_envelope, run_perception_envelope, summarise, Cell, CellResult,
     ConditionSummary, EnvelopeGrid, EnvelopeSummary,
 };
+use crate::erratic::{erratic_behaviours, run_erratic_envelope, BehaviourSummary};
 use crate::output::write_table_and_summary;
+use crate::perception::Sensor;
 use crate::scenario::lane_name;
+use crate::study::Method;
 
 #[derive(Debug, Args)]
 pub(crate) struct EnvelopeArgs {
@@ -35,6 +38,20 @@ pub(crate) struct EnvelopeArgs {
     /// alone: one verdict per condition (SPEC section 5.7).
     #[arg(long)]
     perception: bool,
+    /// Run the grid with each erratic pedestrian (hesitates at the lane, stops in it,
+    /// turns back, runs) as well as the paper's walker, the POMDP beside the hybrid
+    /// profiles, contacts judged from her last change of behaviour (SPEC section 5.8).
+    #[arg(long, conflicts_with = "perception")]
+    behaviours: bool,
+    /// With --behaviours: the perception's latency, s (the controller is told it, on
+    /// top of the actuation delay).
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        requires = "behaviours",
+        allow_negative_numbers = true
+    )]
+    latency: f64,
     /// Write envelope.csv, summary.json and the heat maps here (with --perception:
     /// perception.csv and summary.json).
     #[arg(long)]
@@ -71,6 +88,10 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
     let threads = threads();
     if args.perception {
         return run_perception(&args, &grid, &cells, rule, threads, out);
+    }
+    if args.behaviours {
+        let latency_s = check_seconds("--latency", args.latency, 0.0, 0.5)?;
+        return run_behaviours(&args, &grid, &cells, rule, latency_s, threads, out);
     }
     let started = std::time::Instant::now();
     let results = run_envelope(&cells, decisions, rule, threads)?;
@@ -313,6 +334,139 @@ const PERCEPTION_HEADER: [&str; 15] = [
     "decision",
     "contacts_in_avoidable",
     "contacts_in_unavoidable",
+    "min_margin_m",
+    "mean_speed_mps",
+];
+
+/// `envelope --behaviours --json`: one verdict per behaviour, then the run's size.
+#[derive(Serialize)]
+struct BehavioursJson<'a> {
+    behaviours: &'a [BehaviourSummary],
+    latency_s: f64,
+    crossings: usize,
+    seconds: f64,
+    threads: usize,
+    state: String,
+    grid: &'a EnvelopeGrid,
+}
+
+fn run_behaviours(
+    args: &EnvelopeArgs,
+    grid: &EnvelopeGrid,
+    cells: &[Cell],
+    rule: crosswalk_law::RightOfWayRule,
+    latency_s: f64,
+    threads: usize,
+    out: &mut dyn Write,
+) -> Result<(), CliError> {
+    let mut methods: Vec<Method> = args.decision.profiles().iter().map(|&d| d.into()).collect();
+    methods.push(Method::Pomdp);
+    let behaviours = erratic_behaviours();
+    let sensor = Sensor {
+        latency_s,
+        ..Sensor::PERFECT
+    };
+    let started = std::time::Instant::now();
+    let verdicts = run_erratic_envelope(cells, &methods, rule, &behaviours, sensor, threads)?;
+    let seconds = started.elapsed().as_secs_f64();
+    let crossings = verdicts.iter().map(|v| v.cells * methods.len()).sum();
+    let summary = BehavioursJson {
+        behaviours: &verdicts,
+        latency_s,
+        crossings,
+        seconds,
+        threads,
+        state: args.state.to_uppercase(),
+        grid,
+    };
+    if let Some(dir) = &args.out {
+        let rows = verdicts.iter().flat_map(|v| {
+            v.runs.iter().map(move |run| {
+                vec![
+                    v.name.clone(),
+                    format!("{latency_s:.3}"),
+                    v.cells.to_string(),
+                    run.method.as_str().to_owned(),
+                    run.contacts_avoidable.to_string(),
+                    run.contacts_clairvoyant_only.to_string(),
+                    run.contacts_unavoidable.to_string(),
+                    format!("{:.4}", run.min_margin_m),
+                    format!("{:.4}", run.mean_speed_mps),
+                ]
+            })
+        });
+        write_table_and_summary(dir, "behaviours.csv", &BEHAVIOURS_HEADER, rows, &summary)?;
+        for verdict in &verdicts {
+            let slug = crate::output::slug(&verdict.name);
+            crate::figures::envelope_figures(&verdict.cell_results, &dir.join(slug))?;
+        }
+    }
+    if args.json {
+        return print_json(out, &summary);
+    }
+    writeln!(
+        out,
+        "{} behaviours, {} crossings in {:.1} s on {} threads, latency {:.0} ms, state {}",
+        verdicts.len(),
+        crossings,
+        seconds,
+        threads,
+        latency_s * 1e3,
+        summary.state
+    )?;
+    writeln!(
+        out,
+        "{:<30}  {:>5}  {:<8}  {:>9}  {:>16}  {:>11}  {:>14}  {:>10}",
+        "behaviour",
+        "cells",
+        "method",
+        "avoidable",
+        "clairvoyant only",
+        "unavoidable",
+        "closest",
+        "mean speed"
+    )?;
+    for v in &verdicts {
+        for run in &v.runs {
+            writeln!(
+                out,
+                "{:<30}  {:>5}  {:<8}  {:>9}  {:>16}  {:>11}  {:>12.3} m  {:>6.3} m/s",
+                v.name,
+                v.cells,
+                run.method.as_str(),
+                run.contacts_avoidable,
+                run.contacts_clairvoyant_only,
+                run.contacts_unavoidable,
+                run.min_margin_m,
+                run.mean_speed_mps
+            )?;
+        }
+    }
+    for v in &verdicts {
+        for run in &v.runs {
+            for c in run.avoidable_contacts.iter().take(3) {
+                writeln!(out, "  {}, {c}", v.name)?;
+            }
+        }
+    }
+    if let Some(dir) = &args.out {
+        writeln!(
+            out,
+            "wrote {0}/behaviours.csv, {0}/summary.json and a folder of heat maps per behaviour",
+            dir.display()
+        )?;
+    }
+    Ok(())
+}
+
+const BEHAVIOURS_HEADER: [&str; 9] = [
+    "behaviour",
+    "latency_s",
+    "cells",
+    "method",
+    "contacts_avoidable",
+    "contacts_clairvoyant_only",
+    "contacts_unavoidable",
     "min_margin_m",
     "mean_speed_mps",
 ];
