@@ -253,7 +253,7 @@ pub fn perception(
         speed_mps: observation.speed_mps,
         ego_lane: observation.ego_lane,
         road: observation.road,
-        pedestrians: observation.pedestrian.as_slice(),
+        pedestrians: observation.pedestrians.as_slice(),
     };
     crosswalk_bus::wire::perception(vehicle_id, sequence, state_code, &perceived)
 }

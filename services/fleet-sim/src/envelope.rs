@@ -203,8 +203,8 @@ fn step_off(config: &TrialConfig, sensor: &Sensor, seed: u64) -> Option<StepOff>
     );
     while !crossing.is_over() {
         let seen = crossing.observe();
-        let delivered = sensing.perceive(seen).pedestrian.is_some();
-        if let Some(ped) = seen.pedestrian {
+        let delivered = sensing.perceive(seen).pedestrians.first().is_some();
+        if let Some(ped) = seen.pedestrians.first() {
             if ped.lateral_velocity_mps != 0.0 && delivered {
                 return Some(StepOff {
                     distance_to_stop_m: seen.distance_to_stop_m,

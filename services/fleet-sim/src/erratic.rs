@@ -1,6 +1,7 @@
 //! The safety envelope with erratic pedestrians (SPEC section 5.8): on the envelope's
 //! grid, a pedestrian who hesitates at the edge of the ego's lane, stops in it, turns
-//! back, or runs, and whether each method made a contact it could have avoided.
+//! back, or runs, or a second pedestrian from the other side, and whether each method
+//! made a contact it could have avoided.
 //!
 //! Avoidability is judged causally. A contact is held against the method when, from
 //! the instant of the pedestrian's last change of behaviour before it (first perceived
@@ -10,7 +11,8 @@
 //! method had driven it to that instant, on her true path from then on. A contact that
 //! only an escape from an earlier change (her stepping off, say) avoids is one that
 //! only a clairvoyant could have avoided: it is reported apart. One that no escape
-//! from any change avoids is unavoidable.
+//! from any change avoids is unavoidable. With two pedestrians, a change of either's is
+//! a change of the scene the method faces, and the escapes must miss both.
 
 use std::collections::BTreeMap;
 
@@ -48,6 +50,9 @@ pub enum Erratic {
     Run { speed_mps: f64 },
     /// Walks to the near edge of the ego's lane and runs on at `speed_mps`.
     RunFromLane { speed_mps: f64 },
+    /// Walks across, and a second pedestrian from the other side steps off `after_s`
+    /// after her and walks across too.
+    TwoPedestrians { after_s: f64 },
 }
 
 impl Erratic {
@@ -63,6 +68,44 @@ impl Erratic {
             Erratic::RunFromLane { speed_mps } => {
                 format!("runs at {speed_mps} m/s from the lane")
             }
+            Erratic::TwoPedestrians { after_s } => {
+                format!("two pedestrians, the second {after_s} s later")
+            }
+        }
+    }
+
+    /// `cell`'s crossing as `method` runs it, told `told_delay_s`, with this pedestrian
+    /// (and the second one, for the behaviour that has one); `None` where the cell's
+    /// road has no place for her behaviour.
+    pub fn crossing_in(
+        &self,
+        cell: &Cell,
+        method: Method,
+        rule: RightOfWayRule,
+        told_delay_s: f64,
+    ) -> Result<Option<TrialConfig>, crosswalk_law::ParamsError> {
+        let road = crate::envelope::road_with(cell.lanes);
+        let Some(behaviour) = self.behaviour(&road, cell.lane, cell.side) else {
+            return Ok(None);
+        };
+        let mut config = cell.method_config(method, rule, told_delay_s)?;
+        config.behaviour = behaviour;
+        config.second_pedestrian_after_s = self.second_pedestrian_after_s();
+        Ok(Some(config))
+    }
+
+    /// When the second pedestrian steps off after the first, for the behaviour that
+    /// has one.
+    pub fn second_pedestrian_after_s(&self) -> Option<f64> {
+        match *self {
+            Erratic::TwoPedestrians { after_s } => Some(after_s),
+            Erratic::Walk
+            | Erratic::HesitateAtLane { .. }
+            | Erratic::StopInLane { .. }
+            | Erratic::TurnBackInLane
+            | Erratic::TurnBackPastLane
+            | Erratic::Run { .. }
+            | Erratic::RunFromLane { .. } => None,
         }
     }
 
@@ -76,7 +119,7 @@ impl Erratic {
         let centre_m = road.lane_centre_m(lane);
         let near_edge_m = centre_m - direction * road.lane_width_m / 2.0;
         Some(match *self {
-            Erratic::Walk => Behaviour::Walk,
+            Erratic::Walk | Erratic::TwoPedestrians { .. } => Behaviour::Walk,
             Erratic::HesitateAtLane { for_s } => Behaviour::Pause {
                 at_m: near_edge_m,
                 for_s,
@@ -118,6 +161,9 @@ pub fn erratic_behaviours() -> Vec<Erratic> {
         Erratic::Run { speed_mps: 2.0 },
         Erratic::Run { speed_mps: 3.0 },
         Erratic::RunFromLane { speed_mps: 3.0 },
+        Erratic::TwoPedestrians { after_s: 0.0 },
+        Erratic::TwoPedestrians { after_s: 2.0 },
+        Erratic::TwoPedestrians { after_s: 4.0 },
     ]
 }
 
@@ -144,14 +190,18 @@ pub struct Judged {
     /// The escapes from her last change of behaviour before the contact (or before the
     /// crossing ended, without one).
     pub escapes: EscapeMargins,
-    /// Her changes of motion up to the contact (or the end): 1 for stepping off, one
-    /// more for each change of behaviour after.
+    /// The pedestrians' changes of motion up to the contact (or the end): 1 for each
+    /// one's stepping off, one more for each change of behaviour after.
     pub changes: usize,
+    /// The pedestrian met (1, or 2 for the second of two), if any was.
+    pub contact_with: Option<u64>,
 }
 
-/// A change of her behaviour: the step it first shows in the crossing, the step the
-/// controller first gets a perception of it, and the escapes from then.
+/// A change of a pedestrian's behaviour: whose, the step it first shows in the
+/// crossing, the step the controller first gets a perception of it, and the escapes
+/// from then.
 struct Change {
+    pedestrian: u64,
     step: usize,
     perceived_step: Option<usize>,
     escapes: Option<EscapeMargins>,
@@ -169,7 +219,7 @@ pub fn judge_crossing<P: Policy>(
     let mut memory = P::Memory::default();
     let mut sensing = Sensing::new(sensor, config, seed);
     // The same draws without the latency: whether this step's frame, once delivered,
-    // shows her.
+    // shows anyone.
     let mut frames = Sensing::new(
         Sensor {
             latency_s: 0.0,
@@ -179,21 +229,26 @@ pub fn judge_crossing<P: Policy>(
         seed,
     );
     let latency_steps = sensing.latency_steps();
+    let ids: Vec<u64> = crossing.pedestrian_ids().collect();
     let mut changes: Vec<Change> = Vec::new();
-    let mut contact_step = None;
+    let mut contact = None;
     let mut step = 0;
     while !crossing.is_over() {
         let truth = crossing.observe();
-        while crossing.pedestrian_changes() as usize > changes.len() {
-            changes.push(Change {
-                step,
-                perceived_step: None,
-                escapes: None,
-            });
+        for &id in &ids {
+            let known = changes.iter().filter(|c| c.pedestrian == id).count();
+            for _ in known..crossing.changes_of(id) as usize {
+                changes.push(Change {
+                    pedestrian: id,
+                    step,
+                    perceived_step: None,
+                    escapes: None,
+                });
+            }
         }
-        let shows_her = frames.perceive(truth).pedestrian.is_some();
+        let shows_anyone = !frames.perceive(truth).pedestrians.is_empty();
         for change in &mut changes {
-            if change.perceived_step.is_none() && shows_her {
+            if change.perceived_step.is_none() && shows_anyone {
                 change.perceived_step = Some(step + latency_steps);
             }
             if change.escapes.is_none() && change.perceived_step == Some(step) {
@@ -203,37 +258,44 @@ pub fn judge_crossing<P: Policy>(
         let seen = sensing.perceive(truth);
         let command = policy.step(&mut memory, &seen.inputs(), &config.params, &config.rule);
         crossing.apply(command.accel_mps2, command.mode);
-        if contact_step.is_none() && crossing.outcome().collision {
-            contact_step = Some(step);
+        if contact.is_none() {
+            contact = crossing.first_contact_with().map(|id| (step, id));
         }
         step += 1;
     }
     let outcome = crossing.finish();
-    let before = |change: &&Change| contact_step.is_none_or(|contact| change.step <= contact);
+    let before = |change: &&Change| contact.is_none_or(|(at, _)| change.step <= at);
     // Escapes that would have begun only after the contact avoid nothing.
     let in_time = |change: &Change| {
         let perceived = change.perceived_step?;
         change
             .escapes
-            .filter(|_| contact_step.is_none_or(|contact| perceived <= contact))
+            .filter(|_| contact.is_none_or(|(at, _)| perceived <= at))
     };
     let changes_before = changes.iter().filter(before).count();
-    let last = changes.iter().rfind(before);
-    let last_escapes = last.and_then(in_time);
-    let judgement = match contact_step {
+    // Her last change before the contact (the last of anyone's, without one). Every
+    // change from then on was known to the controller with hers: an escape from any of
+    // them holds the contact against it; one from earlier only a clairvoyant had.
+    let last = changes
+        .iter()
+        .filter(before)
+        .rfind(|c| contact.is_none_or(|(_, id)| c.pedestrian == id));
+    let from_step = last.map_or(usize::MAX, |c| c.step);
+    let avoidable_from = |informed: bool| {
+        changes
+            .iter()
+            .filter(before)
+            .filter(|c| (c.step >= from_step) == informed)
+            .filter_map(in_time)
+            .any(|e| e.avoidable())
+    };
+    let judgement = match contact {
         None => Judgement::NoContact,
-        Some(_) if last_escapes.is_some_and(|e| e.avoidable()) => Judgement::Avoidable,
-        Some(_)
-            if changes
-                .iter()
-                .filter(before)
-                .filter_map(in_time)
-                .any(|e| e.avoidable()) =>
-        {
-            Judgement::ClairvoyantOnly
-        }
+        Some(_) if avoidable_from(true) => Judgement::Avoidable,
+        Some(_) if avoidable_from(false) => Judgement::ClairvoyantOnly,
         Some(_) => Judgement::Unavoidable,
     };
+    let last_escapes = last.and_then(in_time);
     let never = EscapeMargins {
         brake_m: f64::INFINITY,
         hold_m: f64::INFINITY,
@@ -246,6 +308,7 @@ pub fn judge_crossing<P: Policy>(
         peak_accel_mps2: outcome.peak_accel_mps2,
         escapes: last_escapes.unwrap_or(never),
         changes: changes_before,
+        contact_with: contact.map(|(_, id)| id),
     }
 }
 
@@ -374,22 +437,24 @@ fn run_behaviour(
     policies: &Policies,
     threads: usize,
 ) -> Result<BehaviourSummary, StudyError> {
-    let placed: Vec<(Cell, Behaviour)> = cells
+    let placed: Vec<Cell> = cells
         .iter()
-        .filter_map(|cell| {
+        .filter(|cell| {
             let road = crate::envelope::road_with(cell.lanes);
-            Some((*cell, erratic.behaviour(&road, cell.lane, cell.side)?))
+            erratic.behaviour(&road, cell.lane, cell.side).is_some()
         })
+        .copied()
         .collect();
     let judged = crate::parallel::map_indexed(placed.len(), threads, |i| {
-        let (cell, behaviour) = placed[i];
+        let cell = placed[i];
         methods
             .iter()
-            .map(|&method| {
-                let mut config =
-                    cell.method_config(method, rule, cell.delay_s + sensor.latency_s)?;
-                config.behaviour = behaviour;
-                Ok(policies.judge(method, &config, sensor, i as u64))
+            .filter_map(|&method| {
+                let told_delay_s = cell.delay_s + sensor.latency_s;
+                match erratic.crossing_in(&cell, method, rule, told_delay_s) {
+                    Ok(config) => Some(Ok(policies.judge(method, &config?, sensor, i as u64))),
+                    Err(e) => Some(Err(StudyError::from(e))),
+                }
             })
             .collect::<Result<Vec<Judged>, StudyError>>()
     })
@@ -408,7 +473,7 @@ fn run_behaviour(
                 mean_speed_mps: 0.0,
                 avoidable_contacts: Vec::new(),
             };
-            for ((cell, _), per_method) in placed.iter().zip(&judged) {
+            for (cell, per_method) in placed.iter().zip(&judged) {
                 let j = per_method[m];
                 run.mean_speed_mps += j.avg_speed_mps / placed.len().max(1) as f64;
                 match j.judgement {
@@ -438,7 +503,7 @@ fn run_behaviour(
         let Some(decision) = method.decision() else {
             continue;
         };
-        for ((cell, _), per_method) in placed.iter().zip(&judged) {
+        for (cell, per_method) in placed.iter().zip(&judged) {
             let j = per_method[m];
             cell_results.push(CellResult {
                 cell: *cell,
@@ -508,11 +573,10 @@ mod tests {
     }
 
     fn judged_with<P: Policy>(cell: Cell, erratic: Erratic, policy: &P, method: Method) -> Judged {
-        let road = crate::envelope::road_with(cell.lanes);
-        let mut config = cell
-            .method_config(method, RightOfWayRule::CONSERVATIVE, cell.delay_s)
-            .unwrap();
-        config.behaviour = erratic.behaviour(&road, cell.lane, cell.side).unwrap();
+        let config = erratic
+            .crossing_in(&cell, method, RightOfWayRule::CONSERVATIVE, cell.delay_s)
+            .unwrap()
+            .expect("the road has a place for her");
         judge_crossing(&config, Sensor::PERFECT, 0, policy)
     }
 
@@ -684,6 +748,34 @@ mod tests {
             cruising(lane_a(0.1, 3.0, 0.5), breaks),
             (Judgement::Unavoidable, 2)
         );
+    }
+
+    #[test]
+    fn a_contact_with_either_of_two_pedestrians_is_judged_from_her_own_last_change() {
+        let two = Erratic::TwoPedestrians { after_s: 2.0 };
+        // The first, met after the second has stepped off: an escape begun as the first
+        // stepped off (braking, 7 m short) holds the contact against the car, whatever
+        // the second did since.
+        let judged = judged_with(lane_a(2.0, 3.0, 0.0), two, &Cruise, Method::Guarded);
+        assert_eq!(judged.judgement, Judgement::Avoidable, "{judged:?}");
+        assert_eq!((judged.changes, judged.contact_with), (2, Some(1)));
+        // The second, from the far curb of two lanes, met in lane A: braking as she
+        // stepped off stops 8.5 m short.
+        let two_lanes = Cell {
+            lanes: 2,
+            ..lane_a(4.5, 3.0, 0.0)
+        };
+        let judged = judged_with(two_lanes, two, &Cruise, Method::Guarded);
+        assert_eq!(judged.judgement, Judgement::Avoidable, "{judged:?}");
+        assert_eq!((judged.changes, judged.contact_with), (2, Some(2)));
+        assert!(judged.escapes.brake_m > 8.0, "{judged:?}");
+        // The dense envelope's unavoidable cell, with the second pedestrian 0 s after
+        // the first: the first is met, as every escape would meet her.
+        let together = Erratic::TwoPedestrians { after_s: 0.0 };
+        let cell = lane_a(0.15, 3.0, 0.5);
+        let judged = judged_with(cell, together, &HybridLaw, Method::Guarded);
+        assert_eq!(judged.judgement, Judgement::Unavoidable, "{judged:?}");
+        assert_eq!(judged.contact_with, Some(1));
     }
 
     #[test]

@@ -104,7 +104,10 @@ pub fn fit_pedestrian_rates(
             while !crossing.is_over() {
                 let seen = crossing.observe();
                 if step >= phase && (step - phase) % sim_steps_per_sample == 0 {
-                    let relevant = seen.pedestrian.is_some_and(|t| scene.is_relevant(&t));
+                    let relevant = seen
+                        .pedestrians
+                        .first()
+                        .is_some_and(|t| scene.is_relevant(&t));
                     if previous == Some(false) {
                         onset.record(relevant);
                     }

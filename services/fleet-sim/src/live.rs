@@ -1130,12 +1130,14 @@ pub fn perception_size(config: &LiveConfig) -> usize {
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
     let mut crossing = next_crossing(config, &mut rng);
     let mut observation = crossing.observe();
-    if observation.pedestrian.is_none() {
-        observation.pedestrian = Some(crosswalk_law::PedestrianTrack {
-            id: 1,
-            lateral_position_m: -1.0,
-            lateral_velocity_mps: 1.2,
-        });
+    if observation.pedestrians.is_empty() {
+        observation
+            .pedestrians
+            .push(crosswalk_law::PedestrianTrack {
+                id: 1,
+                lateral_position_m: -1.0,
+                lateral_velocity_mps: 1.2,
+            });
     }
     let mut message = perception("live-0000-000000000-0", 1, &observation, config.state_code);
     message.stamp_ns = wall_ns();

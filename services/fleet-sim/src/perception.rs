@@ -93,6 +93,13 @@ impl Sensing {
         }
     }
 
+    /// One pedestrian's standard normal draws, for her position and her velocity.
+    fn noise(&mut self) -> (f64, f64) {
+        let position: f64 = StandardNormal.sample(&mut self.rng);
+        let velocity: f64 = StandardNormal.sample(&mut self.rng);
+        (position, velocity)
+    }
+
     /// How many steps old each delivered perception is.
     pub fn latency_steps(&self) -> usize {
         self.latency_steps
@@ -103,10 +110,15 @@ impl Sensing {
     /// first one taken).
     pub fn perceive(&mut self, truth: Observation) -> Observation {
         let dropped = self.rng.random::<f64>() < self.sensor.dropout;
-        let position_noise: f64 = StandardNormal.sample(&mut self.rng);
-        let velocity_noise: f64 = StandardNormal.sample(&mut self.rng);
+        let mut noise = [(0.0, 0.0); 2];
+        noise[0] = self.noise();
+        // A crossing with two pedestrians draws for the second too, after the first's:
+        // a crossing with one keeps the draws it always had.
+        if self.config.second_pedestrian_after_s.is_some() {
+            noise[1] = self.noise();
+        }
         let mut taken = truth;
-        taken.pedestrian = truth.pedestrian.and_then(|mut track| {
+        taken.pedestrians = truth.pedestrians.filter_map(|i, mut track| {
             if dropped
                 || !self
                     .sensor
@@ -114,6 +126,7 @@ impl Sensing {
             {
                 return None;
             }
+            let (position_noise, velocity_noise) = noise[i.min(1)];
             track.lateral_position_m += self.sensor.position_sigma_m * position_noise;
             track.lateral_velocity_mps += self.sensor.velocity_sigma_mps * velocity_noise;
             Some(track)
@@ -219,8 +232,8 @@ mod tests {
             (0..4000)
                 .map(|_| {
                     let truth = crossing.observe();
-                    sensing.perceive(truth).pedestrian.map(|seen| {
-                        let track = truth.pedestrian.unwrap();
+                    sensing.perceive(truth).pedestrians.first().map(|seen| {
+                        let track = truth.pedestrians.first().unwrap();
                         (
                             seen.lateral_position_m - track.lateral_position_m,
                             seen.lateral_velocity_mps - track.lateral_velocity_mps,
@@ -262,7 +275,7 @@ mod tests {
         while !crossing.is_over() && first_seen.is_none() {
             let truth = crossing.observe();
             let seen = sensing.perceive(truth);
-            if let Some(track) = seen.pedestrian {
+            if let Some(track) = seen.pedestrians.first() {
                 first_seen = Some(track.lateral_position_m);
                 assert_eq!(seen, truth);
             }

@@ -47,6 +47,9 @@ pub struct TrialConfig {
     pub pedestrian_speed_mps: f64,
     /// What she does once on the road: the paper's pedestrian walks across.
     pub behaviour: Behaviour,
+    /// A second pedestrian, from the other side, who steps off this long after the
+    /// first (SPEC section 5.8) and walks across; `None` for the paper's one.
+    pub second_pedestrian_after_s: Option<f64>,
     /// `s0`: how far back from its curb the pedestrian waits, m.
     pub curb_wait_m: f64,
     pub step_s: f64,
@@ -75,6 +78,7 @@ impl TrialConfig {
             plant_delay_s: params.brake_delay_s,
             pedestrian_speed_mps: 1.2,
             behaviour: Behaviour::Walk,
+            second_pedestrian_after_s: None,
             curb_wait_m: 1.0,
             step_s: 0.01,
             max_duration_s: 120.0,
@@ -135,8 +139,8 @@ pub struct Observation {
     pub speed_mps: f64,
     pub ego_lane: u8,
     pub road: RoadGeometry,
-    /// The pedestrian, while visible.
-    pub pedestrian: Option<PedestrianTrack>,
+    /// The pedestrians in view.
+    pub pedestrians: Tracks,
 }
 
 impl Observation {
@@ -148,10 +152,65 @@ impl Observation {
             speed_mps: self.speed_mps,
             ego_lane: self.ego_lane,
             road: self.road,
-            pedestrians: self.pedestrian.as_slice(),
+            pedestrians: self.pedestrians.as_slice(),
             input_stale: false,
             rejected: None,
         }
+    }
+}
+
+/// The pedestrians an observation shows, each while visible: the crossing's own, then
+/// the second one of a crossing that has one. A fixed array, so that an observation
+/// stays `Copy` and the law's input borrows them as a slice.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tracks {
+    tracks: [PedestrianTrack; 2],
+    len: usize,
+}
+
+impl Tracks {
+    pub const NONE: Tracks = Tracks {
+        tracks: [PedestrianTrack {
+            id: 0,
+            lateral_position_m: 0.0,
+            lateral_velocity_mps: 0.0,
+        }; 2],
+        len: 0,
+    };
+
+    /// Adds a track; a third is not kept (no crossing has one).
+    pub fn push(&mut self, track: PedestrianTrack) {
+        if self.len < self.tracks.len() {
+            self.tracks[self.len] = track;
+            self.len += 1;
+        }
+    }
+
+    pub fn as_slice(&self) -> &[PedestrianTrack] {
+        &self.tracks[..self.len]
+    }
+
+    /// The crossing's own pedestrian, while visible and perceived.
+    pub fn first(&self) -> Option<PedestrianTrack> {
+        self.as_slice().first().copied()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// The tracks `f` keeps, as it changes them; `f` also gets each track's place.
+    pub fn filter_map(
+        &self,
+        mut f: impl FnMut(usize, PedestrianTrack) -> Option<PedestrianTrack>,
+    ) -> Tracks {
+        let mut kept = Tracks::NONE;
+        for (i, &track) in self.as_slice().iter().enumerate() {
+            if let Some(track) = f(i, track) {
+                kept.push(track);
+            }
+        }
+        kept
     }
 }
 
@@ -168,6 +227,11 @@ pub struct Crossing {
     config: TrialConfig,
     plant: PointMassPlant,
     pedestrian: Pedestrian,
+    /// The second pedestrian of a crossing that has one, and the step she steps off at
+    /// (once the first has).
+    second: Option<(Pedestrian, Option<u64>)>,
+    /// The pedestrian the footprint touched first, once it has.
+    contact_with: Option<u64>,
     scene: Scene,
     footprint: Footprint,
     start_distance_m: f64,
@@ -213,6 +277,20 @@ impl Crossing {
             config.pedestrian_speed_mps,
         )
         .with_behaviour(config.behaviour);
+        let second = config.second_pedestrian_after_s.map(|_| {
+            let other_side = match config.side {
+                Side::Same => Side::Opposite,
+                Side::Opposite => Side::Same,
+            };
+            let second = Pedestrian::new(
+                2,
+                other_side,
+                road.roadway_width_m(),
+                config.curb_wait_m,
+                config.pedestrian_speed_mps,
+            );
+            (second, None)
+        });
         let scene = Scene::new(&road, config.ego_lane, &config.rule, params);
         let footprint = Footprint {
             length_m: params.vehicle_length_m,
@@ -228,6 +306,8 @@ impl Crossing {
             config: *config,
             plant,
             pedestrian,
+            second,
+            contact_with: None,
             scene,
             footprint,
             start_distance_m,
@@ -265,14 +345,22 @@ impl Crossing {
             self.let_the_pedestrian_decide();
             self.observed = true;
         }
-        let visible = self.pedestrian.phase != Phase::Gone;
+        let mut pedestrians = Tracks::NONE;
+        if self.pedestrian.phase != Phase::Gone {
+            pedestrians.push(track_of(&self.pedestrian));
+        }
+        if let Some((second, _)) = &self.second {
+            if second.phase != Phase::Gone {
+                pedestrians.push(track_of(second));
+            }
+        }
         Observation {
             stamp_ns: seconds_to_ns(self.time_s),
             distance_to_stop_m: self.plant.distance_to_stop_m,
             speed_mps: self.plant.speed_mps,
             ego_lane: self.config.ego_lane,
             road: self.config.road,
-            pedestrian: visible.then(|| self.track()),
+            pedestrians,
         }
     }
 
@@ -306,21 +394,49 @@ impl Crossing {
         self.pedestrian.phase != Phase::Waiting
     }
 
-    /// How many times the pedestrian's motion has changed so far (see
+    /// How many times the pedestrians' motion has changed so far, both together (see
     /// [`Pedestrian::changes`]).
     pub fn pedestrian_changes(&self) -> u32 {
-        self.pedestrian.changes()
+        self.pedestrian.changes() + self.second.map_or(0, |(second, _)| second.changes())
     }
 
-    /// The closest the pedestrian comes to the footprint from this step on, m (0 on
-    /// contact), if the vehicle is commanded `accel_mps2` at every step until she has
-    /// crossed or the crossing ends. What is already in the plant's delay line acts
+    /// How many times the motion of pedestrian `id` has changed so far.
+    pub fn changes_of(&self, id: u64) -> u32 {
+        let second = self.second.map(|(second, _)| second);
+        [Some(self.pedestrian), second]
+            .into_iter()
+            .flatten()
+            .find(|p| p.id == id)
+            .map_or(0, |p| p.changes())
+    }
+
+    /// The ids of the crossing's pedestrians: 1, and 2 for a crossing with a second.
+    pub fn pedestrian_ids(&self) -> impl Iterator<Item = u64> {
+        std::iter::once(self.pedestrian.id).chain(self.second.map(|(second, _)| second.id))
+    }
+
+    /// The pedestrian the footprint touched first, once it has.
+    pub fn first_contact_with(&self) -> Option<u64> {
+        self.contact_with
+    }
+
+    /// Every pedestrian has crossed.
+    fn all_gone(&self) -> bool {
+        self.pedestrian.phase == Phase::Gone
+            && self
+                .second
+                .is_none_or(|(second, _)| second.phase == Phase::Gone)
+    }
+
+    /// The closest a pedestrian comes to the footprint from this step on, m (0 on
+    /// contact), if the vehicle is commanded `accel_mps2` at every step until every
+    /// pedestrian has crossed or the crossing ends. What is already in the plant's delay line acts
     /// first, as it would; the steps before this one do not count.
     pub fn closest_under_constant_command_m(&self, accel_mps2: f64) -> f64 {
         let mut replay = self.clone();
         replay.outcome.min_distance_m = f64::INFINITY;
         replay.outcome.collision = false;
-        while !replay.over && replay.pedestrian.phase != Phase::Gone {
+        while !replay.over && !replay.all_gone() {
             replay.observe();
             replay.advance(accel_mps2, Mode::Driving, None);
         }
@@ -356,6 +472,11 @@ impl Crossing {
     /// each other for ever. The hybrid law never stops for nobody, so none of its
     /// crossings meets this case.
     fn let_the_pedestrian_decide(&mut self) {
+        if let Some((second, steps_off_at)) = &mut self.second {
+            if steps_off_at.is_some_and(|at| self.step >= at) {
+                second.start_walking();
+            }
+        }
         if self.pedestrian.phase != Phase::Waiting {
             return;
         }
@@ -365,6 +486,14 @@ impl Crossing {
         let waits_at_rest = v <= 0.0 && d + self.config.params.stop_offset_m > 0.0;
         if takes_gap(&self.config, self.offered_gap_s()) || cleared || waits_at_rest {
             self.pedestrian.start_walking();
+            if let Some((second, steps_off_at)) = &mut self.second {
+                let after_s = self.config.second_pedestrian_after_s.unwrap_or(0.0);
+                let at = self.step + (after_s / self.config.step_s).round() as u64;
+                *steps_off_at = Some(at);
+                if at == self.step {
+                    second.start_walking();
+                }
+            }
         }
     }
 
@@ -379,11 +508,7 @@ impl Crossing {
     }
 
     fn track(&self) -> PedestrianTrack {
-        PedestrianTrack {
-            id: self.pedestrian.id,
-            lateral_position_m: self.pedestrian.lateral_position_m,
-            lateral_velocity_mps: self.pedestrian.lateral_velocity_mps(),
-        }
+        track_of(&self.pedestrian)
     }
 
     fn advance(
@@ -430,22 +555,45 @@ impl Crossing {
         if let Some(gap) = closer {
             outcome.min_distance_m = gap;
             if gap <= 0.0 {
+                if !outcome.collision {
+                    self.contact_with = Some(track.id);
+                }
                 outcome.collision = true;
             }
         }
         // Under a `yield` rule a pass ahead of a pedestrian with time advantage to spare
         // is what the law allows; under `stop`, any pedestrian in the zone counts.
-        let violating = visible
-            && scene.in_zone(&track)
-            && self.footprint.overlaps_strip(
-                front_x,
-                scene.crosswalk_start_m,
-                scene.crosswalk_width_m,
-            )
-            && scene.blocks(
-                scene.time_advantage_s(&track, d, v),
-                params.max_time_advantage_s,
-            );
+        let blocked_by = |track: &PedestrianTrack| {
+            scene.in_zone(track)
+                && self.footprint.overlaps_strip(
+                    front_x,
+                    scene.crosswalk_start_m,
+                    scene.crosswalk_width_m,
+                )
+                && scene.blocks(
+                    scene.time_advantage_s(track, d, v),
+                    params.max_time_advantage_s,
+                )
+        };
+        let mut violating = visible && blocked_by(&track);
+        if let Some((second, _)) = &self.second {
+            if second.phase != Phase::Gone {
+                let track = track_of(second);
+                if let Some(gap) = self.footprint.distance_to_point_below_m(
+                    front_x,
+                    scene.walking_line_m,
+                    track.lateral_position_m,
+                    outcome.min_distance_m,
+                ) {
+                    outcome.min_distance_m = gap;
+                    if gap <= 0.0 && !outcome.collision {
+                        self.contact_with = Some(track.id);
+                        outcome.collision = true;
+                    }
+                }
+                violating |= blocked_by(&track);
+            }
+        }
         if violating && !self.was_violating {
             if mode == Mode::SpeedUp {
                 outcome.legality_violations_speed_up += 1;
@@ -474,6 +622,9 @@ impl Crossing {
             outcome.stop_distance_m = Some(self.plant.distance_to_stop_m);
         }
         self.pedestrian.advance(dt);
+        if let Some((second, _)) = &mut self.second {
+            second.advance(dt);
+        }
 
         outcome.duration_s = time_s + dt;
         self.step += 1;
@@ -485,6 +636,14 @@ impl Crossing {
             self.over = true;
         }
         !self.over
+    }
+}
+
+fn track_of(pedestrian: &Pedestrian) -> PedestrianTrack {
+    PedestrianTrack {
+        id: pedestrian.id,
+        lateral_position_m: pedestrian.lateral_position_m,
+        lateral_velocity_mps: pedestrian.lateral_velocity_mps(),
     }
 }
 
@@ -665,7 +824,7 @@ mod tests {
                 speed_mps: observation.speed_mps,
                 ego_lane: observation.ego_lane,
                 road: observation.road,
-                pedestrians: observation.pedestrian.as_slice(),
+                pedestrians: observation.pedestrians.as_slice(),
                 input_stale: false,
                 rejected: None,
             };
@@ -697,7 +856,8 @@ mod tests {
                 rest_steps += 1;
             }
             if seen
-                .pedestrian
+                .pedestrians
+                .first()
                 .is_some_and(|p| p.lateral_velocity_mps != 0.0)
             {
                 walked = true;
@@ -722,6 +882,94 @@ mod tests {
     }
 
     #[test]
+    fn a_second_pedestrian_steps_off_from_the_other_side_when_she_is_due_and_is_met_too() {
+        let mut config = config(
+            Profile::Simulation,
+            DecisionProfile::Guarded,
+            Side::Same,
+            3.0,
+        );
+        config.second_pedestrian_after_s = Some(1.5);
+        let mut crossing = Crossing::new(&config);
+        let (mut first_off, mut second_off) = (None, None);
+        let mut step = 0;
+        while !crossing.is_over() {
+            let seen = crossing.observe();
+            let tracks = seen.pedestrians.as_slice();
+            // Both are in view from the start: the second waits on the far curb.
+            if step == 0 {
+                assert_eq!(tracks.len(), 2, "{tracks:?}");
+                assert_eq!(
+                    tracks[1].lateral_position_m,
+                    config.road.roadway_width_m() + 1.0
+                );
+            }
+            for track in tracks {
+                let moving = track.lateral_velocity_mps != 0.0;
+                match track.id {
+                    1 if moving => first_off = first_off.or(Some(step)),
+                    2 if moving => {
+                        assert!(track.lateral_velocity_mps < 0.0, "toward the ego's curb");
+                        second_off = second_off.or(Some(step));
+                    }
+                    _ => {}
+                }
+            }
+            // At rest before the crosswalk until both have crossed.
+            crossing.apply(-9.0, Mode::Yielding);
+            step += 1;
+        }
+        let (first, second) = (first_off.expect("first walks"), second_off.expect("second"));
+        assert_eq!(second - first, 150, "1.5 s after the first");
+        assert_eq!(crossing.pedestrian_changes(), 2);
+        assert_eq!((crossing.changes_of(1), crossing.changes_of(2)), (1, 1));
+
+        // Holding the limit at a gap only the second's timing meets: contact with her.
+        let mut config = config_for_the_second();
+        config.second_pedestrian_after_s = Some(0.0);
+        let mut crossing = Crossing::new(&config);
+        while !crossing.is_over() {
+            crossing.observe();
+            crossing.apply(0.0, Mode::Driving);
+        }
+        assert_eq!(crossing.first_contact_with(), Some(2));
+        assert!(crossing.finish().collision);
+        // Alone, the first is passed behind.
+        config.second_pedestrian_after_s = None;
+        let mut alone = Crossing::new(&config);
+        while !alone.is_over() {
+            alone.observe();
+            alone.apply(0.0, Mode::Driving);
+        }
+        assert!(!alone.finish().collision);
+    }
+
+    /// Lane A of two lanes at 6 m/s, a gap of 4.6 s: the first pedestrian, from the
+    /// ego's curb, has crossed lane A (1.5 to 3.0 s after stepping off) when the car
+    /// reaches the walking line; a second stepping off with her from the far curb, 8 m
+    /// away at 1.2 m/s, reaches lane A's band 4.5 s after.
+    fn config_for_the_second() -> TrialConfig {
+        let params = ControllerParams {
+            speed_limit_mps: 6.0,
+            ..Profile::Simulation.params()
+        }
+        .validate()
+        .unwrap();
+        let road = RoadGeometry {
+            lanes: 2,
+            ..Profile::Simulation.road()
+        };
+        TrialConfig::new(
+            params,
+            RightOfWayRule::CONSERVATIVE,
+            road,
+            0,
+            Side::Same,
+            4.6,
+        )
+    }
+
+    #[test]
     fn observe_is_idempotent_until_apply() {
         // Gap 3 s: the pedestrian steps off during the crossing, so some observations
         // change the pedestrian's phase.
@@ -737,7 +985,8 @@ mod tests {
             let again = crossing.observe();
             assert_eq!(first, again);
             if first
-                .pedestrian
+                .pedestrians
+                .first()
                 .is_some_and(|p| p.lateral_velocity_mps > 0.0)
             {
                 stepped_off = true;

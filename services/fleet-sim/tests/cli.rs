@@ -637,13 +637,14 @@ fn envelope_behaviours_judges_each_erratic_pedestrian_for_the_hybrid_and_the_pom
         .iter()
         .map(|b| b["name"].as_str().unwrap())
         .collect();
-    assert_eq!(names.len(), 10, "{names:?}");
+    assert_eq!(names.len(), 13, "{names:?}");
     for expected in [
         "walks across",
         "hesitates 2 s at the lane",
         "stops 5 s in the lane",
         "turns back past the lane",
         "runs at 3 m/s from the lane",
+        "two pedestrians, the second 2 s later",
     ] {
         assert!(names.contains(&expected), "{names:?}");
     }
@@ -670,7 +671,7 @@ fn envelope_behaviours_judges_each_erratic_pedestrian_for_the_hybrid_and_the_pom
     }
     let (header, rows) = csv_rows(&out_dir.join("behaviours.csv"));
     assert_eq!(&header[..2], ["behaviour", "latency_s"]);
-    assert_eq!(rows.len(), 10 * 3, "a row per behaviour and method");
+    assert_eq!(rows.len(), 13 * 3, "a row per behaviour and method");
     let map = out_dir
         .join("hesitates-2-s-at-the-lane")
         .join("envelope_guarded.svg");

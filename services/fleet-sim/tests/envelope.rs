@@ -207,7 +207,7 @@ fn guarded_makes_no_avoidable_contact_with_an_erratic_pedestrian() {
         threads(),
     )
     .expect("valid grid");
-    assert_eq!(verdicts.len(), 10);
+    assert_eq!(verdicts.len(), 13);
     for verdict in &verdicts {
         let run = &verdict.runs[0];
         assert_eq!(
