@@ -19,12 +19,13 @@ use crosswalk_law::{
     ControllerParams, DecisionProfile, Footprint, Mode, ParamsError, RightOfWayRule, RoadGeometry,
 };
 
+use crosswalk_law::policy::pomdp::{PedestrianRates, PomdpError, QmdpPolicy};
 use crosswalk_law::policy::{HybridLaw, PolicyKind};
 
 pub use crate::contact::{Escape, EscapeMargins};
 use crate::perception::{run_trial_sensed, Sensing, Sensor};
 use crate::scenario::{lane_name, Profile, Side};
-use crate::study::Method;
+use crate::study::{Method, StudyError};
 use crate::trial::{run_trial, Crossing, SharedApproach, TrialConfig, TrialOutcome};
 
 /// The grid's axes. Every combination of gap, speed, delay and (lane count, ego lane,
@@ -480,7 +481,7 @@ fn evaluate_gaps(
 /// A cell where a profile made contact although an escape existed.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AvoidableContact {
-    pub decision: DecisionProfile,
+    pub decision: Method,
     #[serde(flatten)]
     pub cell: Cell,
     pub best_escape: Escape,
@@ -551,7 +552,7 @@ pub fn summarise(results: &[CellResult], decisions: &[DecisionProfile]) -> Envel
                 in_avoidable += 1;
                 let (best_escape, best_escape_margin_m) = result.escapes.best();
                 listed.push(AvoidableContact {
-                    decision,
+                    decision: decision.into(),
                     cell: result.cell,
                     best_escape,
                     best_escape_margin_m,
@@ -568,6 +569,58 @@ pub fn summarise(results: &[CellResult], decisions: &[DecisionProfile]) -> Envel
         summary.min_margin_m.insert(name, min_margin);
     }
     summary
+}
+
+/// The policy each method runs a cell's crossing with: the hybrid law is one for every
+/// cell, the POMDP's table is solved for each speed limit (some 25 ms each).
+pub struct MethodPolicies {
+    pomdp: BTreeMap<u64, QmdpPolicy>,
+}
+
+impl MethodPolicies {
+    /// Solves the POMDP for each speed limit of `cells`, if `methods` has it.
+    pub fn for_cells(
+        cells: &[Cell],
+        methods: &[Method],
+        rule: RightOfWayRule,
+    ) -> Result<MethodPolicies, StudyError> {
+        let mut pomdp = BTreeMap::new();
+        if methods.contains(&Method::Pomdp) {
+            let rates = PedestrianRates::shipped().map_err(PomdpError::from)?;
+            for cell in cells {
+                if let std::collections::btree_map::Entry::Vacant(entry) =
+                    pomdp.entry(cell.speed_limit_mps.to_bits())
+                {
+                    let config = cell.method_config(Method::Pomdp, rule, cell.delay_s)?;
+                    entry.insert(QmdpPolicy::solve(&config.params, &rates)?);
+                }
+            }
+        }
+        Ok(MethodPolicies { pomdp })
+    }
+
+    /// The POMDP policy a crossing of `method` runs with, or `None` for the hybrid law.
+    /// Every speed limit of the cells these were made for has its table.
+    pub fn pomdp_for(&self, method: Method, config: &TrialConfig) -> Option<&QmdpPolicy> {
+        match method {
+            Method::Paper | Method::Guarded => None,
+            Method::Pomdp => self.pomdp.get(&config.params.speed_limit_mps.to_bits()),
+        }
+    }
+
+    /// One crossing of `config` with `method`, through `sensor` seeded by `seed`.
+    pub fn run_sensed(
+        &self,
+        method: Method,
+        config: &TrialConfig,
+        sensor: Sensor,
+        seed: u64,
+    ) -> TrialOutcome {
+        match self.pomdp_for(method, config) {
+            None => run_trial_sensed(config, sensor, seed, &HybridLaw),
+            Some(pomdp) => run_trial_sensed(config, sensor, seed, pomdp),
+        }
+    }
 }
 
 /// One perception condition of the extended envelope (SPEC section 5.7): a sensor, and
@@ -670,10 +723,10 @@ pub fn perception_conditions() -> Vec<Condition> {
         .collect()
 }
 
-/// What one profile did over one condition's cells.
+/// What one method did over one condition's cells.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ConditionRun {
-    pub decision: DecisionProfile,
+    pub decision: Method,
     pub contacts_in_avoidable: usize,
     pub contacts_in_unavoidable: usize,
     /// The closest it came to the pedestrian in an avoidable cell, over every seed, m.
@@ -710,17 +763,21 @@ fn cell_seed(cell_index: usize, k: u64) -> u64 {
     k.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ cell_index as u64
 }
 
-/// Every condition over `cells`, each profile of `decisions` in each, on `threads`.
+/// Every condition over `cells`, each method of `methods` in each, on `threads`.
 pub fn run_perception_envelope(
     cells: &[Cell],
-    decisions: &[DecisionProfile],
+    methods: &[Method],
     rule: RightOfWayRule,
     conditions: &[Condition],
     threads: usize,
-) -> Result<Vec<ConditionSummary>, ParamsError> {
+) -> Result<Vec<ConditionSummary>, StudyError> {
+    let policies = MethodPolicies::for_cells(cells, methods, rule)?;
     conditions
         .iter()
-        .map(|condition| run_condition(cells, decisions, rule, condition, threads))
+        .map(|condition| {
+            run_condition(cells, methods, rule, condition, &policies, threads)
+                .map_err(StudyError::from)
+        })
         .collect()
 }
 
@@ -742,9 +799,10 @@ struct SeedsVerdict {
 
 fn run_condition(
     cells: &[Cell],
-    decisions: &[DecisionProfile],
+    decisions: &[Method],
     rule: RightOfWayRule,
     condition: &Condition,
+    policies: &MethodPolicies,
     threads: usize,
 ) -> Result<ConditionSummary, ParamsError> {
     let verdicts = crate::parallel::map_indexed(cells.len(), threads, |i| {
@@ -763,7 +821,7 @@ fn run_condition(
                 } else {
                     cell.delay_s
                 };
-                let config = cell.trial_config_told(decision, rule, told_delay_s)?;
+                let config = cell.method_config(decision, rule, told_delay_s)?;
                 let mut verdict = SeedsVerdict {
                     contact_in_avoidable: false,
                     contact_in_unavoidable: false,
@@ -773,7 +831,7 @@ fn run_condition(
                     peak_accel_mps2: 0.0,
                 };
                 for (&seed, escapes) in seeds.iter().zip(&escapes) {
-                    let outcome = run_trial_sensed(&config, condition.sensor, seed, &HybridLaw);
+                    let outcome = policies.run_sensed(decision, &config, condition.sensor, seed);
                     if escapes.avoidable() {
                         verdict.contact_in_avoidable |= outcome.collision;
                         verdict.closest_in_avoidable_m =
@@ -843,14 +901,17 @@ fn run_condition(
     let cell_results = verdicts
         .iter()
         .map(|(cell, escapes, avoidable, per_decision)| {
+            // The heat maps are the hybrid profiles'.
             let runs = decisions
                 .iter()
                 .zip(per_decision)
-                .map(|(&decision, seen)| ProfileRun {
-                    decision,
-                    min_distance_m: seen.closest_m,
-                    contact: seen.contact_in_avoidable || seen.contact_in_unavoidable,
-                    peak_accel_mps2: seen.peak_accel_mps2,
+                .filter_map(|(&method, seen)| {
+                    Some(ProfileRun {
+                        decision: method.decision()?,
+                        min_distance_m: seen.closest_m,
+                        contact: seen.contact_in_avoidable || seen.contact_in_unavoidable,
+                        peak_accel_mps2: seen.peak_accel_mps2,
+                    })
                 })
                 .collect();
             let any_avoidable_contact = per_decision.iter().any(|s| s.contact_in_avoidable);
@@ -1030,17 +1091,17 @@ mod tests {
     }
 
     #[test]
-    fn every_perception_condition_runs_its_cells_with_each_profile() {
+    fn every_perception_condition_runs_its_cells_with_each_method() {
         let cells: Vec<Cell> = [0.5, 2.0, 5.0]
             .into_iter()
             .map(|gap| cell(gap, 0, Side::Same, 6.0, 0.1))
             .collect();
         let conditions = perception_conditions();
         assert_eq!(conditions[0].sensor, Sensor::PERFECT);
-        let decisions = [DecisionProfile::Paper, DecisionProfile::Guarded];
+        let methods = [Method::Paper, Method::Guarded, Method::Pomdp];
         let verdicts = run_perception_envelope(
             &cells,
-            &decisions,
+            &methods,
             RightOfWayRule::CONSERVATIVE,
             &conditions,
             2,
@@ -1049,7 +1110,10 @@ mod tests {
         assert_eq!(verdicts.len(), conditions.len());
         for verdict in &verdicts {
             assert_eq!(verdict.cells, 3);
-            assert_eq!(verdict.runs.len(), 2);
+            let run_methods: Vec<Method> = verdict.runs.iter().map(|r| r.decision).collect();
+            assert_eq!(run_methods, methods);
+            // The heat maps are the hybrid profiles'.
+            assert!(verdict.cell_results.iter().all(|r| r.runs.len() == 2));
             let random = verdict.condition.sensor.is_random();
             assert_eq!(
                 verdict.condition.seeds,
@@ -1057,9 +1121,10 @@ mod tests {
             );
         }
         // The perfect sensor's verdict is the envelope's own.
+        let decisions = [DecisionProfile::Paper, DecisionProfile::Guarded];
         let plain = run_envelope(&cells, &decisions, RightOfWayRule::CONSERVATIVE, 1).unwrap();
         let summary = summarise(&plain, &decisions);
-        for run in &verdicts[0].runs {
+        for run in &verdicts[0].runs[..2] {
             let name = run.decision.as_str();
             assert_eq!(
                 run.contacts_in_avoidable,
@@ -1067,10 +1132,14 @@ mod tests {
             );
             assert_eq!(run.min_margin_m, summary.min_margin_m[name]);
         }
+        // The POMDP slows for her: it is the slowest, and keeps its distance.
+        let pomdp = &verdicts[0].runs[2];
+        assert_eq!(pomdp.contacts_in_avoidable, 0);
+        assert!(pomdp.mean_speed_mps < verdicts[0].runs[1].mean_speed_mps);
         // Seeded: the same run twice is the same verdict.
         let again = run_perception_envelope(
             &cells,
-            &decisions,
+            &methods,
             RightOfWayRule::CONSERVATIVE,
             &conditions,
             1,

@@ -14,16 +14,13 @@
 //! from any change avoids is unavoidable. With two pedestrians, a change of either's is
 //! a change of the scene the method faces, and the escapes must miss both.
 
-use std::collections::BTreeMap;
-
 use serde::Serialize;
 
-use crosswalk_law::policy::pomdp::{PedestrianRates, PomdpError, QmdpPolicy};
 use crosswalk_law::policy::{HybridLaw, Policy};
 use crosswalk_law::{RightOfWayRule, RoadGeometry};
 
 use crate::contact::EscapeMargins;
-use crate::envelope::{Cell, CellResult, ProfileRun};
+use crate::envelope::{Cell, CellResult, MethodPolicies, ProfileRun};
 use crate::pedestrian::Behaviour;
 use crate::perception::{Sensing, Sensor};
 use crate::scenario::{lane_name, Side};
@@ -312,44 +309,6 @@ pub fn judge_crossing<P: Policy>(
     }
 }
 
-/// Each method's policy for each speed limit: the hybrid law is one for all, the
-/// POMDP's table is solved for the speed limit (some 25 ms each).
-pub struct Policies {
-    pomdp: BTreeMap<u64, QmdpPolicy>,
-}
-
-impl Policies {
-    pub fn for_cells(
-        cells: &[Cell],
-        methods: &[Method],
-        rule: RightOfWayRule,
-    ) -> Result<Policies, StudyError> {
-        let mut pomdp = BTreeMap::new();
-        if methods.contains(&Method::Pomdp) {
-            let rates = PedestrianRates::shipped().map_err(PomdpError::from)?;
-            for cell in cells {
-                if let std::collections::btree_map::Entry::Vacant(entry) =
-                    pomdp.entry(cell.speed_limit_mps.to_bits())
-                {
-                    let config = cell.method_config(Method::Pomdp, rule, cell.delay_s)?;
-                    entry.insert(QmdpPolicy::solve(&config.params, &rates)?);
-                }
-            }
-        }
-        Ok(Policies { pomdp })
-    }
-
-    fn judge(&self, method: Method, config: &TrialConfig, sensor: Sensor, seed: u64) -> Judged {
-        match method {
-            Method::Paper | Method::Guarded => judge_crossing(config, sensor, seed, &HybridLaw),
-            Method::Pomdp => {
-                let policy = &self.pomdp[&config.params.speed_limit_mps.to_bits()];
-                judge_crossing(config, sensor, seed, policy)
-            }
-        }
-    }
-}
-
 /// A contact held against a method.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ErraticContact {
@@ -421,7 +380,7 @@ pub fn run_erratic_envelope(
     sensor: Sensor,
     threads: usize,
 ) -> Result<Vec<BehaviourSummary>, StudyError> {
-    let policies = Policies::for_cells(cells, methods, rule)?;
+    let policies = MethodPolicies::for_cells(cells, methods, rule)?;
     behaviours
         .iter()
         .map(|erratic| run_behaviour(cells, methods, rule, erratic, sensor, &policies, threads))
@@ -434,7 +393,7 @@ fn run_behaviour(
     rule: RightOfWayRule,
     erratic: &Erratic,
     sensor: Sensor,
-    policies: &Policies,
+    policies: &MethodPolicies,
     threads: usize,
 ) -> Result<BehaviourSummary, StudyError> {
     let placed: Vec<Cell> = cells
@@ -452,7 +411,14 @@ fn run_behaviour(
             .filter_map(|&method| {
                 let told_delay_s = cell.delay_s + sensor.latency_s;
                 match erratic.crossing_in(&cell, method, rule, told_delay_s) {
-                    Ok(config) => Some(Ok(policies.judge(method, &config?, sensor, i as u64))),
+                    Ok(config) => {
+                        let config = config?;
+                        let judged = match policies.pomdp_for(method, &config) {
+                            None => judge_crossing(&config, sensor, i as u64, &HybridLaw),
+                            Some(pomdp) => judge_crossing(&config, sensor, i as u64, pomdp),
+                        };
+                        Some(Ok(judged))
+                    }
                     Err(e) => Some(Err(StudyError::from(e))),
                 }
             })

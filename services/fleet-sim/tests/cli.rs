@@ -620,7 +620,9 @@ fn envelope_perception_gives_a_verdict_per_condition_and_a_folder_of_heat_maps_e
     assert_eq!(guarded["contacts_in_avoidable"], 0, "{guarded}");
     let (header, rows) = csv_rows(&out_dir.join("perception.csv"));
     assert_eq!(header[0], "condition");
-    assert_eq!(rows.len(), 16 * 2, "a row per condition and profile");
+    assert_eq!(rows.len(), 16 * 3, "a row per condition and method");
+    let methods: Vec<&str> = rows.iter().take(3).map(|r| r[10].as_str()).collect();
+    assert_eq!(methods, ["paper", "guarded", "pomdp"]);
     for slug in ["perfect", "latency-100-ms-told", "dropouts-30"] {
         let map = out_dir.join(slug).join("envelope_guarded.png");
         assert!(map.is_file(), "{}", map.display());

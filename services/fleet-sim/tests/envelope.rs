@@ -41,7 +41,7 @@ fn guarded_makes_no_contact_where_contact_was_avoidable() {
         let listed: Vec<_> = summary
             .avoidable_contacts
             .iter()
-            .filter(|c| c.decision == DecisionProfile::Guarded)
+            .filter(|c| c.decision == crosswalk_fleet_sim::study::Method::Guarded)
             .collect();
         assert_eq!(
             summary.contacts_in_avoidable["guarded"], 0,
@@ -161,7 +161,7 @@ fn guarded_makes_no_avoidable_contact_under_the_perception_it_is_shown_to_handle
     assert_eq!(handled.len(), 6, "{names:?}");
     let verdicts = run_perception_envelope(
         &cells,
-        &[DecisionProfile::Guarded],
+        &[crosswalk_fleet_sim::study::Method::Guarded],
         RightOfWayRule::CONSERVATIVE,
         &handled,
         threads(),

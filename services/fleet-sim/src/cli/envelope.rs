@@ -217,14 +217,14 @@ fn run_perception(
     threads: usize,
     out: &mut dyn Write,
 ) -> Result<(), CliError> {
-    let decisions = args.decision.profiles();
+    let methods = with_pomdp(args.decision.profiles());
     let conditions = perception_conditions();
     let started = std::time::Instant::now();
-    let verdicts = run_perception_envelope(cells, decisions, rule, &conditions, threads)?;
+    let verdicts = run_perception_envelope(cells, &methods, rule, &conditions, threads)?;
     let seconds = started.elapsed().as_secs_f64();
     let crossings = conditions
         .iter()
-        .map(|c| c.seeds as usize * cells.len() * decisions.len())
+        .map(|c| c.seeds as usize * cells.len() * methods.len())
         .sum();
     let summary = PerceptionJson {
         conditions: &verdicts,
@@ -338,6 +338,13 @@ const PERCEPTION_HEADER: [&str; 15] = [
     "mean_speed_mps",
 ];
 
+/// The hybrid profiles asked for, and the POMDP beside them.
+fn with_pomdp(profiles: &[crosswalk_law::DecisionProfile]) -> Vec<Method> {
+    let mut methods: Vec<Method> = profiles.iter().map(|&d| d.into()).collect();
+    methods.push(Method::Pomdp);
+    methods
+}
+
 /// `envelope --behaviours --json`: one verdict per behaviour, then the run's size.
 #[derive(Serialize)]
 struct BehavioursJson<'a> {
@@ -359,8 +366,7 @@ fn run_behaviours(
     threads: usize,
     out: &mut dyn Write,
 ) -> Result<(), CliError> {
-    let mut methods: Vec<Method> = args.decision.profiles().iter().map(|&d| d.into()).collect();
-    methods.push(Method::Pomdp);
+    let methods = with_pomdp(args.decision.profiles());
     let behaviours = erratic_behaviours();
     let sensor = Sensor {
         latency_s,
@@ -416,7 +422,7 @@ fn run_behaviours(
     )?;
     writeln!(
         out,
-        "{:<30}  {:>5}  {:<8}  {:>9}  {:>16}  {:>11}  {:>14}  {:>10}",
+        "{:<40}  {:>5}  {:<8}  {:>9}  {:>16}  {:>11}  {:>14}  {:>10}",
         "behaviour",
         "cells",
         "method",
@@ -430,7 +436,7 @@ fn run_behaviours(
         for run in &v.runs {
             writeln!(
                 out,
-                "{:<30}  {:>5}  {:<8}  {:>9}  {:>16}  {:>11}  {:>12.3} m  {:>6.3} m/s",
+                "{:<40}  {:>5}  {:<8}  {:>9}  {:>16}  {:>11}  {:>12.3} m  {:>6.3} m/s",
                 v.name,
                 v.cells,
                 run.method.as_str(),
