@@ -75,6 +75,7 @@ pub fn law_step(data: &[u8]) {
                     pedestrians: &tick.pedestrians,
                     input_stale: tick.stale,
                     rejected: None,
+                    perception_age_s: 0.0,
                 };
                 let command = step_in_place(&mut state, &inputs, &params, &rule);
                 check_accel(command.accel_mps2, &params, &command);

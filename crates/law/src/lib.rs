@@ -25,6 +25,7 @@
 //!     pedestrians: &[walker],
 //!     input_stale: false,
 //!     rejected: None,
+//!     perception_age_s: 0.0,
 //! };
 //! let (next_state, command) = step(&ControllerState::new(), &inputs, &params, &rule);
 //! assert_eq!(command.mode, Mode::Yielding);
@@ -67,6 +68,6 @@ pub use rule::{
 pub use scene::Scene;
 pub use step::{
     fail_safe_accel, input_fault, step, step_in_place, ControllerState, Inputs,
-    MAX_DISTANCE_TO_STOP_M, MAX_SPEED_MPS,
+    MAX_DISTANCE_TO_STOP_M, MAX_PERCEPTION_AGE_S, MAX_SPEED_MPS,
 };
 pub use tracks::{TrackMemory, MAX_PEDESTRIANS};

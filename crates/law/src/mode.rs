@@ -67,6 +67,7 @@ pub enum InputField {
     PedestrianCount,
     PedestrianLateralPositionM,
     PedestrianLateralVelocityMps,
+    PerceptionAgeS,
     Rule,
 }
 
@@ -86,6 +87,7 @@ impl InputField {
             InputField::PedestrianCount => "pedestrians",
             InputField::PedestrianLateralPositionM => "pedestrians.lateral_position_m",
             InputField::PedestrianLateralVelocityMps => "pedestrians.lateral_velocity_mps",
+            InputField::PerceptionAgeS => "perception_age_s",
             InputField::Rule => "rule",
         }
     }

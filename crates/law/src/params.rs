@@ -188,6 +188,16 @@ impl Params {
         &self.0
     }
 
+    /// The same parameters with another `brake_delay_s`, for a tick whose perception
+    /// is already old (the operator's value stays within `MAX_BRAKE_DELAY_S`; the
+    /// delay a tick runs with is that plus the perception's age).
+    pub(crate) fn with_brake_delay_s(&self, brake_delay_s: f64) -> Params {
+        Params(ControllerParams {
+            brake_delay_s,
+            ..self.0
+        })
+    }
+
     /// `d_cmf = v^2 / (2 a_cmf) + t_delay v`: distance needed to stop at `a_cmf`,
     /// including the distance covered before the brake acts.
     pub fn comfort_stop_distance_m(&self, speed_mps: f64) -> f64 {

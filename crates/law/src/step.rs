@@ -48,7 +48,16 @@ pub struct Inputs<'a> {
     /// Set by the service when it refused the message before the law saw its numbers
     /// (undecodable, wrong vehicle, unknown jurisdiction): the law fails safe naming it.
     pub rejected: Option<InputField>,
+    /// How old the perception already is when the law gets it, s: the time from the
+    /// instant it describes to the tick (SPEC section 5.9). The law predicts the vehicle
+    /// forward by it on top of `brake_delay_s`. 0 when the service cannot tell (its
+    /// stamps are on a clock the controller does not share); at most
+    /// [`MAX_PERCEPTION_AGE_S`].
+    pub perception_age_s: f64,
 }
+
+/// The oldest perception the law acts on, s: older, it fails safe.
+pub const MAX_PERCEPTION_AGE_S: f64 = 0.5;
 
 impl Inputs<'_> {
     /// Names the first field out of range, if any.
@@ -67,6 +76,11 @@ impl Inputs<'_> {
         }
         if self.pedestrians.len() > MAX_PEDESTRIANS {
             return Err(InputField::PedestrianCount);
+        }
+        if !(self.perception_age_s.is_finite()
+            && (0.0..=MAX_PERCEPTION_AGE_S).contains(&self.perception_age_s))
+        {
+            return Err(InputField::PerceptionAgeS);
         }
         self.pedestrians.iter().try_for_each(PedestrianTrack::check)
     }
@@ -150,6 +164,9 @@ pub struct ControllerState {
     /// A cache only: a tick with other parameters converts them afresh, so results do not
     /// depend on it.
     durations: Option<Durations>,
+    /// The last tick's perception age, ns: the command's fallback acts that much later
+    /// than its stamp says, too.
+    age_ns: u64,
 }
 
 impl Default for ControllerState {
@@ -164,6 +181,7 @@ impl Default for ControllerState {
             last_stamp_ns: None,
             interrupted: None,
             durations: None,
+            age_ns: 0,
         }
     }
 }
@@ -189,7 +207,7 @@ impl ControllerState {
         let (Some(estimate), Some(now_ns)) = (self.estimate, self.last_stamp_ns) else {
             return Fallback::NONE;
         };
-        let delay_ns = seconds_to_ns(params.brake_delay_s);
+        let delay_ns = seconds_to_ns(params.brake_delay_s).saturating_add(self.age_ns);
         let onset_ns = now_ns.saturating_add(horizon_ns).saturating_add(delay_ns);
         let onset = self.history.predict(
             estimate.kinematics,
@@ -271,6 +289,26 @@ pub fn step(
 // be forwarded, and wait for the tick's stores to drain.
 #[inline]
 pub fn step_in_place(
+    state: &mut ControllerState,
+    inputs: &Inputs<'_>,
+    params: &Params,
+    rule: &RightOfWayRule,
+) -> Command {
+    // A perception that is already old when it arrives is as if the actuation delay were
+    // that much longer: the whole tick, its prediction, its look-aheads and the
+    // distances it decides on, runs with the delay the vehicle really has.
+    let age_s = inputs.perception_age_s;
+    if age_s > 0.0 && age_s <= MAX_PERCEPTION_AGE_S {
+        state.age_ns = seconds_to_ns(age_s);
+        let aged = params.with_brake_delay_s(params.brake_delay_s + age_s);
+        return tick(state, inputs, &aged, rule);
+    }
+    state.age_ns = 0;
+    tick(state, inputs, params, rule)
+}
+
+#[inline]
+fn tick(
     state: &mut ControllerState,
     inputs: &Inputs<'_>,
     params: &Params,
@@ -884,6 +922,7 @@ mod tests {
             pedestrians: &[],
             input_stale: false,
             rejected: None,
+            perception_age_s: 0.0,
         };
         for (stamp_ns, table) in [
             (0, ControllerParams::SIMULATION),
@@ -928,6 +967,7 @@ mod tests {
             pedestrians,
             input_stale: false,
             rejected: None,
+            perception_age_s: 0.0,
         };
         let mut tracks = TrackMemory::default();
         let both = [walker(1, 2.0), walker(2, 5.0)];

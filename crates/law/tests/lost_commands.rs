@@ -78,6 +78,7 @@ fn cross(params: &Params, crossing: &Crossing, delivered: impl Fn(u64) -> bool) 
                 pedestrians: &pedestrians,
                 input_stale: false,
                 rejected: None,
+                perception_age_s: 0.0,
             };
             let command = step_in_place(&mut law, &inputs, params, &YIELD_FULL);
             let fallback = law.fallback(HORIZON_NS, &road, params);

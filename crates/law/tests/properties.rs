@@ -97,6 +97,7 @@ fn inputs<'a>(stamp_ns: u64, tick: &'a Tick, ego_lane: u8) -> Inputs<'a> {
         pedestrians: &tick.pedestrians,
         input_stale: tick.stale,
         rejected: None,
+        perception_age_s: 0.0,
     }
 }
 
@@ -219,6 +220,7 @@ proptest! {
                 pedestrians: &[],
                 input_stale: false,
                 rejected: None,
+                perception_age_s: 0.0,
             };
             let c = step_in_place(&mut state, &input, &p, &rule);
             prop_assert_eq!(c.mode, Mode::Driving);

@@ -50,6 +50,7 @@ fn tick<'a>(t_s: f64, d: f64, v: f64, peds: &'a [PedestrianTrack]) -> Inputs<'a>
         pedestrians: peds,
         input_stale: false,
         rejected: None,
+        perception_age_s: 0.0,
     }
 }
 
@@ -769,6 +770,7 @@ fn a_message_the_service_rejected_fails_safe_naming_why() {
     l.step(&tick(0.0, 30.0, 4.5, &[]));
     let c = l.step(&Inputs {
         rejected: Some(InputField::Payload),
+        perception_age_s: 0.0,
         ..tick(0.02, 30.0, 4.5, &[])
     });
     assert_eq!(c.mode, Mode::FailSafe);
@@ -798,4 +800,77 @@ fn every_command_is_within_the_tyre_limit() {
     let c = l.step(&tick(0.1, 0.01, 4.0, &ped));
     assert_eq!(c.mode, Mode::HardBraking);
     approx(c.accel_mps2, -9.0);
+}
+
+// ---- perception age ----
+
+#[test]
+fn a_perception_that_arrives_old_is_answered_as_with_that_much_more_brake_delay() {
+    // SPEC section 5.9: the same crossing, tick for tick, from a law given each
+    // perception's age of 0.1 s and one whose brake_delay_s is 0.1 s longer.
+    let base = ControllerParams {
+        decision: DecisionProfile::Guarded,
+        brake_delay_s: 0.2,
+        ..ControllerParams::SIMULATION
+    };
+    let aged_params = base.validate().unwrap();
+    let told_params = ControllerParams {
+        brake_delay_s: base.brake_delay_s + 0.1,
+        ..base
+    }
+    .validate()
+    .unwrap();
+    let mut aged = Loop::new(aged_params, STOP_FULL);
+    let mut told = Loop::new(told_params, STOP_FULL);
+    let (mut d, mut v, mut y) = (14.0, 4.5, -1.0);
+    for k in 0..300 {
+        let t = f64::from(k) * 0.01;
+        let peds = [walker(1, y, 1.2)];
+        let fresh = tick(t, d, v, &peds);
+        let old = Inputs {
+            perception_age_s: 0.1,
+            ..fresh
+        };
+        let a = aged.step(&old);
+        let b = told.step(&fresh);
+        // Bit for bit, the reason's NaNs included.
+        assert_eq!(format!("{a:?}"), format!("{b:?}"), "tick {k}");
+        assert_eq!(
+            aged.state
+                .fallback(200_000_000, &RoadGeometry::FOUR_LANES, &aged.params),
+            told.state
+                .fallback(200_000_000, &RoadGeometry::FOUR_LANES, &told.params),
+            "tick {k}"
+        );
+        v = (v + a.accel_mps2 * 0.01).max(0.0);
+        d -= v * 0.01;
+        y += 1.2 * 0.01;
+    }
+    // It did decide something: the pedestrian made it yield.
+    assert_ne!(aged.state.mode(), Mode::Driving);
+}
+
+#[test]
+fn a_perception_too_old_or_of_no_age_fails_safe_naming_its_age() {
+    for age_s in [0.51, -0.01, f64::NAN, f64::INFINITY] {
+        let mut guarded = Loop::new(params(DecisionProfile::Guarded), STOP_FULL);
+        let inputs = Inputs {
+            perception_age_s: age_s,
+            ..tick(0.0, 20.0, 4.5, &[])
+        };
+        let c = guarded.step(&inputs);
+        assert_eq!(c.mode, Mode::FailSafe, "{age_s}");
+        assert_eq!(
+            c.reason.cause,
+            Cause::InvalidInput(InputField::PerceptionAgeS),
+            "{age_s}"
+        );
+    }
+    // Half a second old is still acted on.
+    let mut guarded = Loop::new(params(DecisionProfile::Guarded), STOP_FULL);
+    let inputs = Inputs {
+        perception_age_s: 0.5,
+        ..tick(0.0, 20.0, 4.5, &[])
+    };
+    assert_eq!(guarded.step(&inputs).mode, Mode::Driving);
 }

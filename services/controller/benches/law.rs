@@ -38,6 +38,7 @@ fn inputs(stamp_ns: u64, pedestrians: &[PedestrianTrack]) -> Inputs<'_> {
         pedestrians,
         input_stale: false,
         rejected: None,
+        perception_age_s: 0.0,
     }
 }
 

@@ -44,6 +44,12 @@ pub struct ServeArgs {
     /// or `perception` (each perception's `stamp_ns`, for simulation and log replay).
     #[arg(long, value_enum, default_value = "local")]
     pub law_clock: crate::fleet::LawClock,
+    /// The perceptions' `stamp_ns` are the instants they describe, in ns since the Unix
+    /// epoch on a clock synchronised with this host's (PTP, NTP): the law is given each
+    /// one's age at receipt and predicts the vehicle forward by it (SPEC section 5.9).
+    /// Without it a perception counts as fresh when it arrives.
+    #[arg(long)]
+    pub perception_age_from_stamps: bool,
     /// Name of this instance in its liveliness token (default: host name and process id).
     #[arg(long)]
     pub instance_id: Option<String>,
@@ -213,6 +219,7 @@ pub struct ServiceConfig {
     pub max_vehicles: usize,
     pub forget_after: Duration,
     pub law_clock: crate::fleet::LawClock,
+    pub perception_age_from_stamps: bool,
     pub instance_id: String,
     pub log_format: LogFormat,
     /// `None`: the HTTP API is off.
@@ -297,6 +304,7 @@ impl ServeArgs {
             max_vehicles: self.max_vehicles,
             forget_after,
             law_clock: self.law_clock,
+            perception_age_from_stamps: self.perception_age_from_stamps,
             instance_id,
             log_format: self.log_format,
             http,

@@ -55,6 +55,14 @@ impl LawClock {
     }
 }
 
+/// How old a perception stamped `stamp_ns` is at `wall_ns`, s. A stamp ahead of the
+/// controller's clock (the clocks disagree by more than the transport took) counts as
+/// fresh: the law cannot use a negative age, and a stamp far ahead is no evidence that
+/// the perception is old.
+pub fn perception_age_s(wall_ns: u64, stamp_ns: u64) -> f64 {
+    wall_ns.saturating_sub(stamp_ns) as f64 / 1e9
+}
+
 /// Bounds on what the fleet keeps, and the clock its law runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FleetLimits {
@@ -70,6 +78,9 @@ pub struct FleetLimits {
     /// vehicle's clock), ns.
     pub command_horizon_ns: u64,
     pub law_clock: LawClock,
+    /// Perceptions' stamps are wall-clock instants on a clock shared with the
+    /// controller's: the law is given each one's age at receipt (SPEC section 5.9).
+    pub age_from_stamps: bool,
 }
 
 impl Default for FleetLimits {
@@ -81,6 +92,7 @@ impl Default for FleetLimits {
             log_interval_ns: 1_000_000_000,
             command_horizon_ns: 200_000_000,
             law_clock: LawClock::Local,
+            age_from_stamps: false,
         }
     }
 }
@@ -439,6 +451,11 @@ impl Fleet {
             pedestrians: perceived.pedestrians,
             input_stale: false,
             rejected: None,
+            perception_age_s: if self.limits.age_from_stamps {
+                perception_age_s(now.wall_ns, perceived.stamp_ns)
+            } else {
+                0.0
+            },
         };
         let (decision, cause) = self.decide(
             vehicle_id,
@@ -545,6 +562,7 @@ impl Fleet {
             pedestrians: &[],
             input_stale,
             rejected,
+            perception_age_s: 0.0,
         };
         self.decide(vehicle_id, vehicle, &inputs, settings, &rule, code, now)
     }

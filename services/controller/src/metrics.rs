@@ -66,7 +66,7 @@ impl Rejection {
     }
 }
 
-const REJECTION_LABELS: [&str; 24] = [
+const REJECTION_LABELS: [&str; 25] = [
     "payload",
     "vehicle_id",
     "state_code",
@@ -79,6 +79,7 @@ const REJECTION_LABELS: [&str; 24] = [
     "pedestrians",
     "pedestrians.lateral_position_m",
     "pedestrians.lateral_velocity_mps",
+    "perception_age_s",
     "rule",
     "capacity",
     "batch_payload",
@@ -396,6 +397,7 @@ mod tests {
             InputField::PedestrianCount,
             InputField::PedestrianLateralPositionM,
             InputField::PedestrianLateralVelocityMps,
+            InputField::PerceptionAgeS,
             InputField::Rule,
         ] {
             assert!(REJECTION_LABELS.contains(&field.as_str()), "{field:?}");

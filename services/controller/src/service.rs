@@ -118,6 +118,7 @@ pub fn open(
             command_horizon_ns: duration_ns(config.command_horizon),
             forget_after_ns: duration_ns(config.forget_after),
             law_clock: config.law_clock,
+            age_from_stamps: config.perception_age_from_stamps,
             ..FleetLimits::default()
         })),
         metrics: Arc::new(Metrics::default()),

@@ -640,7 +640,9 @@ pub struct Condition {
 pub const SEEDS_PER_CELL: u64 = 3;
 
 /// The perception conditions: the perfect sensor, each imperfection alone at each of its
-/// levels, and all of them at their worst together.
+/// levels (latency three ways: the controller told only the actuation delay, told the
+/// whole loop's, or given each perception's age), and all of them at their worst
+/// together, without and with the age.
 pub fn perception_conditions() -> Vec<Condition> {
     let perfect = Sensor::PERFECT;
     let mut sensors = vec![("perfect".to_owned(), perfect)];
@@ -661,6 +663,16 @@ pub fn perception_conditions() -> Vec<Condition> {
             name,
             Sensor {
                 latency_s,
+                ..perfect
+            },
+        ));
+    }
+    for latency_s in [0.05, 0.10, 0.15] {
+        sensors.push((
+            format!("latency {:.0} ms, age known", latency_s * 1e3),
+            Sensor {
+                latency_s,
+                age_known: true,
                 ..perfect
             },
         ));
@@ -698,14 +710,20 @@ pub fn perception_conditions() -> Vec<Condition> {
             },
         ));
     }
+    let worst = Sensor {
+        latency_s: 0.15,
+        position_sigma_m: 0.3,
+        velocity_sigma_mps: 0.5,
+        dropout: 0.3,
+        seen_within_m: Some(0.5),
+        age_known: false,
+    };
+    sensors.push(("all at their worst".to_owned(), worst));
     sensors.push((
-        "all at their worst".to_owned(),
+        "all at their worst, age known".to_owned(),
         Sensor {
-            latency_s: 0.15,
-            position_sigma_m: 0.3,
-            velocity_sigma_mps: 0.5,
-            dropout: 0.3,
-            seen_within_m: Some(0.5),
+            age_known: true,
+            ..worst
         },
     ));
     sensors

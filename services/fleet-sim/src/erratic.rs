@@ -796,6 +796,7 @@ mod tests {
             velocity_sigma_mps: 0.5,
             dropout: 0.3,
             seen_within_m: None,
+            age_known: false,
         };
         let runs: Vec<Judged> = (0..4)
             .map(|seed| judge_crossing(&config, sensor, seed, &HybridLaw))

@@ -36,6 +36,9 @@ pub struct Sensor {
     /// Perceivable only within this lateral distance of the ego's lane, m (`None`: from
     /// the curb on).
     pub seen_within_m: Option<f64>,
+    /// The controller can tell each perception's age from its stamp (the stamps are on a
+    /// clock it shares), and gets it with the perception (SPEC section 5.9).
+    pub age_known: bool,
 }
 
 impl Sensor {
@@ -46,6 +49,7 @@ impl Sensor {
         velocity_sigma_mps: 0.0,
         dropout: 0.0,
         seen_within_m: None,
+        age_known: false,
     };
 
     /// Whether two seeds can give different crossings.
@@ -135,7 +139,11 @@ impl Sensing {
         if self.in_flight.len() > self.latency_steps + 1 {
             self.in_flight.pop_front();
         }
-        self.in_flight[0]
+        let mut delivered = self.in_flight[0];
+        if self.sensor.age_known {
+            delivered.perception_age_s = (self.in_flight.len() - 1) as f64 * self.config.step_s;
+        }
+        delivered
     }
 }
 

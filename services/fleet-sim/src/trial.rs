@@ -141,6 +141,9 @@ pub struct Observation {
     pub road: RoadGeometry,
     /// The pedestrians in view.
     pub pedestrians: Tracks,
+    /// How old the perception is as the controller gets it, when it can tell (SPEC
+    /// section 5.9), s; 0 for the simulator's own, fresh perception.
+    pub perception_age_s: f64,
 }
 
 impl Observation {
@@ -155,6 +158,7 @@ impl Observation {
             pedestrians: self.pedestrians.as_slice(),
             input_stale: false,
             rejected: None,
+            perception_age_s: self.perception_age_s,
         }
     }
 }
@@ -361,6 +365,7 @@ impl Crossing {
             ego_lane: self.config.ego_lane,
             road: self.config.road,
             pedestrians,
+            perception_age_s: 0.0,
         }
     }
 
@@ -827,6 +832,7 @@ mod tests {
                 pedestrians: observation.pedestrians.as_slice(),
                 input_stale: false,
                 rejected: None,
+                perception_age_s: 0.0,
             };
             let command = step_in_place(&mut state, &inputs, &config.params, &config.rule);
             if !crossing.apply_traced(command.accel_mps2, command.mode, &mut trace) {

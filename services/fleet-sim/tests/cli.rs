@@ -607,7 +607,7 @@ fn envelope_perception_gives_a_verdict_per_condition_and_a_folder_of_heat_maps_e
     let dir = TempDir::new("envelope-perception");
     let (summary, out_dir) = coarse_envelope(&dir, &["--perception"]);
     let conditions = summary["conditions"].as_array().expect("conditions");
-    assert_eq!(conditions.len(), 16, "{summary}");
+    assert_eq!(conditions.len(), 20, "{summary}");
     assert_eq!(summary["cells_per_condition"], 180);
     let perfect = &conditions[0];
     assert_eq!(perfect["name"], "perfect");
@@ -620,10 +620,15 @@ fn envelope_perception_gives_a_verdict_per_condition_and_a_folder_of_heat_maps_e
     assert_eq!(guarded["contacts_in_avoidable"], 0, "{guarded}");
     let (header, rows) = csv_rows(&out_dir.join("perception.csv"));
     assert_eq!(header[0], "condition");
-    assert_eq!(rows.len(), 16 * 3, "a row per condition and method");
-    let methods: Vec<&str> = rows.iter().take(3).map(|r| r[10].as_str()).collect();
+    assert_eq!(rows.len(), 20 * 3, "a row per condition and method");
+    let methods: Vec<&str> = rows.iter().take(3).map(|r| r[11].as_str()).collect();
     assert_eq!(methods, ["paper", "guarded", "pomdp"]);
-    for slug in ["perfect", "latency-100-ms-told", "dropouts-30"] {
+    for slug in [
+        "perfect",
+        "latency-100-ms-told",
+        "latency-100-ms-age-known",
+        "dropouts-30",
+    ] {
         let map = out_dir.join(slug).join("envelope_guarded.png");
         assert!(map.is_file(), "{}", map.display());
     }

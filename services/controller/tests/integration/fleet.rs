@@ -509,3 +509,41 @@ fn a_refused_vehicle_is_told_so_and_brakes_on_its_own_at_once() {
     );
     assert_eq!(taken, crosswalk_law::Receipt::Taken);
 }
+
+#[test]
+fn with_stamps_on_a_shared_clock_the_law_is_given_each_perceptions_age() {
+    // 5.4 m before the stopping point at 4.5 m/s, a pedestrian stepping off: fresh, a
+    // comfortable stop still fits (d_cmf = 5.06 m); 150 ms old, the car is 0.68 m
+    // further on than the perception says, and only hard braking stops it.
+    let s = settings();
+    let peds = [(-1.0, 1.2)];
+    let message = perception("v", 1, 5.4, 4.5, &peds).encode_to_vec();
+    let stamped_at_ms = 20;
+    let fresh = Fleet::new(FleetLimits::default());
+    let decision = applied(fresh.on_perception("v", &message, &s, now(stamped_at_ms + 150)));
+    assert_eq!(mode(&decision), wire::Mode::Yielding);
+
+    let aged = Fleet::new(FleetLimits {
+        age_from_stamps: true,
+        ..FleetLimits::default()
+    });
+    let decision = applied(aged.on_perception("v", &message, &s, now(stamped_at_ms + 150)));
+    assert_eq!(mode(&decision), wire::Mode::HardBraking);
+    // Received the instant it was stamped, it is fresh.
+    let at_once = Fleet::new(FleetLimits {
+        age_from_stamps: true,
+        ..FleetLimits::default()
+    });
+    let decision = applied(at_once.on_perception("v", &message, &s, now(stamped_at_ms)));
+    assert_eq!(mode(&decision), wire::Mode::Yielding);
+
+    // A second old: too old to act on, refused naming its age.
+    let late = Fleet::new(FleetLimits {
+        age_from_stamps: true,
+        ..FleetLimits::default()
+    });
+    let (decision, field, _) =
+        rejected(late.on_perception("v", &message, &s, now(stamped_at_ms + 1_000)));
+    assert_eq!(field, InputField::PerceptionAgeS);
+    assert_eq!(mode(&decision), wire::Mode::FailSafe);
+}

@@ -243,6 +243,7 @@ fn run_perception(
                     v.condition.name.clone(),
                     format!("{:.3}", s.latency_s),
                     v.condition.latency_told.to_string(),
+                    s.age_known.to_string(),
                     format!("{:.2}", s.position_sigma_m),
                     format!("{:.2}", s.velocity_sigma_mps),
                     format!("{:.2}", s.dropout),
@@ -320,10 +321,11 @@ fn run_perception(
     Ok(())
 }
 
-const PERCEPTION_HEADER: [&str; 15] = [
+const PERCEPTION_HEADER: [&str; 16] = [
     "condition",
     "latency_s",
     "latency_told",
+    "age_known",
     "position_sigma_m",
     "velocity_sigma_mps",
     "dropout",

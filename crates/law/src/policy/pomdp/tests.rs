@@ -31,6 +31,7 @@ fn inputs(stamp_ns: u64, d: f64, v: f64, pedestrians: &[PedestrianTrack]) -> Inp
         pedestrians,
         input_stale: false,
         rejected: None,
+        perception_age_s: 0.0,
     }
 }
 
