@@ -499,19 +499,7 @@ fn sweep_out_writes_one_csv_row_per_crossing_and_the_summary() {
 #[test]
 fn envelope_json_has_the_issues_fields_and_out_writes_csv_and_heat_maps() {
     let dir = TempDir::new("envelope");
-    let out_dir = dir.path().join("envelope");
-    let summary = json_ok(&[
-        "envelope",
-        "--gap-step",
-        "3",
-        "--speed-step",
-        "6",
-        "--delay-step",
-        "0.5",
-        "--json",
-        "--out",
-        out_dir.to_str().expect("utf-8 temp path"),
-    ]);
+    let (summary, out_dir) = coarse_envelope(&dir, &[]);
     // Gaps 0, 3, .., 12; speeds 3, 9, 15; delays 0, 0.5; six road/lane/side cases.
     assert_eq!(summary["cells"], 5 * 3 * 2 * 6, "{summary}");
     for field in [
@@ -567,7 +555,8 @@ fn envelope_refuses_steps_out_of_range() {
     );
 }
 
-/// The coarse grid of the envelope's CLI test, and the folder to write to.
+/// `envelope` on a coarse grid with `extra` flags, writing to a folder in `dir`: its
+/// JSON, and the folder.
 fn coarse_envelope(dir: &TempDir, extra: &[&str]) -> (Value, std::path::PathBuf) {
     let out_dir = dir.path().join("envelope");
     let mut args = vec![
