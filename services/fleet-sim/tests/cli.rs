@@ -624,6 +624,38 @@ fn envelope_perception_gives_a_verdict_per_condition_and_a_folder_of_heat_maps_e
 }
 
 #[test]
+fn envelope_perception_runs_only_the_conditions_named() {
+    let dir = TempDir::new("envelope-condition");
+    let (summary, out_dir) = coarse_envelope(
+        &dir,
+        &[
+            "--perception",
+            "--condition",
+            "dropouts-30",
+            "--condition",
+            "latency-50-ms",
+        ],
+    );
+    let names: Vec<&str> = summary["conditions"]
+        .as_array()
+        .expect("conditions")
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+    assert!(names.iter().any(|n| n.contains("50 ms")), "{names:?}");
+    let (_, rows) = csv_rows(&out_dir.join("perception.csv"));
+    assert_eq!(rows.len(), 2 * 3, "a row per named condition and method");
+    assert!(out_dir.join("dropouts-30").is_dir());
+    assert!(!out_dir.join("perfect").exists());
+    assert_usage_error(
+        &["envelope", "--perception", "--condition", "fog"],
+        &["\"fog\"", "position-noise-0_3-m"],
+    );
+    assert_usage_error(&["envelope", "--condition", "perfect"], &["--perception"]);
+}
+
+#[test]
 fn envelope_behaviours_judges_each_erratic_pedestrian_for_the_hybrid_and_the_pomdp() {
     let dir = TempDir::new("envelope-behaviours");
     let (summary, out_dir) = coarse_envelope(&dir, &["--behaviours", "--latency", "0.1"]);

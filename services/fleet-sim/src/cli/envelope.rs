@@ -10,7 +10,7 @@ use serde::Serialize;
 use super::{check_seconds, print_json, rule_for, threads, usage, CliError, ProfilesArg};
 use crate::envelope::{
     perception_conditions, run_envelope, run_perception_envelope, summarise, Cell, CellResult,
-    ConditionSummary, EnvelopeGrid, EnvelopeSummary,
+    Condition, ConditionSummary, EnvelopeGrid, EnvelopeSummary,
 };
 use crate::erratic::{erratic_behaviours, run_erratic_envelope, BehaviourSummary};
 use crate::output::write_table_and_summary;
@@ -52,6 +52,10 @@ pub(crate) struct EnvelopeArgs {
         allow_negative_numbers = true
     )]
     latency: f64,
+    /// With --perception: run only this condition, named as its folder of heat maps is
+    /// (`position-noise-0_3-m`); repeat it for several.
+    #[arg(long = "condition", requires = "perception", value_name = "NAME")]
+    conditions: Vec<String>,
     /// Write envelope.csv, summary.json and the heat maps here (with --perception:
     /// perception.csv and summary.json).
     #[arg(long)]
@@ -218,7 +222,7 @@ fn run_perception(
     out: &mut dyn Write,
 ) -> Result<(), CliError> {
     let methods = with_pomdp(args.decision.profiles());
-    let conditions = perception_conditions();
+    let conditions = chosen_conditions(&args.conditions)?;
     let started = std::time::Instant::now();
     let verdicts = run_perception_envelope(cells, &methods, rule, &conditions, threads)?;
     let seconds = started.elapsed().as_secs_f64();
@@ -319,6 +323,29 @@ fn run_perception(
         )?;
     }
     Ok(())
+}
+
+/// The perception conditions named by `--condition`, in the order they are run; all of
+/// them if none is named.
+fn chosen_conditions(names: &[String]) -> Result<Vec<Condition>, CliError> {
+    let all = perception_conditions();
+    if names.is_empty() {
+        return Ok(all);
+    }
+    if let Some(unknown) = names
+        .iter()
+        .find(|name| !all.iter().any(|c| &c.slug() == *name))
+    {
+        let known: Vec<String> = all.iter().map(Condition::slug).collect();
+        return Err(usage(format!(
+            "--condition {unknown:?} is not a perception condition; they are: {}",
+            known.join(", ")
+        )));
+    }
+    Ok(all
+        .into_iter()
+        .filter(|c| names.contains(&c.slug()))
+        .collect())
 }
 
 const PERCEPTION_HEADER: [&str; 16] = [
