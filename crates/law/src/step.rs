@@ -105,9 +105,17 @@ struct Manoeuvre {
     /// The acceleration `SPEED_UP` holds: `a_cmf`, or up to `a_accel_max` where the
     /// `guarded` profile found `a_cmf` would not clear the pedestrian, m/s^2.
     speed_up_accel_mps2: f64,
-    /// `guarded`: the pedestrian a speed-up was chosen to pass ahead of, and her lateral
-    /// velocity then (id, m/s).
-    speed_up_for: Option<(u64, f64)>,
+    /// `guarded`: the pedestrian a speed-up was chosen to pass ahead of, as she was
+    /// measured then.
+    speed_up_for: Option<ChosenFor>,
+}
+
+/// The pedestrian a `guarded` speed-up was chosen for, as measured at the tick that
+/// chose it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ChosenFor {
+    track: PedestrianTrack,
+    stamp_ns: u64,
 }
 
 /// The last valid measurement, dead-reckoned while the input is stale or invalid.
@@ -744,7 +752,10 @@ fn choose_escape(
     let chosen_for = relevant
         .iter()
         .find(|track| track.id == urgent.0)
-        .map(|track| (track.id, track.lateral_velocity_mps));
+        .map(|&track| ChosenFor {
+            track,
+            stamp_ns: state.last_stamp_ns.unwrap_or(0),
+        });
     reason.speed_up_clearance_m = speed_up;
     reason.brake_clearance_m = brake;
     if speed_up >= params.min_clearance_m {
@@ -775,19 +786,28 @@ fn choose_escape(
 /// Lateral velocity a pedestrian may change by before a speed-up chosen to pass ahead
 /// of her is decided afresh, m/s (SPEC section 8.20).
 const SPEED_UP_VELOCITY_CHANGE_MPS: f64 = 0.1;
+/// Distance a pedestrian may be from where her walk, as measured when a speed-up was
+/// chosen, puts her now before it is decided afresh, m (SPEC section 8.20).
+const SPEED_UP_POSITION_CHANGE_M: f64 = 0.1;
 
-/// `guarded`, in `SPEED_UP`: the pedestrian it was chosen for walks at another lateral
-/// velocity now than when it was chosen (SPEC section 8.20).
+/// `guarded`, in `SPEED_UP`: the pedestrian it was chosen for is not where, or not
+/// walking as, the measurement it was chosen on says she would be (SPEC section 8.20).
 fn speed_up_chosen_on_other_evidence(
     state: &ControllerState,
     relevant: &[PedestrianTrack],
 ) -> bool {
-    let Some((id, chosen_vy)) = state.manoeuvre.speed_up_for else {
+    let (Some(chosen), Some(now_ns)) = (state.manoeuvre.speed_up_for, state.last_stamp_ns) else {
         return false;
     };
+    let expected = chosen
+        .track
+        .predicted(now_ns.saturating_sub(chosen.stamp_ns) as f64 * 1e-9);
     relevant.iter().any(|track| {
-        track.id == id
-            && (track.lateral_velocity_mps - chosen_vy).abs() > SPEED_UP_VELOCITY_CHANGE_MPS
+        track.id == expected.id
+            && ((track.lateral_velocity_mps - expected.lateral_velocity_mps).abs()
+                > SPEED_UP_VELOCITY_CHANGE_MPS
+                || (track.lateral_position_m - expected.lateral_position_m).abs()
+                    > SPEED_UP_POSITION_CHANGE_M)
     })
 }
 
@@ -795,7 +815,7 @@ fn begin_speed_up(
     state: &mut ControllerState,
     accel_mps2: f64,
     mut reason: Reason,
-    chosen_for: Option<(u64, f64)>,
+    chosen_for: Option<ChosenFor>,
 ) {
     reason.speed_up_accel_mps2 = accel_mps2;
     let (entry_distance_m, entry_speed_mps) = (reason.distance_to_stop_m, reason.speed_mps);

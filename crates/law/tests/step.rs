@@ -357,6 +357,30 @@ fn guarded_decides_a_speed_up_afresh_when_its_pedestrian_walks_faster_than_it_wa
     assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
 }
 
+#[test]
+fn guarded_decides_a_speed_up_afresh_when_its_pedestrian_is_not_where_her_walk_put_her() {
+    // The perception envelope's cell under position noise of 0.3 m: the first frame of
+    // her walk puts her a metre farther from the lane than she is. 1 m before the
+    // stopping point at 4.5 m/s, a pedestrian measured 6 m out at 1.2 m/s is 5 s from
+    // the lane: the speed-up clears her, and is chosen.
+    let mut guarded = Loop::new(params(DecisionProfile::Guarded), STOP_FULL);
+    let c = guarded.step(&tick(0.0, 1.0, 4.5, &[walker(1, -6.0, 1.2)]));
+    assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
+    // Measured within 0.1 m of where her walk puts her (-5.988 m), the speed-up holds.
+    let c = guarded.step(&tick(0.01, 0.955, 4.5, &[walker(1, -5.93, 1.2)]));
+    assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
+    // The next frame has her at the curb, walking as before: the choice rested on a
+    // position she was not at. Decided afresh, it brakes into the buffer.
+    let c = guarded.step(&tick(0.02, 0.91, 4.5, &[walker(1, -1.0, 1.2)]));
+    assert_eq!(c.mode, Mode::HardBraking, "{c:?}");
+    assert_eq!(c.reason.cause, Cause::BrakeIntoBuffer, "{c:?}");
+    // The paper's profile keeps its speed-up.
+    let mut paper = Loop::new(params(DecisionProfile::Paper), STOP_FULL);
+    paper.step(&tick(0.0, 1.0, 4.5, &[walker(1, -6.0, 1.2)]));
+    let c = paper.step(&tick(0.02, 0.91, 4.5, &[walker(1, -1.0, 1.2)]));
+    assert_eq!(c.mode, Mode::SpeedUp, "{c:?}");
+}
+
 // ---- d <= 0 before the crosswalk ----
 
 #[test]
