@@ -707,6 +707,48 @@ fn envelope_behaviours_judges_each_erratic_pedestrian_for_the_hybrid_and_the_pom
 }
 
 #[test]
+fn envelope_behaviours_perceives_the_pedestrians_through_the_condition_named() {
+    let dir = TempDir::new("envelope-behaviours-condition");
+    let (summary, out_dir) = coarse_envelope(&dir, &["--behaviours", "--condition", "dropouts-30"]);
+    assert_eq!(summary["condition"], "dropouts 30 %");
+    assert_eq!(summary["latency_s"], 0.0);
+    assert_eq!(
+        summary["behaviours"].as_array().expect("behaviours").len(),
+        13
+    );
+    let (_, rows) = csv_rows(&out_dir.join("behaviours.csv"));
+    assert_eq!(rows.len(), 13 * 3, "a row per behaviour and method");
+    // A told latency is the condition's own.
+    let dir = TempDir::new("envelope-behaviours-told");
+    let (summary, _) = coarse_envelope(
+        &dir,
+        &["--behaviours", "--condition", "latency-100-ms-told"],
+    );
+    assert_eq!(summary["latency_s"], 0.1);
+    // Latency the controller is not told about is another experiment; so is running
+    // several conditions, or a condition with neither run.
+    assert_usage_error(
+        &["envelope", "--behaviours", "--condition", "latency-50-ms"],
+        &["told", "latency-50-ms"],
+    );
+    assert_usage_error(
+        &[
+            "envelope",
+            "--behaviours",
+            "--condition",
+            "dropouts-10",
+            "--condition",
+            "dropouts-30",
+        ],
+        &["one --condition"],
+    );
+    assert_usage_error(
+        &["envelope", "--condition", "dropouts-10"],
+        &["--behaviours"],
+    );
+}
+
+#[test]
 fn sweep_without_json_prints_a_table_row_per_case() {
     let stdout = stdout_ok(&["sweep", "--gap-step", "1", "--max-gap", "4"]);
     let lines: Vec<&str> = stdout.lines().filter(|l| !l.trim().is_empty()).collect();

@@ -53,8 +53,9 @@ pub(crate) struct EnvelopeArgs {
     )]
     latency: f64,
     /// With --perception: run only this condition, named as its folder of heat maps is
-    /// (`position-noise-0_3-m`); repeat it for several.
-    #[arg(long = "condition", requires = "perception", value_name = "NAME")]
+    /// (`position-noise-0_3-m`); repeat it for several. With --behaviours: perceive the
+    /// pedestrians through this one condition's sensor.
+    #[arg(long = "condition", value_name = "NAME", conflicts_with = "latency")]
     conditions: Vec<String>,
     /// Write envelope.csv, summary.json and the heat maps here (with --perception:
     /// perception.csv and summary.json).
@@ -95,7 +96,11 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
     }
     if args.behaviours {
         let latency_s = check_seconds("--latency", args.latency, 0.0, 0.5)?;
-        return run_behaviours(&args, &grid, &cells, rule, latency_s, threads, out);
+        let (condition, sensor) = behaviours_sensor(&args.conditions, latency_s)?;
+        return run_behaviours(&args, &grid, &cells, rule, condition, sensor, threads, out);
+    }
+    if !args.conditions.is_empty() {
+        return Err(usage("--condition needs --perception or --behaviours"));
     }
     let started = std::time::Instant::now();
     let results = run_envelope(&cells, decisions, rule, threads)?;
@@ -378,6 +383,9 @@ fn with_pomdp(profiles: &[crosswalk_law::DecisionProfile]) -> Vec<Method> {
 #[derive(Serialize)]
 struct BehavioursJson<'a> {
     behaviours: &'a [BehaviourSummary],
+    /// The perception condition the pedestrians were perceived through, if one was named.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    condition: Option<&'a str>,
     latency_s: f64,
     crossings: usize,
     seconds: f64,
@@ -386,27 +394,57 @@ struct BehavioursJson<'a> {
     grid: &'a EnvelopeGrid,
 }
 
+/// The sensor `--behaviours` perceives through: the one `--condition` named, or a perfect
+/// one `latency_s` late. The behaviour envelope tells the controller the latency on top
+/// of the actuation delay, so a condition whose latency it is not told (or is given as
+/// the perception's age) would be another experiment: refused.
+fn behaviours_sensor(
+    names: &[String],
+    latency_s: f64,
+) -> Result<(Option<String>, Sensor), CliError> {
+    if names.is_empty() {
+        let sensor = Sensor {
+            latency_s,
+            ..Sensor::PERFECT
+        };
+        return Ok((None, sensor));
+    }
+    match chosen_conditions(names)?.as_slice() {
+        [condition] => {
+            if condition.sensor.latency_s > 0.0 && !condition.latency_told {
+                return Err(usage(format!(
+                    "--behaviours tells the controller the perception's latency: name a \
+                     \"told\" condition rather than {:?}, or give --latency",
+                    condition.slug()
+                )));
+            }
+            Ok((Some(condition.name.clone()), condition.sensor))
+        }
+        _ => Err(usage("--behaviours runs under one --condition at a time")),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
 fn run_behaviours(
     args: &EnvelopeArgs,
     grid: &EnvelopeGrid,
     cells: &[Cell],
     rule: crosswalk_law::RightOfWayRule,
-    latency_s: f64,
+    condition: Option<String>,
+    sensor: Sensor,
     threads: usize,
     out: &mut dyn Write,
 ) -> Result<(), CliError> {
     let methods = with_pomdp(args.decision.profiles());
     let behaviours = erratic_behaviours();
-    let sensor = Sensor {
-        latency_s,
-        ..Sensor::PERFECT
-    };
+    let latency_s = sensor.latency_s;
     let started = std::time::Instant::now();
     let verdicts = run_erratic_envelope(cells, &methods, rule, &behaviours, sensor, threads)?;
     let seconds = started.elapsed().as_secs_f64();
     let crossings = verdicts.iter().map(|v| v.cells * methods.len()).sum();
     let summary = BehavioursJson {
         behaviours: &verdicts,
+        condition: condition.as_deref(),
         latency_s,
         crossings,
         seconds,
@@ -441,12 +479,15 @@ fn run_behaviours(
     }
     writeln!(
         out,
-        "{} behaviours, {} crossings in {:.1} s on {} threads, latency {:.0} ms, state {}",
+        "{} behaviours, {} crossings in {:.1} s on {} threads, {}, state {}",
         verdicts.len(),
         crossings,
         seconds,
         threads,
-        latency_s * 1e3,
+        match &condition {
+            Some(name) => format!("perceived through \"{name}\""),
+            None => format!("latency {:.0} ms", latency_s * 1e3),
+        },
         summary.state
     )?;
     writeln!(
