@@ -399,10 +399,12 @@ fn tick(
             .update(inputs.pedestrians, now_ns, hold_ns, |t| {
                 scene.is_relevant(t)
             });
-        // A vehicle at rest is never told to reverse. (One predicted to be at rest when
-        // the command acts may still be told to brake: at rest that holds it, and if
-        // the prediction is wrong it stops it.)
-        if measured.speed_mps <= 0.0 {
+        // A vehicle at rest, and predicted to be at rest when the command acts, is never
+        // told to reverse. (One predicted to be at rest then may still be told to brake
+        // while it rolls: at rest that holds it, and if the prediction is wrong it stops
+        // it. One at rest that the commands in flight will set rolling is told to brake:
+        // a zero there would hold the speed they give it, SPEC section 8.10.)
+        if measured.speed_mps <= 0.0 && predicted.speed_mps <= 0.0 {
             accel.max(0.0)
         } else {
             accel

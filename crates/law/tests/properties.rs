@@ -110,15 +110,26 @@ proptest! {
     ) {
         let mut state = ControllerState::new();
         let mut stamp = 0u64;
+        let delay_ns = (p.brake_delay_s * 1e9) as u64;
+        let mut issued: Vec<(u64, f64)> = Vec::new();
         for tick in &seq {
             stamp += tick.dt_ms * 1_000_000;
             let c = step_in_place(&mut state, &inputs(stamp, tick, lane), &p, &r);
             prop_assert!(c.accel_mps2.is_finite());
             prop_assert!(c.accel_mps2 >= -p.max_accel_mps2);
             prop_assert!(c.accel_mps2 <= p.full_throttle_accel_mps2, "beyond full throttle: {c:?}");
-            if !tick.stale && tick.speed_mps == 0.0 {
+            // At rest, with nothing in flight that will set it rolling before this
+            // command acts: neither the command acting now (the last issued a delay ago
+            // or earlier) nor any issued since (SPEC section 8.10).
+            let acting_from = issued
+                .iter()
+                .rposition(|&(at, _)| at + delay_ns <= stamp)
+                .unwrap_or(0);
+            let rolling = issued[acting_from..].iter().any(|&(_, accel)| accel > 0.0);
+            if !tick.stale && tick.speed_mps == 0.0 && !rolling {
                 prop_assert!(c.accel_mps2 >= 0.0, "told a stopped vehicle to reverse: {c:?}");
             }
+            issued.push((stamp, c.accel_mps2));
             if tick.stale {
                 prop_assert_eq!(c.mode, Mode::FailSafe);
             }

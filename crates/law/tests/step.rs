@@ -242,6 +242,24 @@ fn a_vehicle_at_rest_in_a_stopping_mode_is_never_told_to_reverse() {
 }
 
 #[test]
+fn a_vehicle_at_rest_that_its_commands_in_flight_will_set_rolling_is_told_to_brake() {
+    // The behaviour envelope's cell with a pedestrian seen only within 1.5 m of the lane:
+    // the car, stopped across the walking line, had begun to drive on (0.5 s of
+    // commands in flight) when a pedestrian came into view walking into its path. A
+    // zero would hold the speed those commands give it; it is told to brake
+    // (SPEC section 8.10).
+    let mut guarded = Loop::new(experimental(DecisionProfile::Guarded), STOP_FULL);
+    for k in 0..30 {
+        let c = guarded.step(&tick(f64::from(k) * 0.01, -6.3, 0.0, &[]));
+        assert_eq!(c.mode, Mode::Driving, "{c:?}");
+        assert!(c.accel_mps2 > 0.0, "{c:?}");
+    }
+    let c = guarded.step(&tick(0.3, -6.3, 0.0, &[walker(1, 4.99, -1.2)]));
+    assert_eq!(c.mode, Mode::HardBraking, "{c:?}");
+    assert!(c.accel_mps2 < 0.0, "{c:?}");
+}
+
+#[test]
 fn a_stopped_vehicle_far_before_the_stop_creeps_up_to_it_when_yielding() {
     // v = 0, d = 10: d_cmf = 0 < d, so the decision is YIELDING, which approaches the
     // stopping point as in DRIVING before stopping there.

@@ -215,8 +215,9 @@ pub fn judge_crossing<P: Policy>(
     let mut crossing = Crossing::new(config);
     let mut memory = P::Memory::default();
     let mut sensing = Sensing::new(sensor, config, seed);
-    // The same draws without the latency: whether this step's frame, once delivered,
-    // shows anyone.
+    // The same draws without the latency: whom this step's frame, once delivered,
+    // shows (a frame may drop everyone, and a pedestrian seen late is missing from the
+    // frames that show the other).
     let mut frames = Sensing::new(
         Sensor {
             latency_s: 0.0,
@@ -243,9 +244,10 @@ pub fn judge_crossing<P: Policy>(
                 });
             }
         }
-        let shows_anyone = !frames.perceive(truth).pedestrians.is_empty();
+        let frame = frames.perceive(truth).pedestrians;
         for change in &mut changes {
-            if change.perceived_step.is_none() && shows_anyone {
+            let shows_her = frame.as_slice().iter().any(|p| p.id == change.pedestrian);
+            if change.perceived_step.is_none() && shows_her {
                 change.perceived_step = Some(step + latency_steps);
             }
             if change.escapes.is_none() && change.perceived_step == Some(step) {
@@ -742,6 +744,59 @@ mod tests {
         let judged = judged_with(cell, together, &HybridLaw, Method::Guarded);
         assert_eq!(judged.judgement, Judgement::Unavoidable, "{judged:?}");
         assert_eq!(judged.contact_with, Some(1));
+    }
+
+    #[test]
+    fn a_change_is_perceived_when_her_own_frame_shows_her_not_the_other_pedestrian() {
+        // A sensor that sees a pedestrian only within 1.5 m of the ego's lane, lane A of
+        // four: the first pedestrian steps off the far curb, hidden, while the second
+        // waits in view at the near curb.
+        let cell = Cell {
+            side: Side::Opposite,
+            ..lane_a(3.25, 15.0, 0.5)
+        };
+        let config = Erratic::TwoPedestrians { after_s: 2.0 }
+            .crossing_in(&cell, Method::Guarded, RightOfWayRule::CONSERVATIVE, 0.5)
+            .unwrap()
+            .unwrap();
+        let late = Sensor {
+            seen_within_m: Some(1.5),
+            ..Sensor::PERFECT
+        };
+        // Two lanes, a cruising car: it meets the first in lane A before the second,
+        // 4 s behind her, gets there. She is first shown 2.5 s after she steps off; the
+        // second, waiting in view, is in every frame before that, and does not make
+        // them frames of her.
+        let two_lanes = Cell {
+            lanes: 2,
+            side: Side::Opposite,
+            ..lane_a(4.5, 7.5, 0.0)
+        };
+        let cruise = Erratic::TwoPedestrians { after_s: 4.0 }
+            .crossing_in(
+                &two_lanes,
+                Method::Guarded,
+                RightOfWayRule::CONSERVATIVE,
+                0.0,
+            )
+            .unwrap()
+            .unwrap();
+        let seen_always = judge_crossing(&cruise, Sensor::PERFECT, 0, &Cruise);
+        let seen_late = judge_crossing(&cruise, late, 0, &Cruise);
+        assert_eq!(seen_always.contact_with, Some(1), "{seen_always:?}");
+        assert_eq!(seen_late.contact_with, Some(1), "{seen_late:?}");
+        // Braking from when she is shown stops 2.5 s at 7.5 m/s closer to her.
+        let closer_m = seen_always.escapes.brake_m - seen_late.escapes.brake_m;
+        assert!(
+            (closer_m - 2.5 * 7.5).abs() < 0.1,
+            "{seen_late:?}\n{seen_always:?}"
+        );
+        // In the four-lane cell, `guarded` brakes for the second, stops across the walking line, and is still
+        // at rest there when the first comes into view, walking into its path, with the
+        // commands that would have driven it on in flight: it brakes (SPEC section
+        // 8.10) and meets neither.
+        let judged = judge_crossing(&config, late, 0, &HybridLaw);
+        assert_eq!(judged.judgement, Judgement::NoContact, "{judged:?}");
     }
 
     #[test]
