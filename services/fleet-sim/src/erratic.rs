@@ -279,12 +279,21 @@ pub fn judge_crossing<P: Policy>(
         .iter()
         .filter(before)
         .rfind(|c| contact.is_none_or(|(_, id)| c.pedestrian == id));
-    let from_step = last.map_or(usize::MAX, |c| c.step);
+    // The controller knew her last change from the frame that first showed it: the
+    // other pedestrian's changes from then on were made knowing hers too. (With a
+    // pedestrian seen late, that frame can come long after the change.)
+    let (last_step, known_from) = last.map_or((usize::MAX, usize::MAX), |c| {
+        (c.step, c.perceived_step.unwrap_or(usize::MAX))
+    });
+    let informed_of = |c: &Change| {
+        (c.pedestrian == last.map_or(0, |l| l.pedestrian) && c.step == last_step)
+            || c.step >= known_from
+    };
     let avoidable_from = |informed: bool| {
         changes
             .iter()
             .filter(before)
-            .filter(|c| (c.step >= from_step) == informed)
+            .filter(|c| informed_of(c) == informed)
             .filter_map(in_time)
             .any(|e| e.avoidable())
     };
@@ -797,6 +806,32 @@ mod tests {
         // 8.10) and meets neither.
         let judged = judge_crossing(&config, late, 0, &HybridLaw);
         assert_eq!(judged.judgement, Judgement::NoContact, "{judged:?}");
+    }
+
+    #[test]
+    fn the_other_pedestrians_changes_count_from_when_hers_was_perceived() {
+        // A sensor that sees a pedestrian only within 0.5 m of the ego's lane, lane A of
+        // four at 3 m/s: the first pedestrian steps off the far curb, hidden; the car
+        // stops in the buffer for the second and drives on once she has crossed. The
+        // first comes into view 0.5 m from lane A with the car on the crosswalk, too
+        // late for any escape. Braking for the second would have kept the car at rest,
+        // away from both; but when the second stepped off, the controller had not seen
+        // the first step off. That is no escape it knew of: not held against it.
+        let cell = Cell {
+            side: Side::Opposite,
+            ..lane_a(3.5, 3.0, 0.25)
+        };
+        let config = Erratic::TwoPedestrians { after_s: 2.0 }
+            .crossing_in(&cell, Method::Guarded, RightOfWayRule::CONSERVATIVE, 0.25)
+            .unwrap()
+            .unwrap();
+        let late = Sensor {
+            seen_within_m: Some(0.5),
+            ..Sensor::PERFECT
+        };
+        let judged = judge_crossing(&config, late, 0, &HybridLaw);
+        assert_eq!(judged.contact_with, Some(1), "{judged:?}");
+        assert_eq!(judged.judgement, Judgement::ClairvoyantOnly, "{judged:?}");
     }
 
     #[test]
