@@ -755,43 +755,29 @@ mod tests {
         assert_eq!(judged.contact_with, Some(1));
     }
 
+    /// A sensor that sees a pedestrian only within 1.5 m of the ego's lane.
+    const SEEN_FROM_1_5_M: Sensor = Sensor {
+        seen_within_m: Some(1.5),
+        ..Sensor::PERFECT
+    };
+
     #[test]
     fn a_change_is_perceived_when_her_own_frame_shows_her_not_the_other_pedestrian() {
-        // A sensor that sees a pedestrian only within 1.5 m of the ego's lane, lane A of
-        // four: the first pedestrian steps off the far curb, hidden, while the second
-        // waits in view at the near curb.
+        // Lane A of two, a cruising car: it meets the first pedestrian, from the far
+        // curb, before the second, 4 s behind her, gets there. The first is hidden until
+        // 2.5 s after she steps off; the second, waiting in view at the near curb, is in
+        // every frame before that, and does not make them frames of the first.
         let cell = Cell {
-            side: Side::Opposite,
-            ..lane_a(3.25, 15.0, 0.5)
-        };
-        let config = Erratic::TwoPedestrians { after_s: 2.0 }
-            .crossing_in(&cell, Method::Guarded, RightOfWayRule::CONSERVATIVE, 0.5)
-            .unwrap()
-            .unwrap();
-        let late = Sensor {
-            seen_within_m: Some(1.5),
-            ..Sensor::PERFECT
-        };
-        // Two lanes, a cruising car: it meets the first in lane A before the second,
-        // 4 s behind her, gets there. She is first shown 2.5 s after she steps off; the
-        // second, waiting in view, is in every frame before that, and does not make
-        // them frames of her.
-        let two_lanes = Cell {
             lanes: 2,
             side: Side::Opposite,
             ..lane_a(4.5, 7.5, 0.0)
         };
-        let cruise = Erratic::TwoPedestrians { after_s: 4.0 }
-            .crossing_in(
-                &two_lanes,
-                Method::Guarded,
-                RightOfWayRule::CONSERVATIVE,
-                0.0,
-            )
+        let config = Erratic::TwoPedestrians { after_s: 4.0 }
+            .crossing_in(&cell, Method::Guarded, RightOfWayRule::CONSERVATIVE, 0.0)
             .unwrap()
             .unwrap();
-        let seen_always = judge_crossing(&cruise, Sensor::PERFECT, 0, &Cruise);
-        let seen_late = judge_crossing(&cruise, late, 0, &Cruise);
+        let seen_always = judge_crossing(&config, Sensor::PERFECT, 0, &Cruise);
+        let seen_late = judge_crossing(&config, SEEN_FROM_1_5_M, 0, &Cruise);
         assert_eq!(seen_always.contact_with, Some(1), "{seen_always:?}");
         assert_eq!(seen_late.contact_with, Some(1), "{seen_late:?}");
         // Braking from when she is shown stops 2.5 s at 7.5 m/s closer to her.
@@ -800,11 +786,24 @@ mod tests {
             (closer_m - 2.5 * 7.5).abs() < 0.1,
             "{seen_late:?}\n{seen_always:?}"
         );
-        // In the four-lane cell, `guarded` brakes for the second, stops across the walking line, and is still
-        // at rest there when the first comes into view, walking into its path, with the
-        // commands that would have driven it on in flight: it brakes (SPEC section
-        // 8.10) and meets neither.
-        let judged = judge_crossing(&config, late, 0, &HybridLaw);
+    }
+
+    #[test]
+    fn guarded_at_rest_with_drive_on_commands_in_flight_brakes_for_a_pedestrian_coming_into_view() {
+        // Lane A of four at 15 m/s with 0.5 s of delay, the first pedestrian from the far
+        // curb, hidden until 1.5 m from the lane. `guarded` brakes for the second, stops
+        // across the walking line, and has begun to drive on when the first comes into
+        // view walking into its path. At rest, with those commands in flight, it is told
+        // to brake (SPEC section 8.10), and meets neither.
+        let cell = Cell {
+            side: Side::Opposite,
+            ..lane_a(3.25, 15.0, 0.5)
+        };
+        let config = Erratic::TwoPedestrians { after_s: 2.0 }
+            .crossing_in(&cell, Method::Guarded, RightOfWayRule::CONSERVATIVE, 0.5)
+            .unwrap()
+            .unwrap();
+        let judged = judge_crossing(&config, SEEN_FROM_1_5_M, 0, &HybridLaw);
         assert_eq!(judged.judgement, Judgement::NoContact, "{judged:?}");
     }
 
