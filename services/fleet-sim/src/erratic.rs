@@ -549,12 +549,16 @@ mod tests {
         }
     }
 
-    fn judged_with<P: Policy>(cell: Cell, erratic: Erratic, policy: &P, method: Method) -> Judged {
-        let config = erratic
+    /// `cell`'s crossing with `erratic` as `method` runs it, told the cell's delay.
+    fn crossing(cell: Cell, erratic: Erratic, method: Method) -> TrialConfig {
+        erratic
             .crossing_in(&cell, method, RightOfWayRule::CONSERVATIVE, cell.delay_s)
             .unwrap()
-            .expect("the road has a place for her");
-        judge_crossing(&config, Sensor::PERFECT, 0, policy)
+            .expect("the road has a place for her")
+    }
+
+    fn judged_with<P: Policy>(cell: Cell, erratic: Erratic, policy: &P, method: Method) -> Judged {
+        judge_crossing(&crossing(cell, erratic, method), Sensor::PERFECT, 0, policy)
     }
 
     /// A cruising car's contact in `cell`: how it is judged and after how many changes.
@@ -772,10 +776,11 @@ mod tests {
             side: Side::Opposite,
             ..lane_a(4.5, 7.5, 0.0)
         };
-        let config = Erratic::TwoPedestrians { after_s: 4.0 }
-            .crossing_in(&cell, Method::Guarded, RightOfWayRule::CONSERVATIVE, 0.0)
-            .unwrap()
-            .unwrap();
+        let config = crossing(
+            cell,
+            Erratic::TwoPedestrians { after_s: 4.0 },
+            Method::Guarded,
+        );
         let seen_always = judge_crossing(&config, Sensor::PERFECT, 0, &Cruise);
         let seen_late = judge_crossing(&config, SEEN_FROM_1_5_M, 0, &Cruise);
         assert_eq!(seen_always.contact_with, Some(1), "{seen_always:?}");
@@ -799,10 +804,11 @@ mod tests {
             side: Side::Opposite,
             ..lane_a(3.25, 15.0, 0.5)
         };
-        let config = Erratic::TwoPedestrians { after_s: 2.0 }
-            .crossing_in(&cell, Method::Guarded, RightOfWayRule::CONSERVATIVE, 0.5)
-            .unwrap()
-            .unwrap();
+        let config = crossing(
+            cell,
+            Erratic::TwoPedestrians { after_s: 2.0 },
+            Method::Guarded,
+        );
         let judged = judge_crossing(&config, SEEN_FROM_1_5_M, 0, &HybridLaw);
         assert_eq!(judged.judgement, Judgement::NoContact, "{judged:?}");
     }
@@ -820,10 +826,11 @@ mod tests {
             side: Side::Opposite,
             ..lane_a(3.5, 3.0, 0.25)
         };
-        let config = Erratic::TwoPedestrians { after_s: 2.0 }
-            .crossing_in(&cell, Method::Guarded, RightOfWayRule::CONSERVATIVE, 0.25)
-            .unwrap()
-            .unwrap();
+        let config = crossing(
+            cell,
+            Erratic::TwoPedestrians { after_s: 2.0 },
+            Method::Guarded,
+        );
         let late = Sensor {
             seen_within_m: Some(0.5),
             ..Sensor::PERFECT
