@@ -40,6 +40,7 @@
 
 mod contract;
 mod escape;
+mod filter;
 mod geometry;
 mod history;
 mod mode;

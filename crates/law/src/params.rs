@@ -76,6 +76,16 @@ pub struct ControllerParams {
     /// The `guarded` profile speeds up rather than braking into the buffer only when the
     /// speed-up keeps at least this distance from the pedestrian, m.
     pub min_clearance_m: f64,
+    /// The standard deviation of the noise on perception's pedestrian lateral
+    /// positions, m. With this or `pedestrian_velocity_sigma_mps` above 0 the law
+    /// filters each track over the frames seen of it (SPEC section 5.10). Optional in
+    /// JSON (0: each frame taken as it came).
+    #[serde(default)]
+    pub pedestrian_position_sigma_m: f64,
+    /// The standard deviation of the noise on perception's pedestrian lateral
+    /// velocities, m/s. Optional in JSON (0).
+    #[serde(default)]
+    pub pedestrian_velocity_sigma_mps: f64,
     /// Decision profile: `paper` or `guarded`.
     pub decision: DecisionProfile,
     /// Which policy drives the vehicles: `hybrid` (this law, with `decision`) or
@@ -100,6 +110,8 @@ impl ControllerParams {
         vehicle_length_m: 4.5,
         vehicle_width_m: 1.8,
         min_clearance_m: 1.0,
+        pedestrian_position_sigma_m: 0.0,
+        pedestrian_velocity_sigma_mps: 0.0,
         decision: DecisionProfile::Guarded,
         policy: crate::policy::PolicyKind::Hybrid,
     };
@@ -158,6 +170,20 @@ impl ControllerParams {
         check("vehicle_length_m", p.vehicle_length_m, 0.0, false, 30.0)?;
         check("vehicle_width_m", p.vehicle_width_m, 0.0, false, 5.0)?;
         check("min_clearance_m", p.min_clearance_m, 0.0, true, 10.0)?;
+        check(
+            "pedestrian_position_sigma_m",
+            p.pedestrian_position_sigma_m,
+            0.0,
+            true,
+            MAX_POSITION_SIGMA_M,
+        )?;
+        check(
+            "pedestrian_velocity_sigma_mps",
+            p.pedestrian_velocity_sigma_mps,
+            0.0,
+            true,
+            MAX_VELOCITY_SIGMA_MPS,
+        )?;
         Ok(Params(self))
     }
 }
@@ -174,6 +200,11 @@ pub const DEFAULT_FULL_THROTTLE_ACCEL_MPS2: f64 = 3.0;
 fn default_full_throttle_accel_mps2() -> f64 {
     DEFAULT_FULL_THROTTLE_ACCEL_MPS2
 }
+
+/// Largest position noise the parameters may declare, m.
+pub const MAX_POSITION_SIGMA_M: f64 = 2.0;
+/// Largest velocity noise the parameters may declare, m/s.
+pub const MAX_VELOCITY_SIGMA_MPS: f64 = 2.0;
 
 /// Longest brake delay the law accepts: its command history must span it.
 pub const MAX_BRAKE_DELAY_S: f64 = 1.0;

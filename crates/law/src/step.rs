@@ -6,6 +6,7 @@
 
 use super::contract::{clear_distance_m, fallback_at, Fallback};
 use super::escape::{clearance_m, driving_keeps_m};
+use super::filter::{Noise, PedestrianFilter};
 use super::geometry::{PedestrianTrack, RoadGeometry};
 use super::history::{CommandHistory, Kinematics};
 use super::mode::{Cause, Command, InputField, Mode, Reason};
@@ -162,6 +163,8 @@ pub struct ControllerState {
     manoeuvre: Manoeuvre,
     history: CommandHistory,
     tracks: TrackMemory,
+    /// The pedestrians' filtered estimates, where the parameters declare their noise.
+    filter: PedestrianFilter,
     estimate: Option<Estimate>,
     last_stamp_ns: Option<u64>,
     /// The mode, reason and manoeuvre a faulty tick interrupted, resumed by the next
@@ -185,6 +188,7 @@ impl Default for ControllerState {
             manoeuvre: Manoeuvre::default(),
             history: CommandHistory::default(),
             tracks: TrackMemory::default(),
+            filter: PedestrianFilter::default(),
             estimate: None,
             last_stamp_ns: None,
             interrupted: None,
@@ -305,6 +309,54 @@ pub fn step_in_place(
     // A perception that is already old when it arrives is as if the actuation delay were
     // that much longer: the whole tick, its prediction, its look-aheads and the
     // distances it decides on, runs with the delay the vehicle really has.
+    let noise = Noise {
+        position_sigma_m: params.pedestrian_position_sigma_m,
+        velocity_sigma_mps: params.pedestrian_velocity_sigma_mps,
+    };
+    let valid = || !inputs.input_stale && inputs.rejected.is_none() && inputs.check().is_ok();
+    // Only a valid tick's tracks are filtered: one the law fails safe on goes to it as it
+    // came, so the fault it finds is the one perception sent.
+    if noise.declared() && valid() {
+        let mut estimated = [PedestrianTrack {
+            id: 0,
+            lateral_position_m: 0.0,
+            lateral_velocity_mps: 0.0,
+        }; MAX_PEDESTRIANS];
+        let inputs = filtered(state, inputs, params, noise, &mut estimated);
+        return aged_tick(state, &inputs, params, rule);
+    }
+    aged_tick(state, inputs, params, rule)
+}
+
+/// The inputs with each pedestrian as the filter estimates her (SPEC section 5.10).
+fn filtered<'a>(
+    state: &mut ControllerState,
+    inputs: &Inputs<'_>,
+    params: &Params,
+    noise: Noise,
+    estimated: &'a mut [PedestrianTrack; MAX_PEDESTRIANS],
+) -> Inputs<'a> {
+    let now_ns = inputs.stamp_ns;
+    if state.last_stamp_ns.is_some_and(|last| now_ns < last) {
+        state.filter.clear();
+    }
+    let forget_ns = seconds_to_ns(params.track_hold_s);
+    let count = state
+        .filter
+        .update(inputs.pedestrians, now_ns, forget_ns, noise, estimated);
+    Inputs {
+        pedestrians: &estimated[..count],
+        ..*inputs
+    }
+}
+
+#[inline]
+fn aged_tick(
+    state: &mut ControllerState,
+    inputs: &Inputs<'_>,
+    params: &Params,
+    rule: &RightOfWayRule,
+) -> Command {
     let age_s = inputs.perception_age_s;
     if age_s > 0.0 && age_s <= MAX_PERCEPTION_AGE_S {
         state.age_ns = seconds_to_ns(age_s);

@@ -376,6 +376,72 @@ fn guarded_decides_a_speed_up_afresh_when_its_pedestrian_walks_faster_than_it_wa
 }
 
 #[test]
+fn declared_velocity_noise_keeps_one_bad_sample_from_deciding() {
+    // A pedestrian waiting at the curb, her velocity measured with noise of 0.5 m/s.
+    // Taken one frame at a time, a sample of 0.45 m/s toward the road makes her "begin
+    // to enter" and the car yields; with the noise declared, the filter weighs it
+    // against the frames before it (SPEC section 5.10), and the car drives on.
+    let samples = [0.1, -0.3, 0.2, -0.1, 0.0, -0.4, 0.3, -0.2, 0.1, 0.45];
+    let run = |params: Params| {
+        let mut l = Loop::new(params, STOP_FULL);
+        let mut modes = Vec::new();
+        for (k, &v) in samples.iter().enumerate() {
+            let t = k as f64 * 0.01;
+            let c = l.step(&tick(t, 40.0 - 4.5 * t, 4.5, &[walker(1, -1.0, v)]));
+            modes.push(c.mode);
+        }
+        modes
+    };
+    let taken_as_came = run(params(DecisionProfile::Guarded));
+    assert_eq!(
+        taken_as_came.last(),
+        Some(&Mode::Yielding),
+        "{taken_as_came:?}"
+    );
+    let declared = ControllerParams {
+        pedestrian_velocity_sigma_mps: 0.5,
+        ..*params(DecisionProfile::Guarded).get()
+    }
+    .validate()
+    .unwrap();
+    let filtered = run(declared);
+    assert!(filtered.iter().all(|&m| m == Mode::Driving), "{filtered:?}");
+    // Once she walks, the filter has her walking within a few frames, and the car yields.
+    let mut l = Loop::new(declared, STOP_FULL);
+    let mut first_yield = None;
+    for k in 0..20 {
+        let t = k as f64 * 0.01;
+        let c = l.step(&tick(
+            t,
+            40.0 - 4.5 * t,
+            4.5,
+            &[walker(1, -1.0 + 1.2 * t, 1.2)],
+        ));
+        if c.mode == Mode::Yielding && first_yield.is_none() {
+            first_yield = Some(k);
+        }
+    }
+    assert!(first_yield.is_some_and(|k| k <= 5), "{first_yield:?}");
+}
+
+#[test]
+fn declared_noise_out_of_range_is_refused_by_name() {
+    for (position, velocity, field) in [
+        (-0.1, 0.0, "pedestrian_position_sigma_m"),
+        (2.5, 0.0, "pedestrian_position_sigma_m"),
+        (0.0, f64::NAN, "pedestrian_velocity_sigma_mps"),
+        (0.0, 2.5, "pedestrian_velocity_sigma_mps"),
+    ] {
+        let bad = ControllerParams {
+            pedestrian_position_sigma_m: position,
+            pedestrian_velocity_sigma_mps: velocity,
+            ..ControllerParams::SIMULATION
+        };
+        assert_eq!(bad.validate().unwrap_err().field, field);
+    }
+}
+
+#[test]
 fn guarded_decides_a_speed_up_afresh_when_its_pedestrian_is_not_where_her_walk_put_her() {
     // The perception envelope's cell under position noise of 0.3 m: the first frame of
     // her walk puts her a metre farther from the lane than she is. 1 m before the

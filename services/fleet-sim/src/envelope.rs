@@ -682,6 +682,7 @@ pub fn perception_conditions() -> Vec<Condition> {
             format!("position noise {position_sigma_m} m"),
             Sensor {
                 position_sigma_m,
+                noise_declared: true,
                 ..perfect
             },
         ));
@@ -691,6 +692,7 @@ pub fn perception_conditions() -> Vec<Condition> {
             format!("velocity noise {velocity_sigma_mps} m/s"),
             Sensor {
                 velocity_sigma_mps,
+                noise_declared: true,
                 ..perfect
             },
         ));
@@ -717,6 +719,7 @@ pub fn perception_conditions() -> Vec<Condition> {
         dropout: 0.3,
         seen_within_m: Some(0.5),
         age_known: false,
+        noise_declared: true,
     };
     sensors.push(("all at their worst".to_owned(), worst));
     sensors.push((
@@ -839,7 +842,8 @@ fn run_condition(
                 } else {
                     cell.delay_s
                 };
-                let config = cell.method_config(decision, rule, told_delay_s)?;
+                let mut config = cell.method_config(decision, rule, told_delay_s)?;
+                config.params = condition.sensor.declared_to(config.params)?;
                 let mut verdict = SeedsVerdict {
                     contact_in_avoidable: false,
                     contact_in_unavoidable: false,
@@ -1063,6 +1067,54 @@ mod tests {
             margins.iter().any(|m| *m < perfect.brake_m - 0.04),
             "{margins:?}"
         );
+    }
+
+    #[test]
+    fn declared_velocity_noise_keeps_the_speed_up_that_clears_her() {
+        // SPEC section 5.10's cell of the perception envelope: velocity noise of σ 0.5
+        // m/s, lane A of two, 7.5 m/s with a 0.25 s delay, a gap of 0.5 s, California's
+        // rule, the cell's second seed. Past the stopping point at full throttle ahead
+        // of her, one frame puts her at 1.77 m/s; taken as it came, the law brakes
+        // into her. Declared, the filter keeps the speed-up, which passes.
+        let grid = EnvelopeGrid::new(0.25, 1.5, 0.25);
+        let (i, c) = grid
+            .cells()
+            .into_iter()
+            .enumerate()
+            .find(|(_, c)| {
+                c.gap_s == 0.5
+                    && c.lanes == 2
+                    && c.lane == 0
+                    && c.side == Side::Same
+                    && c.speed_limit_mps == 7.5
+                    && c.delay_s == 0.25
+            })
+            .expect("the cell is on the grid");
+        let rule = crosswalk_law::rule_table::RuleTable::shipped()
+            .get(crosswalk_law::rule_table::StateCode::parse("CA").unwrap())
+            .unwrap()
+            .rule;
+        let noisy = Sensor {
+            velocity_sigma_mps: 0.5,
+            ..Sensor::PERFECT
+        };
+        let config = c.trial_config(DecisionProfile::Guarded, rule).unwrap();
+        let seed = cell_seed(i, 1);
+        assert!(escape_margins_seen(&config, &noisy, seed).throttle_m > 0.4);
+        let as_came = run_trial_sensed(&config, noisy, seed, &HybridLaw);
+        assert!(as_came.collision, "{as_came:?}");
+        let declared = Sensor {
+            noise_declared: true,
+            ..noisy
+        };
+        let filtered_config = TrialConfig {
+            params: declared.declared_to(config.params).unwrap(),
+            ..config
+        };
+        for k in 0..SEEDS_PER_CELL {
+            let outcome = run_trial_sensed(&filtered_config, declared, cell_seed(i, k), &HybridLaw);
+            assert!(!outcome.collision, "seed {k}: {outcome:?}");
+        }
     }
 
     #[test]

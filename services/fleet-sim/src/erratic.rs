@@ -423,7 +423,11 @@ fn run_behaviour(
                 let told_delay_s = cell.delay_s + sensor.latency_s;
                 match erratic.crossing_in(&cell, method, rule, told_delay_s) {
                     Ok(config) => {
-                        let config = config?;
+                        let mut config = config?;
+                        config.params = match sensor.declared_to(config.params) {
+                            Ok(params) => params,
+                            Err(e) => return Some(Err(StudyError::from(e))),
+                        };
                         let judged = match policies.pomdp_for(method, &config) {
                             None => judge_crossing(&config, sensor, i as u64, &HybridLaw),
                             Some(pomdp) => judge_crossing(&config, sensor, i as u64, pomdp),
@@ -893,6 +897,7 @@ mod tests {
             dropout: 0.3,
             seen_within_m: None,
             age_known: false,
+            noise_declared: true,
         };
         let runs: Vec<Judged> = (0..4)
             .map(|seed| judge_crossing(&config, sensor, seed, &HybridLaw))

@@ -39,9 +39,29 @@ pub struct Sensor {
     /// The controller can tell each perception's age from its stamp (the stamps are on a
     /// clock it shares), and gets it with the perception (SPEC section 5.9).
     pub age_known: bool,
+    /// The controller's parameters declare the noise's size, so the law filters each
+    /// track (SPEC section 5.10).
+    pub noise_declared: bool,
 }
 
 impl Sensor {
+    /// `params` as the controller runs behind this sensor: declaring its noise, where
+    /// the noise is declared (SPEC section 5.10).
+    pub fn declared_to(
+        &self,
+        params: crosswalk_law::Params,
+    ) -> Result<crosswalk_law::Params, crosswalk_law::ParamsError> {
+        if !self.noise_declared {
+            return Ok(params);
+        }
+        crosswalk_law::ControllerParams {
+            pedestrian_position_sigma_m: self.position_sigma_m,
+            pedestrian_velocity_sigma_mps: self.velocity_sigma_mps,
+            ..*params.get()
+        }
+        .validate()
+    }
+
     /// The simulator's own perception: fresh, exact, every frame.
     pub const PERFECT: Sensor = Sensor {
         latency_s: 0.0,
@@ -50,6 +70,7 @@ impl Sensor {
         dropout: 0.0,
         seen_within_m: None,
         age_known: false,
+        noise_declared: false,
     };
 
     /// Whether two seeds can give different crossings.

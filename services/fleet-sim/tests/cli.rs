@@ -610,7 +610,9 @@ fn envelope_perception_gives_a_verdict_per_condition_and_a_folder_of_heat_maps_e
     let (header, rows) = csv_rows(&out_dir.join("perception.csv"));
     assert_eq!(header[0], "condition");
     assert_eq!(rows.len(), 20 * 3, "a row per condition and method");
-    let methods: Vec<&str> = rows.iter().take(3).map(|r| r[11].as_str()).collect();
+    let column = |name: &str| header.iter().position(|h| h == name).expect(name);
+    let method = column("decision");
+    let methods: Vec<&str> = rows.iter().take(3).map(|r| r[method].as_str()).collect();
     assert_eq!(methods, ["paper", "guarded", "pomdp"]);
     for slug in [
         "perfect",
@@ -653,6 +655,32 @@ fn envelope_perception_runs_only_the_conditions_named() {
         &["\"fog\"", "position-noise-0_3-m"],
     );
     assert_usage_error(&["envelope", "--condition", "perfect"], &["--perception"]);
+}
+
+#[test]
+fn envelope_perception_declares_the_sensors_noise_unless_told_not_to() {
+    let dir = TempDir::new("envelope-noise");
+    let noisy = ["--perception", "--condition", "velocity-noise-0_5-m-s"];
+    let (declared, out_dir) = coarse_envelope(&dir, &noisy);
+    assert_eq!(
+        declared["conditions"][0]["noise_declared"], true,
+        "{declared}"
+    );
+    let (header, rows) = csv_rows(&out_dir.join("perception.csv"));
+    let column = header.iter().position(|h| h == "noise_declared").unwrap();
+    assert!(rows.iter().all(|r| r[column] == "true"), "{rows:?}");
+    let undeclared_dir = TempDir::new("envelope-noise-undeclared");
+    let (undeclared, _) = coarse_envelope(
+        &undeclared_dir,
+        &[&noisy[..], &["--undeclared-noise"]].concat(),
+    );
+    assert_eq!(undeclared["conditions"][0]["noise_declared"], false);
+    // The filter changes what the law does with the same noisy frames.
+    assert_ne!(
+        declared["conditions"][0]["runs"], undeclared["conditions"][0]["runs"],
+        "{declared} {undeclared}"
+    );
+    assert_usage_error(&["envelope", "--undeclared-noise"], &["--perception"]);
 }
 
 #[test]

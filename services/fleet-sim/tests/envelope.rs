@@ -134,11 +134,12 @@ fn the_envelope_sharing_approaches_gives_each_cell_run_alone() {
 }
 
 /// The perception conditions `guarded` is shown to handle (SPEC section 5.7, and
-/// docs/safety.md): position noise of σ 0.15 m (SPEC section 8.20's regression),
-/// dropouts of 10 %, a pedestrian seen only within 1.5 m of the ego's lane, and latency
-/// when the controller's `t_delay` covers it or the law is given each
-/// perception's age (section 5.9). On the test grid's gaps with fewer speeds and delays:
-/// no contact where one was avoidable, under each.
+/// docs/safety.md): position noise of σ 0.15 and 0.3 m and velocity noise of σ 0.25 and
+/// 0.5 m/s, declared to the law (SPEC sections 8.20 and 5.10), dropouts of 10 %, a
+/// pedestrian seen only within 1.5 m of the ego's lane, and latency when the
+/// controller's `t_delay` covers it or the law is given each perception's age (section
+/// 5.9). On the test grid's gaps with fewer speeds and delays: no contact where one was
+/// avoidable, under each.
 #[test]
 fn guarded_makes_no_avoidable_contact_under_the_perception_it_is_shown_to_handle() {
     use crosswalk_fleet_sim::envelope::{perception_conditions, run_perception_envelope};
@@ -152,15 +153,14 @@ fn guarded_makes_no_avoidable_contact_under_the_perception_it_is_shown_to_handle
         .into_iter()
         .filter(|c| {
             let s = &c.sensor;
-            let noise_ok =
-                s.position_sigma_m <= 0.15 && s.velocity_sigma_mps == 0.0 && s.dropout <= 0.1;
+            let noise_ok = s.dropout <= 0.1;
             let latency_ok = s.latency_s == 0.0 || c.latency_told || s.age_known;
             let late_ok = s.seen_within_m.is_none_or(|m| m >= 1.5);
             noise_ok && latency_ok && late_ok
         })
         .collect();
     let names: Vec<&str> = handled.iter().map(|c| c.name.as_str()).collect();
-    assert_eq!(handled.len(), 10, "{names:?}");
+    assert_eq!(handled.len(), 13, "{names:?}");
     let verdicts = run_perception_envelope(
         &cells,
         &[crosswalk_fleet_sim::study::Method::Guarded],

@@ -259,8 +259,8 @@ pub enum PolicyKindDoc {
     Pomdp,
 }
 
-/// The controller parameters; every field but `full_throttle_accel_mps2` and `policy`
-/// is required, units are in the names.
+/// The controller parameters; every field but `full_throttle_accel_mps2`, the two
+/// pedestrian noise fields and `policy` is required, units are in the names.
 #[derive(ToSchema)]
 #[schema(as = ControllerParams)]
 #[serde(deny_unknown_fields)]
@@ -306,6 +306,17 @@ pub struct ParamsDoc {
     /// m, in [0, 10].
     #[schema(minimum = 0.0, maximum = 10.0)]
     pub min_clearance_m: f64,
+    /// The standard deviation of perception's noise on pedestrian lateral positions, m,
+    /// in [0, 2]; 0 when left out. Above 0 (or with the velocity's above 0) the law
+    /// filters each pedestrian over the frames seen of her.
+    #[serde(default)]
+    #[schema(default = 0.0, minimum = 0.0, maximum = 2.0)]
+    pub pedestrian_position_sigma_m: f64,
+    /// The standard deviation of perception's noise on pedestrian lateral velocities,
+    /// m/s, in [0, 2]; 0 when left out.
+    #[serde(default)]
+    #[schema(default = 0.0, minimum = 0.0, maximum = 2.0)]
+    pub pedestrian_velocity_sigma_mps: f64,
     pub decision: DecisionProfileDoc,
     /// The policy that drives the vehicles; `hybrid` when absent.
     #[serde(default)]

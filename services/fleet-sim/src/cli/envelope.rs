@@ -57,6 +57,11 @@ pub(crate) struct EnvelopeArgs {
     /// pedestrians through this one condition's sensor.
     #[arg(long = "condition", value_name = "NAME", conflicts_with = "latency")]
     conditions: Vec<String>,
+    /// With --perception or --behaviours: leave the sensor's noise undeclared in the
+    /// controller's parameters, so the law takes each frame as it comes rather than
+    /// filtering the tracks (SPEC section 5.10).
+    #[arg(long)]
+    undeclared_noise: bool,
     /// Write envelope.csv, summary.json and the heat maps here (with --perception:
     /// perception.csv and summary.json).
     #[arg(long)]
@@ -96,11 +101,17 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
     }
     if args.behaviours {
         let latency_s = check_seconds("--latency", args.latency, 0.0, 0.5)?;
-        let (condition, sensor) = behaviours_sensor(&args.conditions, latency_s)?;
+        let (condition, mut sensor) = behaviours_sensor(&args.conditions, latency_s)?;
+        sensor.noise_declared &= !args.undeclared_noise;
         return run_behaviours(&args, &grid, &cells, rule, condition, sensor, threads, out);
     }
     if !args.conditions.is_empty() {
         return Err(usage("--condition needs --perception or --behaviours"));
+    }
+    if args.undeclared_noise {
+        return Err(usage(
+            "--undeclared-noise needs --perception or --behaviours",
+        ));
     }
     let started = std::time::Instant::now();
     let results = run_envelope(&cells, decisions, rule, threads)?;
@@ -227,7 +238,10 @@ fn run_perception(
     out: &mut dyn Write,
 ) -> Result<(), CliError> {
     let methods = with_pomdp(args.decision.profiles());
-    let conditions = chosen_conditions(&args.conditions)?;
+    let mut conditions = chosen_conditions(&args.conditions)?;
+    for condition in &mut conditions {
+        condition.sensor.noise_declared &= !args.undeclared_noise;
+    }
     let started = std::time::Instant::now();
     let verdicts = run_perception_envelope(cells, &methods, rule, &conditions, threads)?;
     let seconds = started.elapsed().as_secs_f64();
@@ -253,6 +267,7 @@ fn run_perception(
                     format!("{:.3}", s.latency_s),
                     v.condition.latency_told.to_string(),
                     s.age_known.to_string(),
+                    s.noise_declared.to_string(),
                     format!("{:.2}", s.position_sigma_m),
                     format!("{:.2}", s.velocity_sigma_mps),
                     format!("{:.2}", s.dropout),
@@ -353,11 +368,12 @@ fn chosen_conditions(names: &[String]) -> Result<Vec<Condition>, CliError> {
         .collect())
 }
 
-const PERCEPTION_HEADER: [&str; 16] = [
+const PERCEPTION_HEADER: [&str; 17] = [
     "condition",
     "latency_s",
     "latency_told",
     "age_known",
+    "noise_declared",
     "position_sigma_m",
     "velocity_sigma_mps",
     "dropout",
@@ -387,6 +403,8 @@ struct BehavioursJson<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     condition: Option<&'a str>,
     latency_s: f64,
+    /// The controller's parameters declared the sensor's noise (SPEC section 5.10).
+    noise_declared: bool,
     crossings: usize,
     seconds: f64,
     threads: usize,
@@ -446,6 +464,7 @@ fn run_behaviours(
         behaviours: &verdicts,
         condition: condition.as_deref(),
         latency_s,
+        noise_declared: sensor.noise_declared,
         crossings,
         seconds,
         threads,
