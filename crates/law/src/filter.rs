@@ -15,6 +15,9 @@ use super::tracks::MAX_PEDESTRIANS;
 /// off reaches walking speed in a few tenths of a second; a runner breaks into a run in
 /// about as long.
 pub const PEDESTRIAN_ACCEL_SIGMA_MPS2: f64 = 10.0;
+/// A pedestrian not seen for longer than this starts afresh from her next frame, ns:
+/// what the filter knew of her walk is too old to weigh against it.
+pub const FORGET_AFTER_NS: u64 = 1_000_000_000;
 /// The smallest noise the filter assumes for a measurement declared exact: it keeps the
 /// update's matrix invertible, and its weight on that measurement all but whole.
 const EXACT_SIGMA: f64 = 1e-4;
@@ -55,17 +58,17 @@ impl PedestrianFilter {
     }
 
     /// Estimates each track of `seen` at `now_ns` into `out`, forgetting estimates last
-    /// updated more than `forget_ns` ago. Returns how many it wrote (`seen.len()`).
+    /// updated more than [`FORGET_AFTER_NS`] ago. Returns how many it wrote
+    /// (`seen.len()`).
     pub fn update(
         &mut self,
         seen: &[PedestrianTrack],
         now_ns: u64,
-        forget_ns: u64,
         noise: Noise,
         out: &mut [PedestrianTrack; MAX_PEDESTRIANS],
     ) -> usize {
         for slot in self.slots.iter_mut() {
-            if slot.is_some_and(|e| now_ns.saturating_sub(e.stamp_ns) > forget_ns) {
+            if slot.is_some_and(|e| now_ns.saturating_sub(e.stamp_ns) > FORGET_AFTER_NS) {
                 *slot = None;
             }
         }
@@ -159,7 +162,6 @@ mod tests {
     use super::*;
 
     const FRAME_NS: u64 = 10_000_000;
-    const HOLD_NS: u64 = 1_000_000_000;
 
     fn track(id: u64, y: f64, v: f64) -> PedestrianTrack {
         PedestrianTrack {
@@ -183,7 +185,7 @@ mod tests {
         let mut out = [track(0, 0.0, 0.0); MAX_PEDESTRIANS];
         frames
             .map(|(k, seen)| {
-                filter.update(&[seen], k * FRAME_NS, HOLD_NS, declared, &mut out);
+                filter.update(&[seen], k * FRAME_NS, declared, &mut out);
                 out[0]
             })
             .collect()
@@ -273,28 +275,24 @@ mod tests {
         };
         let mut filter = PedestrianFilter::default();
         let mut out = [track(0, 0.0, 0.0); MAX_PEDESTRIANS];
-        filter.update(&[track(1, 2.0, 1.0)], 0, HOLD_NS, declared, &mut out);
+        filter.update(&[track(1, 2.0, 1.0)], 0, declared, &mut out);
         assert_eq!(out[0], track(1, 2.0, 1.0));
         // Two pedestrians: each her own estimate, in the order seen.
         let n = filter.update(
             &[track(2, 5.0, -1.0), track(1, 2.1, 0.0)],
             FRAME_NS,
-            HOLD_NS,
             declared,
             &mut out,
         );
         assert_eq!(n, 2);
         assert_eq!(out[0], track(2, 5.0, -1.0));
         assert!(out[1].lateral_velocity_mps > 0.0 && out[1].lateral_velocity_mps < 1.0);
-        // Not seen for longer than the hold: forgotten, and taken afresh.
-        filter.update(&[], 3 * HOLD_NS, HOLD_NS, declared, &mut out);
-        filter.update(
-            &[track(1, 9.0, 0.0)],
-            3 * HOLD_NS,
-            HOLD_NS,
-            declared,
-            &mut out,
-        );
+        // Seen again within a second: weighed against what came before.
+        filter.update(&[track(1, 2.5, 0.0)], FORGET_AFTER_NS, declared, &mut out);
+        assert_ne!(out[0], track(1, 2.5, 0.0));
+        // Not seen for longer than a second: forgotten, and taken afresh.
+        let later = 2 * FORGET_AFTER_NS + 1;
+        filter.update(&[track(1, 9.0, 0.0)], later, declared, &mut out);
         assert_eq!(out[0], track(1, 9.0, 0.0));
     }
 }

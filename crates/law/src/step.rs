@@ -322,7 +322,7 @@ pub fn step_in_place(
             lateral_position_m: 0.0,
             lateral_velocity_mps: 0.0,
         }; MAX_PEDESTRIANS];
-        let inputs = filtered(state, inputs, params, noise, &mut estimated);
+        let inputs = filtered(state, inputs, noise, &mut estimated);
         return aged_tick(state, &inputs, params, rule);
     }
     aged_tick(state, inputs, params, rule)
@@ -332,7 +332,6 @@ pub fn step_in_place(
 fn filtered<'a>(
     state: &mut ControllerState,
     inputs: &Inputs<'_>,
-    params: &Params,
     noise: Noise,
     estimated: &'a mut [PedestrianTrack; MAX_PEDESTRIANS],
 ) -> Inputs<'a> {
@@ -340,10 +339,9 @@ fn filtered<'a>(
     if state.last_stamp_ns.is_some_and(|last| now_ns < last) {
         state.filter.clear();
     }
-    let forget_ns = seconds_to_ns(params.track_hold_s);
     let count = state
         .filter
-        .update(inputs.pedestrians, now_ns, forget_ns, noise, estimated);
+        .update(inputs.pedestrians, now_ns, noise, estimated);
     Inputs {
         pedestrians: &estimated[..count],
         ..*inputs
