@@ -103,14 +103,23 @@ impl PedestrianFilter {
             }
             *estimated = PedestrianTrack {
                 id: track.id,
-                // A weighted mean of values in range stays in range; the clamp only
+                // A measurement declared exact is taken as it came: the filter's
+                // estimate of it is within EXACT_SIGMA, and a pedestrian standing on a
+                // zone's edge would be in it on one frame and out on the next. A
+                // weighted mean of values in range stays in range; the clamp only
                 // guards the rounding at the bounds.
-                lateral_position_m: next
-                    .position_m
-                    .clamp(-MAX_LATERAL_POSITION_M, MAX_LATERAL_POSITION_M),
-                lateral_velocity_mps: next
-                    .velocity_mps
-                    .clamp(-MAX_PEDESTRIAN_SPEED_MPS, MAX_PEDESTRIAN_SPEED_MPS),
+                lateral_position_m: if noise.position_sigma_m > 0.0 {
+                    next.position_m
+                        .clamp(-MAX_LATERAL_POSITION_M, MAX_LATERAL_POSITION_M)
+                } else {
+                    track.lateral_position_m
+                },
+                lateral_velocity_mps: if noise.velocity_sigma_mps > 0.0 {
+                    next.velocity_mps
+                        .clamp(-MAX_PEDESTRIAN_SPEED_MPS, MAX_PEDESTRIAN_SPEED_MPS)
+                } else {
+                    track.lateral_velocity_mps
+                },
             };
         }
         seen.len().min(MAX_PEDESTRIANS)
@@ -260,7 +269,7 @@ mod tests {
         );
         for (k, e) in estimates.iter().enumerate().skip(1) {
             let (y, v) = truth(k as u64);
-            assert!((e.lateral_velocity_mps - v).abs() < 1e-3, "{k}: {e:?}");
+            assert_eq!(e.lateral_velocity_mps, v, "{k}: {e:?}");
             if k > 30 {
                 assert!((e.lateral_position_m - y).abs() < 0.15, "{k}: {e:?}");
             }

@@ -425,6 +425,36 @@ fn declared_velocity_noise_keeps_one_bad_sample_from_deciding() {
 }
 
 #[test]
+fn declared_velocity_noise_leaves_a_pedestrian_on_the_zones_edge_on_it() {
+    // The behaviour envelope's hesitating pedestrian under velocity noise: she stands
+    // exactly on the ego lane's near edge, the car at rest before her. Her position is
+    // declared exact, so the law reads it as it came, and she is in the zone on every
+    // frame: the car holds. (Filtered, her position came out a tenth of a millimetre
+    // either side of the edge, and the car crept forward and stopped by turns.)
+    let declared = ControllerParams {
+        pedestrian_velocity_sigma_mps: 0.25,
+        ..*params(DecisionProfile::Guarded).get()
+    }
+    .validate()
+    .unwrap();
+    let mut l = Loop::new(declared, STOP_FULL);
+    let samples = [
+        0.1, -0.3, 0.2, -0.1, 0.0, -0.4, 0.3, -0.2, 0.1, 0.15, -0.05, 0.25,
+    ];
+    let commands: Vec<Command> = (0..120)
+        .map(|k| {
+            let v = samples[k % samples.len()];
+            l.step(&tick(k as f64 * 0.01, -1.5, 0.0, &[walker(1, 0.0, v)]))
+        })
+        .collect();
+    for c in &commands[1..] {
+        assert_eq!(c.mode, commands[0].mode, "{c:?}");
+        assert!(c.accel_mps2 <= 0.0, "{c:?}");
+        assert_eq!(c.reason.pedestrian_id, Some(1), "{c:?}");
+    }
+}
+
+#[test]
 fn declared_noise_out_of_range_is_refused_by_name() {
     for (position, velocity, field) in [
         (-0.1, 0.0, "pedestrian_position_sigma_m"),
