@@ -53,13 +53,9 @@ impl Noise {
 }
 
 impl PedestrianFilter {
-    pub fn clear(&mut self) {
-        *self = PedestrianFilter::default();
-    }
-
     /// Estimates each track of `seen` at `now_ns` into `out`, forgetting estimates last
-    /// updated more than [`FORGET_AFTER_NS`] ago. Returns how many it wrote
-    /// (`seen.len()`).
+    /// updated more than [`FORGET_AFTER_NS`] ago, or after `now_ns` (a clock that went
+    /// backwards). Returns how many it wrote (`seen.len()`).
     pub fn update(
         &mut self,
         seen: &[PedestrianTrack],
@@ -68,7 +64,8 @@ impl PedestrianFilter {
         out: &mut [PedestrianTrack; MAX_PEDESTRIANS],
     ) -> usize {
         for slot in self.slots.iter_mut() {
-            if slot.is_some_and(|e| now_ns.saturating_sub(e.stamp_ns) > FORGET_AFTER_NS) {
+            let stale = |e: Estimate| now_ns < e.stamp_ns || now_ns - e.stamp_ns > FORGET_AFTER_NS;
+            if slot.is_some_and(stale) {
                 *slot = None;
             }
         }
@@ -78,7 +75,7 @@ impl PedestrianFilter {
             let found = self
                 .slots
                 .iter()
-                .position(|slot| slot.is_some_and(|e| e.id == track.id && e.stamp_ns <= now_ns));
+                .position(|slot| slot.is_some_and(|e| e.id == track.id));
             let next = match found.and_then(|i| self.slots[i]) {
                 Some(previous) => filtered(previous, track, now_ns, r_yy, r_vv),
                 None => Estimate {
@@ -172,6 +169,13 @@ mod tests {
 
     const FRAME_NS: u64 = 10_000_000;
 
+    fn noise_of(position_sigma_m: f64, velocity_sigma_mps: f64) -> Noise {
+        Noise {
+            position_sigma_m,
+            velocity_sigma_mps,
+        }
+    }
+
     fn track(id: u64, y: f64, v: f64) -> PedestrianTrack {
         PedestrianTrack {
             id,
@@ -202,10 +206,7 @@ mod tests {
 
     #[test]
     fn a_noisy_velocity_is_steadied_by_the_frames_before_it() {
-        let declared = Noise {
-            position_sigma_m: 0.0,
-            velocity_sigma_mps: 0.5,
-        };
+        let declared = noise_of(0.0, 0.5);
         let mut filter = PedestrianFilter::default();
         // A pedestrian waiting at the curb: her position exact, her velocity noisy.
         let estimates = run(
@@ -225,10 +226,7 @@ mod tests {
 
     #[test]
     fn a_walker_stepping_off_is_followed_within_a_few_frames() {
-        let declared = Noise {
-            position_sigma_m: 0.0,
-            velocity_sigma_mps: 0.5,
-        };
+        let declared = noise_of(0.0, 0.5);
         let mut filter = PedestrianFilter::default();
         let walker = |k: u64| {
             let t = k as f64 * 0.01;
@@ -245,10 +243,7 @@ mod tests {
 
     #[test]
     fn a_declared_exact_velocity_passes_through_and_steadies_the_position() {
-        let declared = Noise {
-            position_sigma_m: 0.3,
-            velocity_sigma_mps: 0.0,
-        };
+        let declared = noise_of(0.3, 0.0);
         let mut filter = PedestrianFilter::default();
         // She turns back at frame 100: the velocity is exact, so the turn is seen at once.
         let truth = |k: u64| {
@@ -278,10 +273,7 @@ mod tests {
 
     #[test]
     fn a_new_or_forgotten_track_starts_from_its_measurement() {
-        let declared = Noise {
-            position_sigma_m: 0.2,
-            velocity_sigma_mps: 0.5,
-        };
+        let declared = noise_of(0.2, 0.5);
         let mut filter = PedestrianFilter::default();
         let mut out = [track(0, 0.0, 0.0); MAX_PEDESTRIANS];
         filter.update(&[track(1, 2.0, 1.0)], 0, declared, &mut out);
@@ -303,5 +295,8 @@ mod tests {
         let later = 2 * FORGET_AFTER_NS + 1;
         filter.update(&[track(1, 9.0, 0.0)], later, declared, &mut out);
         assert_eq!(out[0], track(1, 9.0, 0.0));
+        // A clock gone backwards: what was estimated after it is forgotten too.
+        filter.update(&[track(1, 4.0, 0.0)], later - FRAME_NS, declared, &mut out);
+        assert_eq!(out[0], track(1, 4.0, 0.0));
     }
 }

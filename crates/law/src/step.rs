@@ -313,10 +313,9 @@ pub fn step_in_place(
         position_sigma_m: params.pedestrian_position_sigma_m,
         velocity_sigma_mps: params.pedestrian_velocity_sigma_mps,
     };
-    let valid = || !inputs.input_stale && inputs.rejected.is_none() && inputs.check().is_ok();
     // Only a valid tick's tracks are filtered: one the law fails safe on goes to it as it
     // came, so the fault it finds is the one perception sent.
-    if noise.declared() && valid() {
+    if noise.declared() && input_fault(state.last_stamp_ns, inputs, rule).is_none() {
         let mut estimated = [PedestrianTrack {
             id: 0,
             lateral_position_m: 0.0,
@@ -335,13 +334,9 @@ fn filtered<'a>(
     noise: Noise,
     estimated: &'a mut [PedestrianTrack; MAX_PEDESTRIANS],
 ) -> Inputs<'a> {
-    let now_ns = inputs.stamp_ns;
-    if state.last_stamp_ns.is_some_and(|last| now_ns < last) {
-        state.filter.clear();
-    }
     let count = state
         .filter
-        .update(inputs.pedestrians, now_ns, noise, estimated);
+        .update(inputs.pedestrians, inputs.stamp_ns, noise, estimated);
     Inputs {
         pedestrians: &estimated[..count],
         ..*inputs
