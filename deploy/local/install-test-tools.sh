@@ -5,7 +5,8 @@
 #   - from PyPI (tests/python/requirements.txt): rosbags, which checks the ROS 2 type
 #     hashes and CDR against an implementation written apart from this project;
 #     eclipse-zenoh, which plays a ROS 2 node on the bus; protobuf and grpcio-tools, which
-#     run the documented Python client;
+#     run the documented Python client; schemathesis, which fuzzes the operator API
+#     against its OpenAPI document;
 #   - iptables (Debian's package, where apt-get is there and we are root), whose random
 #     drops the topology test puts on a controller's link;
 #   - NetfilterQueue from PyPI, built on Debian's libnetfilter-queue-dev, with which
@@ -16,8 +17,8 @@ root=$(cd "$(dirname "$0")/../.." && pwd)
 command -v python3 > /dev/null || { echo "python3 is needed for the ROS 2 tests" >&2; exit 2; }
 python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore \
     -r "$root/tests/python/requirements.txt"
-python3 -c "import rosbags, zenoh, google.protobuf, grpc_tools" \
-    && echo "rosbags, eclipse-zenoh, protobuf and grpcio-tools installed"
+python3 -c "import rosbags, zenoh, google.protobuf, grpc_tools, schemathesis" \
+    && echo "rosbags, eclipse-zenoh, protobuf, grpcio-tools and schemathesis installed"
 # Without it the network-fault test says so and passes without running, so a machine
 # whose package mirror cannot be reached still runs everything else.
 if ! command -v iptables > /dev/null && command -v apt-get > /dev/null && [ "$(id -u)" = 0 ]; then

@@ -22,9 +22,7 @@ use crate::input::Input;
 /// The statuses the OpenAPI document gives an operation, by method and path template.
 pub(crate) fn documented_statuses(method: &str, path: &str) -> Vec<u16> {
     static DOCUMENT: OnceLock<serde_json::Value> = OnceLock::new();
-    let document = DOCUMENT.get_or_init(|| {
-        serde_json::to_value(crosswalk_controller::http::openapi()).unwrap_or_default()
-    });
+    let document = DOCUMENT.get_or_init(crosswalk_controller::http::openapi);
     document["paths"][path][method]["responses"]
         .as_object()
         .map(|responses| responses.keys().filter_map(|k| k.parse().ok()).collect())
@@ -136,7 +134,8 @@ pub(crate) struct Acknowledged {
     params: Option<ControllerParams>,
 }
 
-/// Writes to the operator API, `PUT`/`DELETE /v1/rules/{state}` and `PUT /v1/params`
+/// Writes to the operator API, `PUT /v1/rules/{state}`, `DELETE
+/// /v1/rules/{state}/override` and `PUT /v1/params`
 /// (with reads between), through the real router on a real store: every answer has a
 /// status the OpenAPI document gives the operation, never a 5xx, errors carry the JSON
 /// error body, and after the last request a store reopened from disk holds exactly the
@@ -162,9 +161,10 @@ pub fn http_write(data: &[u8]) {
             // Any two bytes, percent-encoded: unknown states, lower case, non-UTF-8.
             let raw = input.bytes(2);
             let text: String = raw.iter().map(|b| format!("%{b:02X}")).collect();
+            // A path names a state only by its own, upper-case code.
             let code = std::str::from_utf8(raw)
                 .ok()
-                .and_then(|text| StateCode::parse(text).ok())
+                .and_then(|text| StateCode::parse(text).ok().filter(|c| c.as_str() == text))
                 .filter(|code| shipped_table().get(*code).is_some());
             (text, code)
         };
@@ -180,8 +180,8 @@ pub fn http_write(data: &[u8]) {
             ),
             1 => (
                 "delete",
-                "/v1/rules/{state}",
-                format!("/v1/rules/{path_state}"),
+                "/v1/rules/{state}/override",
+                format!("/v1/rules/{path_state}/override"),
             ),
             2 => (
                 "get",

@@ -62,7 +62,9 @@ pub use geometry::{
 };
 pub use history::{CommandHistory, Kinematics, HISTORY_CAPACITY};
 pub use mode::{Cause, Command, InputField, Mode, Reason};
-pub use params::{ControllerParams, DecisionProfile, Params, ParamsError, MAX_BRAKE_DELAY_S};
+pub use params::{
+    readable, ControllerParams, DecisionProfile, Params, ParamsError, MAX_BRAKE_DELAY_S,
+};
 pub use rule::{
     Obligation, RightOfWayRule, RuleError, Zone, MAX_ADJACENT_LANES, MAX_EXTRA_MARGIN_M,
 };

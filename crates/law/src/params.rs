@@ -142,14 +142,14 @@ impl ControllerParams {
             p.comfort_accel_mps2,
             0.0,
             false,
-            p.max_accel_mps2,
+            ("max_accel_mps2", p.max_accel_mps2),
         )?;
         check(
             "full_throttle_accel_mps2",
             p.full_throttle_accel_mps2,
-            p.comfort_accel_mps2,
+            ("comfort_accel_mps2", p.comfort_accel_mps2),
             true,
-            p.max_accel_mps2,
+            ("max_accel_mps2", p.max_accel_mps2),
         )?;
         check(
             "max_time_advantage_s",
@@ -267,34 +267,86 @@ impl TryFrom<ControllerParams> for Params {
 
 /// A parameter outside its range; `field` is the name used in JSON and config.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{field} = {value} is out of range: {expected}")]
+#[error("{field} = {} is out of range: {expected}", readable(*.value))]
 pub struct ParamsError {
     pub field: &'static str,
     pub value: f64,
     pub expected: String,
 }
 
+/// A number as an operator should read it: the shortest text that parses back to the
+/// same `f64`, in exponent form where the plain form would run to dozens of zeros
+/// (`1e-300`, not 0.000…0001).
+pub fn readable(x: f64) -> String {
+    let magnitude = x.abs();
+    if x.is_finite() && x != 0.0 && !(1e-4..1e16).contains(&magnitude) {
+        format!("{x:e}")
+    } else {
+        format!("{x}")
+    }
+}
+
+/// One end of a parameter's range: a constant, or another parameter's value (named in
+/// the refusal, since the document's schema cannot state a bound between fields).
+#[derive(Clone, Copy)]
+enum Bound {
+    Fixed(f64),
+    Field(&'static str, f64),
+}
+
+impl Bound {
+    fn value(self) -> f64 {
+        match self {
+            Bound::Fixed(x) | Bound::Field(_, x) => x,
+        }
+    }
+
+    fn text(self) -> String {
+        match self {
+            Bound::Fixed(x) => readable(x),
+            Bound::Field(name, x) => format!("{name} = {}", readable(x)),
+        }
+    }
+}
+
 fn check(
     field: &'static str,
     value: f64,
-    low: f64,
+    low: impl Into<Bound>,
     low_inclusive: bool,
-    high: f64,
+    high: impl Into<Bound>,
 ) -> Result<(), ParamsError> {
+    let (low, high) = (low.into(), high.into());
     let above_low = if low_inclusive {
-        value >= low
+        value >= low.value()
     } else {
-        value > low
+        value > low.value()
     };
-    if value.is_finite() && above_low && value <= high {
+    if value.is_finite() && above_low && value <= high.value() {
         Ok(())
     } else {
         let bracket = if low_inclusive { '[' } else { '(' };
         Err(ParamsError {
             field,
             value,
-            expected: format!("a finite number in {bracket}{low}, {high}]"),
+            expected: format!(
+                "a finite number in {bracket}{}, {}]",
+                low.text(),
+                high.text()
+            ),
         })
+    }
+}
+
+impl From<f64> for Bound {
+    fn from(x: f64) -> Bound {
+        Bound::Fixed(x)
+    }
+}
+
+impl From<(&'static str, f64)> for Bound {
+    fn from((name, x): (&'static str, f64)) -> Bound {
+        Bound::Field(name, x)
     }
 }
 
@@ -330,6 +382,44 @@ mod tests {
             ..ControllerParams::SIMULATION
         };
         assert_eq!(bad.validate().unwrap_err().field, "speed_limit_mps");
+    }
+
+    #[test]
+    fn a_refusal_prints_its_numbers_readably_and_names_a_bound_set_by_another_field() {
+        let bad = ControllerParams {
+            max_accel_mps2: 1e-300,
+            comfort_accel_mps2: 2.0,
+            ..ControllerParams::SIMULATION
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "comfort_accel_mps2 = 2 is out of range: a finite number in (0, max_accel_mps2 = 1e-300]"
+        );
+        let bad = ControllerParams {
+            speed_limit_mps: 4.5e300,
+            ..ControllerParams::SIMULATION
+        };
+        assert_eq!(
+            bad.validate().unwrap_err().to_string(),
+            "speed_limit_mps = 4.5e300 is out of range: a finite number in (0, 40]"
+        );
+        for x in [
+            0.1,
+            1e-4,
+            9.999e15,
+            1e16,
+            5e-324,
+            -2.5e-7,
+            123.456,
+            f64::MAX,
+        ] {
+            assert_eq!(
+                readable(x).parse::<f64>(),
+                Ok(x),
+                "{x:e} does not round-trip"
+            );
+            assert!(readable(x).len() <= 24, "{} is not short", readable(x));
+        }
     }
 
     #[test]

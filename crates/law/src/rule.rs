@@ -50,8 +50,44 @@ enum ZoneText {
         extra_margin_m: f64,
     },
     Lanes {
+        #[serde(deserialize_with = "whole_number")]
         adjacent: u8,
     },
+}
+
+/// A lane count. JSON Schema counts `4.0` as an integer, and so does the API's
+/// document: a whole number written with a fraction is that number.
+fn whole_number<'de, D: serde::Deserializer<'de>>(deserializer: D) -> Result<u8, D::Error> {
+    use serde::de::{Error, Unexpected, Visitor};
+
+    struct Whole;
+
+    impl Visitor<'_> for Whole {
+        type Value = u8;
+
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a whole number in [0, 255]")
+        }
+
+        fn visit_u64<E: Error>(self, v: u64) -> Result<u8, E> {
+            u8::try_from(v).map_err(|_| E::invalid_value(Unexpected::Unsigned(v), &self))
+        }
+
+        fn visit_i64<E: Error>(self, v: i64) -> Result<u8, E> {
+            u8::try_from(v).map_err(|_| E::invalid_value(Unexpected::Signed(v), &self))
+        }
+
+        fn visit_f64<E: Error>(self, v: f64) -> Result<u8, E> {
+            if v.fract() == 0.0 && (0.0..=255.0).contains(&v) {
+                // Whole and in range: the conversion is exact.
+                Ok(v as u8)
+            } else {
+                Err(E::invalid_value(Unexpected::Float(v), &self))
+            }
+        }
+    }
+
+    deserializer.deserialize_any(Whole)
 }
 
 impl From<ZoneText> for Zone {
@@ -244,5 +280,25 @@ mod tests {
             serde_json::from_str::<Zone>(r#"{"kind": "full_roadway"}"#).unwrap(),
             Zone::FullRoadway
         );
+    }
+
+    #[test]
+    fn a_lane_count_is_any_whole_number_however_written() {
+        let lanes = |text: &str| serde_json::from_str::<Zone>(text);
+        for text in [
+            r#"{"kind": "lanes", "adjacent": 4}"#,
+            r#"{"kind": "lanes", "adjacent": 4.0}"#,
+            r#"{"kind": "lanes", "adjacent": 4e0}"#,
+        ] {
+            assert_eq!(lanes(text).unwrap(), Zone::Lanes { adjacent: 4 }, "{text}");
+        }
+        for text in [
+            r#"{"kind": "lanes", "adjacent": 4.5}"#,
+            r#"{"kind": "lanes", "adjacent": -1}"#,
+            r#"{"kind": "lanes", "adjacent": 256.0}"#,
+            r#"{"kind": "lanes", "adjacent": "4"}"#,
+        ] {
+            assert!(lanes(text).is_err(), "{text}");
+        }
     }
 }

@@ -2064,8 +2064,7 @@ fn containers_run_as_the_images_non_root_user_with_the_images_data_folder() {
 
 #[test]
 fn the_probes_and_checks_ask_routes_the_controller_serves() {
-    let document =
-        serde_json::to_value(crosswalk_controller::http::openapi()).expect("the OpenAPI document");
+    let document = crosswalk_controller::http::openapi();
     let paths = document["paths"].as_object().expect("paths");
     let served = |path: &str| paths.get(path).is_some_and(|p| p.get("get").is_some());
     for container in all_containers().iter().filter(|c| c.ours()) {

@@ -6,6 +6,7 @@
 //!
 //! One subject: `cargo test -p crosswalk-tests --test suite pomdp::`.
 
+mod api_conformance;
 mod bus_batch;
 mod bus_commands;
 mod bus_faults;

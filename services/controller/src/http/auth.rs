@@ -64,7 +64,8 @@ pub enum Scope {
     /// Read the vehicles, the rules, the parameters and the metrics, when the controller
     /// runs with `--api-reads-need-token` (else anyone may).
     Read,
-    /// Set and delete states' rules (`PUT`, `DELETE /v1/rules/{state}`).
+    /// Set states' rules and remove their overrides (`PUT /v1/rules/{state}`, `DELETE
+    /// /v1/rules/{state}/override`).
     RulesWrite,
     /// Replace the controller parameters (`PUT /v1/params`).
     ParamsWrite,

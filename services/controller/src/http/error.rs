@@ -11,13 +11,14 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::store::StoreError;
+use crosswalk_law::rule_table::StateCode;
 
 /// The body of every error response.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct ErrorBody {
     /// Short machine-readable code: `malformed_json`, `bad_request`, `bad_if_match`,
     /// `unauthorized`, `forbidden`, `insufficient_scope`, `no_tokens_configured`,
-    /// `unknown_state`,
+    /// `unknown_state`, `no_override`,
     /// `unknown_vehicle`, `not_found`, `method_not_allowed`, `precondition_failed`,
     /// `request_timeout`, `payload_too_large`, `unsupported_media_type`, `invalid`,
     /// `not_ready`, `internal`.
@@ -192,5 +193,13 @@ pub(crate) fn unknown_state(text: &str) -> ApiError {
             "{shown:?} is not a state of the rule table (two-letter USPS codes of the 50 \
              states and DC)"
         ),
+    )
+}
+
+/// A state code the table has, written in another case than its own.
+pub(crate) fn not_upper_case(text: &str, code: StateCode) -> ApiError {
+    ApiError::not_found(
+        "unknown_state",
+        format!("{text:?} is not a state code: codes are upper case, as in {code}"),
     )
 }

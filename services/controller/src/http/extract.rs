@@ -195,34 +195,48 @@ pub enum IfMatch {
     Revisions(Vec<u64>),
 }
 
+/// The `If-Match` grammar the API accepts, as the OpenAPI document states it: `*` alone,
+/// or a list of entity tags, strong (`"3"`) or weak (`W/"3"`), separated by commas and
+/// optional spaces or tabs, with empty list elements ignored (RFC 9110 sections 5.6.1,
+/// 8.8.3 and 13.1.1). An empty list is a precondition nothing matches.
+/// [`IfMatch::from_headers`] accepts exactly the values this matches.
+pub const IF_MATCH_PATTERN: &str =
+    r#"^[ \t]*(\*|[ \t,]*((W/)?"[!#-~]*"([ \t]*,[ \t,]*(W/)?"[!#-~]*")*)?[ \t,]*)[ \t]*$"#;
+
 impl IfMatch {
     pub fn from_headers(headers: &HeaderMap) -> Result<IfMatch, ApiError> {
-        let mut revisions = Vec::new();
-        let mut any = false;
-        let mut seen = false;
+        // Several `If-Match` lines are one list (RFC 9110 section 5.3).
+        let mut lines = Vec::new();
         for value in headers.get_all(header::IF_MATCH) {
-            let text = value.to_str().map_err(|_| bad_if_match())?;
-            for item in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-                seen = true;
-                if item == "*" {
-                    any = true;
-                } else if let Some(tag) = item.strip_prefix("W/") {
-                    // Weak: well-formed but never a strong match.
-                    quoted(tag).ok_or_else(bad_if_match)?;
-                } else {
-                    let tag = quoted(item).ok_or_else(bad_if_match)?;
-                    if let Ok(revision) = tag.parse::<u64>() {
-                        revisions.push(revision);
-                    }
+            lines.push(value.to_str().map_err(|_| bad_if_match())?);
+        }
+        if lines.is_empty() {
+            return Ok(IfMatch::Absent);
+        }
+        let text = lines.join(",");
+        let ows: &[char] = &[' ', '\t'];
+        if text.trim_matches(ows) == "*" {
+            return Ok(IfMatch::Any);
+        }
+        let mut revisions = Vec::new();
+        for item in text.split(',').map(|item| item.trim_matches(ows)) {
+            if item.is_empty() {
+                continue;
+            }
+            let (weak, tag) = match item.strip_prefix("W/") {
+                Some(tag) => (true, tag),
+                None => (false, item),
+            };
+            let opaque = opaque_tag(tag).ok_or_else(bad_if_match)?;
+            // Weak tags never match strongly, and ours are numbers: either kind of
+            // mismatch leaves the list without that revision.
+            if !weak {
+                if let Ok(revision) = opaque.parse::<u64>() {
+                    revisions.push(revision);
                 }
             }
         }
-        match (seen, any) {
-            (false, _) => Ok(IfMatch::Absent),
-            (true, true) if revisions.is_empty() => Ok(IfMatch::Any),
-            (true, true) => Err(bad_if_match()),
-            (true, false) => Ok(IfMatch::Revisions(revisions)),
-        }
+        Ok(IfMatch::Revisions(revisions))
     }
 
     /// The revision to hand the store as its expected revision. `current` reads the
@@ -258,16 +272,20 @@ impl<S: Send + Sync> FromRequestParts<S> for IfMatch {
     }
 }
 
-/// The text between the double quotes of an entity tag.
-fn quoted(tag: &str) -> Option<&str> {
+/// The text between the double quotes of an entity tag, if it is one: `etagc` is `!`
+/// or `#` to `~` (obs-text never gets here: such a header value is not text).
+fn opaque_tag(tag: &str) -> Option<&str> {
     let inner = tag.strip_prefix('"')?.strip_suffix('"')?;
-    (!inner.contains('"')).then_some(inner)
+    inner
+        .bytes()
+        .all(|b| b == b'!' || (b'#'..=b'~').contains(&b))
+        .then_some(inner)
 }
 
 fn bad_if_match() -> ApiError {
     ApiError::bad_request(
         "bad_if_match",
-        "If-Match must be * or a list of quoted ETags, e.g. If-Match: \"3\"",
+        "If-Match must be * alone or a list of quoted ETags, e.g. If-Match: \"3\"",
     )
 }
 
@@ -314,6 +332,31 @@ mod tests {
         assert_eq!(if_match(&["W/\"3\""]).unwrap(), IfMatch::Revisions(vec![]));
         assert!(if_match(&["3"]).is_err());
         assert!(if_match(&["*, \"3\""]).is_err());
+        assert!(if_match(&["*, *"]).is_err());
+        assert_eq!(if_match(&[", ,"]).unwrap(), IfMatch::Revisions(vec![]));
+        assert_eq!(if_match(&[""]).unwrap(), IfMatch::Revisions(vec![]));
+        assert!(if_match(&["\"a b\""]).is_err());
+        assert_eq!(
+            if_match(&[" , \"3\" ,,\t"]).unwrap(),
+            IfMatch::Revisions(vec![3])
+        );
+    }
+
+    proptest::proptest! {
+        /// The document's pattern and the parser agree on every value: a client that
+        /// sends what the pattern allows never gets `bad_if_match`, and one that sends
+        /// anything else always does.
+        #[test]
+        fn the_documented_pattern_is_what_the_parser_accepts(
+            text in r#"[ \t,*W/"!#a0~-]{0,12}"#
+        ) {
+            let pattern = regex::Regex::new(IF_MATCH_PATTERN).unwrap();
+            proptest::prop_assert_eq!(
+                pattern.is_match(&text),
+                if_match(&[&text]).is_ok(),
+                "{:?}", text
+            );
+        }
     }
 
     #[test]

@@ -6,7 +6,8 @@
 //! | `/v1/rules` | GET | read* | every state's effective rule |
 //! | `/v1/rules/{state}` | GET | read* | one state's rule, `ETag` = its revision |
 //! | `/v1/rules/{state}` | PUT | rules.write | override it (body: a rule) |
-//! | `/v1/rules/{state}` | DELETE | rules.write | restore the shipped row (and return it) |
+//! | `/v1/rules/{state}/override` | GET | read* | the override, 404 while there is none |
+//! | `/v1/rules/{state}/override` | DELETE | rules.write | remove it: the shipped row applies again (and is returned) |
 //! | `/v1/params` | GET | read* | the controller parameters, `ETag` = their revision |
 //! | `/v1/params` | PUT | params.write | replace them, validated as a whole |
 //! | `/v1/vehicles`, `/v1/vehicles/{id}` | GET | read* | mode, reason, perception age, last command |
@@ -252,9 +253,10 @@ pub fn settings_from_store(
 pub fn router(state: ApiState) -> Router {
     Router::new()
         .route("/v1/rules", get(rules::list))
+        .route("/v1/rules/{state}", get(rules::get).put(rules::put))
         .route(
-            "/v1/rules/{state}",
-            get(rules::get).put(rules::put).delete(rules::delete),
+            "/v1/rules/{state}/override",
+            get(rules::get_override).delete(rules::delete),
         )
         .route("/v1/params", get(params::get).put(params::put))
         .route("/v1/vehicles", get(vehicles::list))

@@ -19,13 +19,16 @@ use std::sync::OnceLock;
 
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
-use utoipa::openapi::schema::{AdditionalProperties, Schema};
+use utoipa::openapi::path::ParameterIn;
+use utoipa::openapi::schema::{AdditionalProperties, Schema, SchemaType, Type};
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
 use utoipa::openapi::RefOr;
 use utoipa::{Modify, OpenApi, ToSchema};
 
 use super::error::{ApiError, ErrorBody};
+use super::extract::IF_MATCH_PATTERN;
 use super::ops::Status;
+use crosswalk_law::rule_table::RuleTable;
 
 #[derive(OpenApi)]
 #[openapi(
@@ -40,6 +43,7 @@ use super::ops::Status;
         super::rules::list,
         super::rules::get,
         super::rules::put,
+        super::rules::get_override,
         super::rules::delete,
         super::params::get,
         super::params::put,
@@ -69,7 +73,7 @@ use super::ops::Status;
         AuditEntryDoc,
         AuditPageDoc,
     )),
-    modifiers(&BearerScheme, &ClosedZoneKinds),
+    modifiers(&BearerScheme, &ClosedZoneKinds, &EnforcedFormats),
     tags(
         (name = "rules", description = "Right-of-way rules: the shipped table and operator overrides"),
         (name = "params", description = "Controller parameters"),
@@ -112,9 +116,139 @@ impl Modify for ClosedZoneKinds {
     }
 }
 
-/// The OpenAPI document of [`super::router`].
-pub fn openapi() -> utoipa::openapi::OpenApi {
-    ApiDoc::openapi()
+/// States in the document what the server enforces of its path and header parameters,
+/// from the same definitions the server checks them with: the state codes of the
+/// shipped rule table (an enum, so a client can list them) and the `If-Match` grammar.
+struct EnforcedFormats;
+
+impl Modify for EnforcedFormats {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        let codes: Vec<serde_json::Value> = RuleTable::shipped()
+            .iter()
+            .map(|row| serde_json::Value::from(row.state_code.as_str()))
+            .collect();
+        for item in openapi.paths.paths.values_mut() {
+            let operations = [&mut item.get, &mut item.put, &mut item.delete];
+            for operation in operations.into_iter().flatten() {
+                for parameter in operation.parameters.iter_mut().flatten() {
+                    let Some(RefOr::T(Schema::Object(schema))) = parameter.schema.as_mut() else {
+                        continue;
+                    };
+                    match (parameter.name.as_str(), &parameter.parameter_in) {
+                        ("state", ParameterIn::Path) => {
+                            schema.enum_values = Some(codes.clone());
+                        }
+                        ("If-Match", ParameterIn::Header) => {
+                            // A header is absent or text; `null` is not a header value.
+                            schema.schema_type = SchemaType::Type(Type::String);
+                            schema.pattern = Some(IF_MATCH_PATTERN.to_owned());
+                        }
+                        _ => {}
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// OpenAPI links from the lists to the items they name, so a client (and a stateful
+/// tester) can go from `GET /v1/vehicles` to one vehicle, from `GET /v1/rules` to one
+/// state's rule and its override, and from an `ETag` to a conditional write. Added to the JSON: utoipa 5 serializes a `Link`'s fields in snake
+/// case (`operation_id`), which no OpenAPI tool reads.
+fn add_links(document: &mut serde_json::Value) {
+    let link = |operation_id: &str, parameters: serde_json::Value, description: &str| {
+        serde_json::json!({
+            "operationId": operation_id,
+            "parameters": parameters,
+            "description": description,
+        })
+    };
+    let vehicle = "$response.body#/vehicles/0/vehicle_id";
+    let listed = "$response.body#/rules/0/state_code";
+    let this = "$response.body#/state_code";
+    let etag = "$response.header.ETag";
+    let links = [
+        (
+            "/v1/vehicles",
+            "get",
+            serde_json::json!({
+                "get_vehicle": link("get_vehicle", serde_json::json!({"id": vehicle}), "The first vehicle listed"),
+            }),
+        ),
+        (
+            "/v1/rules",
+            "get",
+            serde_json::json!({
+                "get_rule": link("get_rule", serde_json::json!({"state": listed}), "The first state listed"),
+                "put_rule": link("put_rule", serde_json::json!({"state": listed}), "Override the first state listed"),
+                "get_rule_override": link("get_rule_override", serde_json::json!({"state": listed}), "The first state's override"),
+            }),
+        ),
+        (
+            "/v1/rules/{state}",
+            "get",
+            serde_json::json!({
+                "put_rule_if_match": link(
+                    "put_rule",
+                    serde_json::json!({"state": this, "header.If-Match": etag}),
+                    "Override this rule if it is still the revision read",
+                ),
+            }),
+        ),
+        (
+            "/v1/rules/{state}",
+            "put",
+            serde_json::json!({
+                "get_rule": link("get_rule", serde_json::json!({"state": this}), "Read the rule written"),
+                "get_rule_override": link("get_rule_override", serde_json::json!({"state": this}), "Read the override written"),
+                "delete_rule_override_if_match": link(
+                    "delete_rule_override",
+                    serde_json::json!({"state": this, "header.If-Match": etag}),
+                    "Remove the override if it is still the one written",
+                ),
+            }),
+        ),
+        (
+            "/v1/rules/{state}/override",
+            "get",
+            serde_json::json!({
+                "delete_rule_override_if_match": link(
+                    "delete_rule_override",
+                    serde_json::json!({"state": this, "header.If-Match": etag}),
+                    "Remove the override if it is still the revision read",
+                ),
+            }),
+        ),
+        (
+            "/v1/params",
+            "get",
+            serde_json::json!({
+                "put_params_if_match": link(
+                    "put_params",
+                    serde_json::json!({"header.If-Match": etag}),
+                    "Replace the parameters if they are still the revision read",
+                ),
+            }),
+        ),
+    ];
+    for (path, method, links) in links {
+        if let Some(ok) = document
+            .pointer_mut(&format!(
+                "/paths/{}/{method}/responses/200",
+                path.replace('/', "~1")
+            ))
+            .and_then(serde_json::Value::as_object_mut)
+        {
+            ok.insert("links".to_owned(), links);
+        }
+    }
+}
+
+/// The OpenAPI document of [`super::router`], as `/openapi.json` serves it.
+pub fn openapi() -> serde_json::Value {
+    let mut document = serde_json::to_value(ApiDoc::openapi()).unwrap_or_default();
+    add_links(&mut document);
+    document
 }
 
 /// This document.
@@ -127,7 +261,8 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
 )]
 pub async fn json() -> Response {
     static DOCUMENT: OnceLock<Result<String, String>> = OnceLock::new();
-    match DOCUMENT.get_or_init(|| openapi().to_json().map_err(|err| err.to_string())) {
+    match DOCUMENT.get_or_init(|| serde_json::to_string(&openapi()).map_err(|err| err.to_string()))
+    {
         Ok(text) => (
             StatusCode::OK,
             [(
@@ -261,6 +396,12 @@ pub enum PolicyKindDoc {
 
 /// The controller parameters; every field but `full_throttle_accel_mps2`, the two
 /// pedestrian noise fields and `policy` is required, units are in the names.
+///
+/// Three bounds are set by other fields, which JSON Schema cannot state, so a body
+/// inside every field's own range can still be refused (422, `field` naming the first
+/// one out): `comfort_accel_mps2 <= max_accel_mps2`, and
+/// `comfort_accel_mps2 <= full_throttle_accel_mps2 <= max_accel_mps2` (with the default
+/// full throttle of 3 when it is left out).
 #[derive(ToSchema)]
 #[schema(as = ControllerParams)]
 #[serde(deny_unknown_fields)]

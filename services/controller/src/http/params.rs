@@ -54,8 +54,8 @@ pub async fn get(_reader: Reader, State(state): State<ApiState>) -> Response {
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
         (status = 413, description = "Body over 64 KiB", body = super::ErrorBody),
         (status = 415, description = "Not application/json", body = super::ErrorBody),
-        (status = 422, description = "Invalid parameters; `field` names the field", body = super::ErrorBody,
-            example = json!({"error": "invalid", "detail": "comfort_accel_mps2 = 50 is out of range: a finite number in (0, 9]", "field": "comfort_accel_mps2"})),
+        (status = 422, description = "A field out of its range, or out of the range another field sets (comfort_accel_mps2 <= full_throttle_accel_mps2 <= max_accel_mps2); `field` names the first", body = super::ErrorBody,
+            example = json!({"error": "invalid", "detail": "comfort_accel_mps2 = 50 is out of range: a finite number in (0, max_accel_mps2 = 9]", "field": "comfort_accel_mps2"})),
         (status = 500, description = "The configuration store failed; nothing was changed", body = super::ErrorBody),
     ),
     security(("bearer" = []))

@@ -8,7 +8,7 @@ use axum::Json;
 use serde::Serialize;
 
 use super::auth::{Actor, Reader, RulesWrite};
-use super::error::{unknown_state, ApiError};
+use super::error::{not_upper_case, unknown_state, ApiError};
 use super::extract::{IfMatch, JsonBody};
 use super::{with_etag, with_store, ApiState, ConfigChange};
 use crate::settings::EffectiveRule;
@@ -21,17 +21,22 @@ pub struct RuleList {
     pub rules: Vec<EffectiveRule>,
 }
 
-/// The state a path names, if the rule table has it (either case is accepted).
+/// The state a path names, if the rule table has it. A path names a state by its code
+/// as the document's enum lists it, upper case: one resource has one URL, and a client
+/// that sends `ca` learns the code it meant.
 fn known_state(
     state: &ApiState,
     path: Result<Path<String>, PathRejection>,
 ) -> Result<StateCode, ApiError> {
     let Path(text) = path?;
     let code = StateCode::parse(&text).map_err(|_| unknown_state(&text))?;
-    match state.settings.snapshot().rule(code) {
-        Some(_) => Ok(code),
-        None => Err(unknown_state(&text)),
+    if state.settings.snapshot().rule(code).is_none() {
+        return Err(unknown_state(&text));
     }
+    if code.as_str() != text {
+        return Err(not_upper_case(&text, code));
+    }
+    Ok(code)
 }
 
 fn rule_response(rule: EffectiveRule) -> Response {
@@ -63,12 +68,12 @@ pub async fn list(_reader: Reader, State(state): State<ApiState>) -> Json<RuleLi
     path = "/v1/rules/{state}",
     operation_id = "get_rule",
     tag = "rules",
-    params(("state" = String, Path, description = "Two-letter USPS code (either case), e.g. CA or dc")),
+    params(("state" = String, Path, description = "Two-letter USPS code, upper case (CA, DC)")),
     responses(
         (status = 200, description = "The rule in force", body = super::openapi::EffectiveRuleDoc,
             headers(("ETag" = String, description = "The rule's revision, quoted (\"0\": the shipped row)"))),
         (status = 400, description = "The path's percent-encoding is not UTF-8", body = super::ErrorBody),
-        (status = 404, description = "Not a state of the table", body = super::ErrorBody),
+        (status = 404, description = "Not an upper-case state code of the table (`unknown_state`; for a lower-case one the detail names the code meant)", body = super::ErrorBody),
         (status = 401, description = "No bearer token, when the controller runs with --api-reads-need-token", body = super::ErrorBody),
         (status = 403, description = "With --api-reads-need-token: a wrong token, no token configured, or a token without the read scope (`insufficient_scope`)", body = super::ErrorBody),
     ),
@@ -88,6 +93,40 @@ pub async fn get(
     Ok(rule_response(rule))
 }
 
+/// A state's override, while it has one: the same representation as its effective rule.
+/// The override is a resource of its own so that removing it (`DELETE`) leaves nothing
+/// at this URL, while the state's rule (the shipped row again) stays at its own.
+#[utoipa::path(
+    get,
+    path = "/v1/rules/{state}/override",
+    operation_id = "get_rule_override",
+    tag = "rules",
+    params(("state" = String, Path, description = "Two-letter USPS code, upper case")),
+    responses(
+        (status = 200, description = "The override in force", body = super::openapi::EffectiveRuleDoc,
+            headers(("ETag" = String, description = "The override's revision, quoted"))),
+        (status = 400, description = "The path's percent-encoding is not UTF-8", body = super::ErrorBody),
+        (status = 404, description = "Not an upper-case state code of the table (`unknown_state`), or a state without an override (`no_override`)", body = super::ErrorBody),
+        (status = 401, description = "No bearer token, when the controller runs with --api-reads-need-token", body = super::ErrorBody),
+        (status = 403, description = "With --api-reads-need-token: a wrong token, no token configured, or a token without the read scope (`insufficient_scope`)", body = super::ErrorBody),
+    ),
+    security((), ("bearer" = []))
+)]
+pub async fn get_override(
+    _reader: Reader,
+    State(state): State<ApiState>,
+    path: Result<Path<String>, PathRejection>,
+) -> Result<Response, ApiError> {
+    let code = known_state(&state, path)?;
+    match state.settings.snapshot().rule(code) {
+        Some(rule) if rule.overridden => Ok(rule_response(rule)),
+        _ => Err(ApiError::not_found(
+            "no_override",
+            format!("{code} has no override: its shipped row applies (GET /v1/rules/{code})"),
+        )),
+    }
+}
+
 /// Overrides a state's rule. The change applies to every vehicle at its next control
 /// tick, is stored durably before the response, and is recorded in the audit log.
 #[utoipa::path(
@@ -96,7 +135,7 @@ pub async fn get(
     operation_id = "put_rule",
     tag = "rules",
     params(
-        ("state" = String, Path, description = "Two-letter USPS code (either case)"),
+        ("state" = String, Path, description = "Two-letter USPS code, upper case"),
         ("If-Match" = Option<String>, Header, description = "Write only if the rule's ETag is still this one (or *)"),
     ),
     request_body(content = super::openapi::RuleDoc, content_type = "application/json",
@@ -107,7 +146,7 @@ pub async fn get(
         (status = 400, description = "Not JSON, a malformed If-Match, or a path whose percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
         (status = 403, description = "Wrong token, no token configured, or a token without the scope this request needs (`insufficient_scope`, naming it in `scope`)", body = super::ErrorBody),
-        (status = 404, description = "Not a state of the table", body = super::ErrorBody),
+        (status = 404, description = "Not an upper-case state code of the table (`unknown_state`; for a lower-case one the detail names the code meant)", body = super::ErrorBody),
         (status = 408, description = "The body did not arrive within the body read timeout (10 s); the connection is closed", body = super::ErrorBody),
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
         (status = 413, description = "Body over 64 KiB", body = super::ErrorBody),
@@ -152,14 +191,14 @@ pub async fn put(
 }
 
 /// Removes a state's override, restoring its shipped row, and returns that row (at
-/// revision 0). Deleting a state that has no override changes nothing.
+/// revision 0). Deleting an override that is not there changes nothing.
 #[utoipa::path(
     delete,
-    path = "/v1/rules/{state}",
-    operation_id = "delete_rule",
+    path = "/v1/rules/{state}/override",
+    operation_id = "delete_rule_override",
     tag = "rules",
     params(
-        ("state" = String, Path, description = "Two-letter USPS code (either case)"),
+        ("state" = String, Path, description = "Two-letter USPS code, upper case"),
         ("If-Match" = Option<String>, Header, description = "Delete only if the rule's ETag is still this one (or *)"),
     ),
     responses(
@@ -168,7 +207,7 @@ pub async fn put(
         (status = 400, description = "A malformed If-Match, or a path whose percent-encoding is not UTF-8", body = super::ErrorBody),
         (status = 401, description = "No bearer token", body = super::ErrorBody),
         (status = 403, description = "Wrong token, no token configured, or a token without the scope this request needs (`insufficient_scope`, naming it in `scope`)", body = super::ErrorBody),
-        (status = 404, description = "Not a state of the table", body = super::ErrorBody),
+        (status = 404, description = "Not an upper-case state code of the table (`unknown_state`; for a lower-case one the detail names the code meant)", body = super::ErrorBody),
         (status = 412, description = "Stale If-Match; the body has the current ETag", body = super::ErrorBody),
         (status = 500, description = "The configuration store failed; nothing was changed", body = super::ErrorBody),
     ),

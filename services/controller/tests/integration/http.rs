@@ -281,7 +281,7 @@ async fn rules_list_every_state_and_get_one_in_either_case() {
     let nd = rules.iter().find(|r| r["state_code"] == "ND").unwrap();
     assert_eq!(nd["verified"], false);
 
-    let reply = api.get("/v1/rules/ca").await;
+    let reply = api.get("/v1/rules/CA").await;
     assert_eq!(reply.status, StatusCode::OK);
     assert_eq!(reply.etag(), Some("\"0\""));
     let body = reply.json();
@@ -296,13 +296,24 @@ async fn rules_list_every_state_and_get_one_in_either_case() {
     api.get("/v1/rules/CAL")
         .await
         .assert_error(StatusCode::NOT_FOUND, "unknown_state");
+    // One URL a state: the document's enum is upper case, and the refusal says so.
+    let lower = api.get("/v1/rules/ca").await;
+    lower.assert_error(StatusCode::NOT_FOUND, "unknown_state");
+    assert!(
+        lower.json()["detail"]
+            .as_str()
+            .unwrap_or("")
+            .contains("upper case, as in CA"),
+        "{}",
+        lower.json()
+    );
 }
 
 #[tokio::test]
 async fn put_rule_changes_the_settings_the_loop_reads_and_publishes_once() {
     let api = Api::new("put-rule");
     let (body, rule) = stop_half_lane();
-    let reply = api.write(Method::PUT, "/v1/rules/ca", &body).await;
+    let reply = api.write(Method::PUT, "/v1/rules/CA", &body).await;
     assert_eq!(reply.status, StatusCode::OK, "{}", reply.json());
     assert_eq!(reply.etag(), Some("\"1\""));
     let effective = reply.json();
@@ -394,18 +405,26 @@ async fn a_rule_change_changes_the_next_command() {
 }
 
 #[tokio::test]
-async fn delete_restores_the_shipped_row() {
+async fn deleting_the_override_restores_the_shipped_row() {
     let api = Api::new("delete");
     let shipped = api.get("/v1/rules/MD").await.json();
+    api.get("/v1/rules/MD/override")
+        .await
+        .assert_error(StatusCode::NOT_FOUND, "no_override");
     let (body, _) = stop_half_lane();
     let body = json!({"obligation": "yield", "zone": body["zone"]});
     assert_eq!(
         api.write(Method::PUT, "/v1/rules/MD", &body).await.status,
         StatusCode::OK
     );
+    let written = api.get("/v1/rules/MD/override").await;
+    assert_eq!(written.status, StatusCode::OK);
+    assert_eq!(written.etag(), Some("\"1\""));
+    assert_eq!(written.json()["rule"], body);
+    assert_eq!(written.json(), api.get("/v1/rules/MD").await.json());
     let reply = api
         .send(
-            request(Method::DELETE, "/v1/rules/md")
+            request(Method::DELETE, "/v1/rules/MD/override")
                 .header("authorization", bearer(TOKEN))
                 .body(Body::empty())
                 .unwrap(),
@@ -415,6 +434,9 @@ async fn delete_restores_the_shipped_row() {
     assert_eq!(reply.etag(), Some("\"0\""));
     assert_eq!(reply.json(), shipped);
     assert_eq!(api.get("/v1/rules/MD").await.json(), shipped);
+    api.get("/v1/rules/MD/override")
+        .await
+        .assert_error(StatusCode::NOT_FOUND, "no_override");
     let snapshot = api.state.settings.snapshot();
     let md = snapshot.rule(code("MD")).unwrap();
     assert!(!md.overridden);
@@ -433,7 +455,7 @@ async fn delete_restores_the_shipped_row() {
     // Deleting again changes nothing and publishes nothing.
     let reply = api
         .send(
-            request(Method::DELETE, "/v1/rules/MD")
+            request(Method::DELETE, "/v1/rules/MD/override")
                 .header("authorization", bearer(TOKEN))
                 .body(Body::empty())
                 .unwrap(),
@@ -545,7 +567,7 @@ async fn assert_writes_refused(
     let params = params_json(&ControllerParams::EXPERIMENTAL);
     for (method, uri, body) in [
         (Method::PUT, "/v1/rules/CA", rule.clone()),
-        (Method::DELETE, "/v1/rules/CA", Value::Null),
+        (Method::DELETE, "/v1/rules/CA/override", Value::Null),
         (Method::PUT, "/v1/params", params),
     ] {
         let reply = api
@@ -675,7 +697,7 @@ async fn a_token_does_only_what_its_scopes_grant() {
     let reply = api
         .send(json_request(
             Method::DELETE,
-            "/v1/rules/CA",
+            "/v1/rules/CA/override",
             &Value::Null,
             &as_auditor,
         ))
@@ -1026,7 +1048,7 @@ async fn stale_if_match_is_412_and_the_current_one_writes() {
 
     // DELETE is conditional the same way.
     let delete = |if_match: &str| {
-        request(Method::DELETE, "/v1/rules/CA")
+        request(Method::DELETE, "/v1/rules/CA/override")
             .header("authorization", auth.as_str())
             .header("if-match", if_match)
             .body(Body::empty())
@@ -1247,7 +1269,8 @@ async fn openapi_lists_every_route_and_docs_renders_it() {
     assert!(doc["openapi"].as_str().unwrap().starts_with("3."));
     let routes: &[(&str, &[&str])] = &[
         ("/v1/rules", &["get"]),
-        ("/v1/rules/{state}", &["get", "put", "delete"]),
+        ("/v1/rules/{state}", &["get", "put"]),
+        ("/v1/rules/{state}/override", &["get", "delete"]),
         ("/v1/params", &["get", "put"]),
         ("/v1/vehicles", &["get"]),
         ("/v1/vehicles/{id}", &["get"]),
@@ -1285,7 +1308,7 @@ async fn openapi_lists_every_route_and_docs_renders_it() {
     ids.sort_unstable();
     ids.dedup();
     assert_eq!(ids.len(), count, "{ids:?}");
-    assert_eq!(count, 14);
+    assert_eq!(count, 15);
     // Writes and the audit log declare the bearer scheme.
     assert_eq!(
         doc["components"]["securitySchemes"]["bearer"]["scheme"],
@@ -1293,7 +1316,7 @@ async fn openapi_lists_every_route_and_docs_renders_it() {
     );
     for (path, method) in [
         ("/v1/rules/{state}", "put"),
-        ("/v1/rules/{state}", "delete"),
+        ("/v1/rules/{state}/override", "delete"),
         ("/v1/params", "put"),
         ("/v1/audit", "get"),
     ] {
@@ -1494,7 +1517,7 @@ async fn serves_over_tcp_and_shuts_down_gracefully() {
     assert_eq!(health.status(), reqwest::StatusCode::OK);
     let (rule, expected) = stop_half_lane();
     let put = client
-        .put(format!("{base}/v1/rules/wa"))
+        .put(format!("{base}/v1/rules/WA"))
         .bearer_auth(TOKEN)
         .header("if-match", "\"0\"")
         .json(&rule)

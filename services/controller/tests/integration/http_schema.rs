@@ -53,6 +53,11 @@ const PATH_PARAMETER_SOURCES: &[(&str, &str, &str, &str)] = &[
     ("id", "/v1/vehicles", "vehicles", "vehicle_id"),
 ];
 
+/// Paths whose resource may be absent for a valid path value (a state without an
+/// override): their GET answers 200 or its documented 404, and a DELETE of them leaves
+/// the GET a 404.
+const OPTIONAL_RESOURCES: &[&str] = &["/v1/rules/{state}/override"];
+
 /// The vehicles the fleet controls during the test (the API cannot create vehicles).
 const VEHICLES: &[&str] = &["car-1", "shuttle-7"];
 
@@ -1250,8 +1255,13 @@ impl Harness {
     }
 
     async fn current_etag(&mut self, uri: &str) -> String {
-        let reply = self.get(uri).await;
-        reply
+        if let Some(etag) = self.get(uri).await.header("etag") {
+            return etag.to_owned();
+        }
+        // An override that is not there: a conditional write names its state's revision.
+        let rule = uri.strip_suffix("/override").unwrap_or(uri);
+        self.get(rule)
+            .await
             .header("etag")
             .unwrap_or_else(|| panic!("GET {uri} gives no ETag for If-Match"))
             .to_owned()
@@ -1490,6 +1500,15 @@ impl Harness {
             return;
         };
         let after = self.get(uri).await;
+        if op.method == Method::DELETE && OPTIONAL_RESOURCES.contains(&op.path.as_str()) {
+            if after.status != 404 {
+                self.fail(format!(
+                    "GET {uri} after the delete answered {}: {context}",
+                    after.status
+                ));
+            }
+            return;
+        }
         if after.status != 200 {
             self.fail(format!(
                 "GET {uri} after the write answered {}: {context}",
@@ -1594,7 +1613,11 @@ impl Harness {
             content_type: None,
             body: None,
             stalls: false,
-            expect: Expect::Success,
+            expect: if op.method == Method::GET && OPTIONAL_RESOURCES.contains(&op.path.as_str()) {
+                Expect::Documented
+            } else {
+                Expect::Success
+            },
         };
         let seed = match &op.body {
             Some(_) => Some(self.seed_body(op, &base.uri(op)).await),
@@ -1998,12 +2021,14 @@ fn query_value_validity(schema: &Value, text: &str) -> Validity {
     }
 }
 
-/// The order operations run in: writes first, deletes next, reads last, so that the
-/// reads (the audit log, overridden rules) see what the writes made.
+/// The order operations run in: writes first, then the reads of what may be absent
+/// (while the writes' overrides are there), deletes next, other reads last, so that
+/// the reads (the audit log, overridden rules) see what the writes made.
 fn run_order(op: &Operation) -> u8 {
     match op.method {
-        Method::GET => 2,
-        Method::DELETE => 1,
+        Method::GET if OPTIONAL_RESOURCES.contains(&op.path.as_str()) => 1,
+        Method::GET => 3,
+        Method::DELETE => 2,
         _ => 0,
     }
 }
