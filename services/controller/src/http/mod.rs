@@ -14,7 +14,7 @@
 //! | `/v1/audit?limit=&before=` | GET | audit.read | who changed what, newest first |
 //! | `/healthz`, `/readyz` | GET | | liveness; readiness (503 until the service is ready) |
 //! | `/metrics` | GET | read* | Prometheus text |
-//! | `/openapi.json`, `/docs` | GET | | the OpenAPI 3.1 document, a page that renders it |
+//! | `/openapi.json`, `/docs` | GET | | the OpenAPI 3.1 document, a page that renders it (its files at `/docs/{file}`) |
 //!
 //! The token column is the scope a request's token must grant. read*: only when the
 //! controller runs with `--api-reads-need-token`; without it anyone who reaches the port
@@ -267,6 +267,7 @@ pub fn router(state: ApiState) -> Router {
         .route("/metrics", get(ops::metrics))
         .route("/openapi.json", get(openapi::json))
         .route("/docs", get(openapi::docs))
+        .route("/docs/{file}", get(openapi::docs_asset))
         // After the routes: it applies to the method routers registered before it.
         .method_not_allowed_fallback(method_not_allowed)
         .fallback(not_found)

@@ -1,5 +1,5 @@
 //! The OpenAPI document, generated from the handlers' `#[utoipa::path]` annotations,
-//! and `/docs`, a page that renders it.
+//! and `/docs`, a page that renders it with Swagger UI served from the binary.
 //!
 //! The law's types live in `crosswalk-law`, which knows nothing of HTTP, so their
 //! schemas are described here by mirror types (`*Doc`, never built, only read by
@@ -15,7 +15,9 @@
 // The mirrors only describe JSON; nothing constructs them.
 #![allow(dead_code)]
 
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
+
+use axum::extract::Path;
 
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{Html, IntoResponse, Response};
@@ -277,27 +279,40 @@ pub async fn json() -> Response {
     }
 }
 
-/// The `/docs` page: Redoc, loaded by the browser from its CDN, rendering `openapi.json`
-/// (a relative URL, so the page also works behind a path-prefixing proxy). Nothing is
-/// fetched at build time; without network the page still links the raw document.
-pub const DOCS_HTML: &str = r#"<!DOCTYPE html>
+/// The `/docs` page: Swagger UI rendering `openapi.json`, with its script and style
+/// served from the binary at `/docs/{file}` (no CDN: the page works on a depot or
+/// vehicle network without internet). Every URL is relative, so the page also works
+/// behind a path-prefixing proxy. The online validator badge is off, as it would call
+/// out to swagger.io.
+pub const DOCS_HTML: &str = r##"<!DOCTYPE html>
 <html lang="en">
 <head>
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <title>crosswalk controller operator API</title>
-<style>body { margin: 0; } noscript, .fallback { display: block; padding: 1em; font-family: sans-serif; }</style>
+<link rel="stylesheet" href="docs/swagger-ui.css">
+<style>body { margin: 0; } noscript { display: block; padding: 1em; font-family: sans-serif; }</style>
 </head>
 <body>
 <noscript>This page needs JavaScript to render the API reference; the document itself is <a href="openapi.json">openapi.json</a>.</noscript>
-<redoc spec-url="openapi.json"></redoc>
-<script src="https://cdn.redoc.ly/redoc/v2.5.0/bundles/redoc.standalone.js"></script>
-<p class="fallback">The machine-readable OpenAPI document: <a href="openapi.json">openapi.json</a>.</p>
+<div id="swagger-ui"></div>
+<script src="docs/swagger-ui-bundle.js"></script>
+<script>
+window.ui = SwaggerUIBundle({
+  url: "openapi.json",
+  dom_id: "#swagger-ui",
+  deepLinking: true,
+  validatorUrl: null,
+});
+</script>
 </body>
 </html>
-"#;
+"##;
 
-/// A page rendering this document (Redoc, loaded by the browser).
+/// The files of Swagger UI the page loads; nothing else of its distribution is served.
+const DOCS_ASSETS: [&str; 2] = ["swagger-ui.css", "swagger-ui-bundle.js"];
+
+/// A page rendering this document (Swagger UI, from files inside the binary).
 #[utoipa::path(
     get,
     path = "/docs",
@@ -307,6 +322,31 @@ pub const DOCS_HTML: &str = r#"<!DOCTYPE html>
 )]
 pub async fn docs() -> Html<&'static str> {
     Html(DOCS_HTML)
+}
+
+/// One of the page's files (`/docs/{file}`), from the Swagger UI distribution vendored
+/// into the binary. Not an operation of the API, so not in its document.
+pub async fn docs_asset(Path(file): Path<String>) -> Response {
+    static CONFIG: OnceLock<Arc<utoipa_swagger_ui::Config<'static>>> = OnceLock::new();
+    if !DOCS_ASSETS.contains(&file.as_str()) {
+        return ApiError::not_found("not_found", "no such file of the API reference")
+            .into_response();
+    }
+    let config = CONFIG.get_or_init(|| Arc::new(utoipa_swagger_ui::Config::new(["openapi.json"])));
+    match utoipa_swagger_ui::serve(&file, Arc::clone(config)) {
+        Ok(Some(asset)) => (
+            StatusCode::OK,
+            [
+                (header::CONTENT_TYPE, asset.content_type),
+                (header::CACHE_CONTROL, "public, max-age=3600".to_owned()),
+            ],
+            asset.bytes.into_owned(),
+        )
+            .into_response(),
+        Ok(None) => ApiError::internal(format!("{file} is missing from the vendored Swagger UI"))
+            .into_response(),
+        Err(err) => ApiError::internal(format!("serving {file}: {err}")).into_response(),
+    }
 }
 
 /// What a driver owes a pedestrian in the zone.

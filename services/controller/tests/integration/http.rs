@@ -1332,7 +1332,44 @@ async fn openapi_lists_every_route_and_docs_renders_it() {
         .header("content-type")
         .is_some_and(|t| t.starts_with("text/html")));
     let html = String::from_utf8(reply.body.clone()).unwrap();
-    assert!(html.contains("spec-url=\"openapi.json\""));
+    assert!(html.contains("url: \"openapi.json\""), "{html}");
+    // Everything the page loads comes from this server, by relative URLs (no CDN, and
+    // a path-prefixing proxy keeps working), and is served.
+    let mut loaded = Vec::new();
+    for attribute in ["src=\"", "href=\""] {
+        for (_, rest) in html
+            .match_indices(attribute)
+            .map(|(i, _)| html.split_at(i + attribute.len()))
+        {
+            loaded.push(rest.split('"').next().unwrap_or_default().to_owned());
+        }
+    }
+    assert!(
+        !html.contains("https://") && !html.contains("http://"),
+        "{html}"
+    );
+    assert_eq!(loaded.len(), 3, "{loaded:?}");
+    for url in loaded {
+        assert!(!url.starts_with('/'), "{url} is not relative");
+        let reply = api.get(&format!("/{url}")).await;
+        assert_eq!(reply.status, StatusCode::OK, "{url}");
+        assert!(
+            reply.body.len() > 1_000,
+            "{url}: {} bytes",
+            reply.body.len()
+        );
+        let kind = reply.header("content-type").unwrap_or_default().to_owned();
+        let expected = match url.rsplit('.').next() {
+            Some("js") => "javascript",
+            Some("css") => "text/css",
+            _ => "application/json",
+        };
+        assert!(kind.contains(expected), "{url}: {kind}");
+    }
+    // Only the page's own files are served from the distribution.
+    api.get("/docs/index.html")
+        .await
+        .assert_error(StatusCode::NOT_FOUND, "not_found");
 }
 
 /// The property names of a component schema.
