@@ -10,7 +10,9 @@
 #   - iptables (Debian's package, where apt-get is there and we are root), whose random
 #     drops the topology test puts on a controller's link;
 #   - NetfilterQueue from PyPI, built on Debian's libnetfilter-queue-dev, with which
-#     tests/python/delay_queue.py gives that link latency and jitter.
+#     tests/python/delay_queue.py gives that link latency and jitter;
+#   - Chromium and ChromeDriver (Debian's chromium and chromium-driver), in which the
+#     console's browser test (tests/tests/console_browser.rs) runs.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
@@ -39,4 +41,16 @@ if ! python3 -c "import netfilterqueue" 2> /dev/null; then
         || echo "NetfilterQueue could not be installed: the fault test will run without latency" >&2
 fi
 if python3 -c "import netfilterqueue" 2> /dev/null; then echo "NetfilterQueue installed"; fi
+# The browser test fails without them: the console is only shown to work in a browser.
+if ! { command -v chromium && command -v chromedriver; } > /dev/null; then
+    if command -v apt-get > /dev/null && [ "$(id -u)" = 0 ]; then
+        install_chromium() { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver > /dev/null 2>&1; }
+        install_chromium || { apt-get update -qq > /dev/null && install_chromium; } \
+            || { echo "chromium and chromium-driver could not be installed" >&2; exit 1; }
+    else
+        echo "install chromium and chromedriver (Debian: apt-get install chromium chromium-driver)" >&2
+        exit 1
+    fi
+fi
+chromedriver --version
 "$root/deploy/local/install-zenohd.sh"

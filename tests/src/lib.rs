@@ -114,6 +114,17 @@ impl RunningController {
         data_dir: &std::path::Path,
         extra: &[&str],
     ) -> RunningController {
+        RunningController::start_serving(endpoint, data_dir, extra, "127.0.0.1:0").await
+    }
+
+    /// [`RunningController::start_on`] with the HTTP API on `http` (an address with port
+    /// 0 picks a free port), for a client that is not on loopback.
+    pub async fn start_serving(
+        endpoint: &str,
+        data_dir: &std::path::Path,
+        extra: &[&str],
+        http: &str,
+    ) -> RunningController {
         let dir = data_dir.to_string_lossy().into_owned();
         let token = format!("ops:{TOKEN}");
         let mut args = vec!["--data-dir", dir.as_str(), "--api-tokens", token.as_str()];
@@ -122,7 +133,7 @@ impl RunningController {
         let instance = crosswalk_controller::service::open(&config, ControllerParams::default())
             .unwrap_or_else(|e| panic!("open: {e}"));
         let controller = instance.controller.clone();
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        let listener = tokio::net::TcpListener::bind(http)
             .await
             .unwrap_or_else(|e| panic!("bind: {e}"));
         let http = listener.local_addr().unwrap_or_else(|e| panic!("{e}"));

@@ -24,6 +24,21 @@ pub struct EffectiveRule {
     pub overridden: bool,
     /// Revision of the override (0 for the shipped row): the ETag of this resource.
     pub revision: u64,
+    /// The shipped table's row, in force when there is no override.
+    pub shipped: ShippedRule,
+}
+
+/// A state's row of the shipped rule table: the rule the research found and where.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ShippedRule {
+    pub rule: RightOfWayRule,
+    /// False where the research found no statute text: the rule is the conservative
+    /// default, not the law.
+    pub verified: bool,
+    /// The statute the rule comes from, as the research cites it.
+    pub statute: String,
+    /// Where the research read it (addresses).
+    pub sources: Vec<String>,
 }
 
 #[derive(Debug, Clone)]
@@ -114,23 +129,31 @@ impl Settings {
 
     /// The rule in force for `code`, or `None` for a code the table does not know.
     pub fn rule(&self, code: StateCode) -> Option<EffectiveRule> {
-        let shipped = self.shipped.get(code)?;
+        let row = self.shipped.get(code)?;
+        let shipped = ShippedRule {
+            rule: row.rule,
+            verified: row.verified,
+            statute: row.statute.clone(),
+            sources: row.sources.clone(),
+        };
         Some(match self.overrides.get(&code) {
             Some(&(rule, revision)) => EffectiveRule {
                 state_code: code,
-                state_name: shipped.state_name.clone(),
+                state_name: row.state_name.clone(),
                 rule,
                 verified: true,
                 overridden: true,
                 revision,
+                shipped,
             },
             None => EffectiveRule {
                 state_code: code,
-                state_name: shipped.state_name.clone(),
-                rule: shipped.rule,
-                verified: shipped.verified,
+                state_name: row.state_name.clone(),
+                rule: row.rule,
+                verified: row.verified,
                 overridden: false,
                 revision: 0,
+                shipped,
             },
         })
     }

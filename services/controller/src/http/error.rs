@@ -21,7 +21,7 @@ pub struct ErrorBody {
     /// `unknown_state`, `no_override`,
     /// `unknown_vehicle`, `not_found`, `method_not_allowed`, `precondition_failed`,
     /// `request_timeout`, `payload_too_large`, `unsupported_media_type`, `invalid`,
-    /// `not_ready`, `internal`.
+    /// `not_ready`, `too_many_streams`, `internal`.
     pub error: String,
     /// What went wrong, as a sentence for a person.
     pub detail: String,

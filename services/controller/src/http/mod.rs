@@ -11,10 +11,12 @@
 //! | `/v1/params` | GET | read* | the controller parameters, `ETag` = their revision |
 //! | `/v1/params` | PUT | params.write | replace them, validated as a whole |
 //! | `/v1/vehicles`, `/v1/vehicles/{id}` | GET | read* | mode, reason, perception age, last command |
+//! | `/v1/fleet/events` | GET | read* | the same as server-sent events: the fleet, then what changes |
 //! | `/v1/audit?limit=&before=` | GET | audit.read | who changed what, newest first |
 //! | `/healthz`, `/readyz` | GET | | liveness; readiness (503 until the service is ready) |
 //! | `/metrics` | GET | read* | Prometheus text |
 //! | `/openapi.json`, `/docs` | GET | | the OpenAPI 3.1 document, a page that renders it (its files at `/docs/{file}`) |
+//! | `/console` | GET | | the operator's console (its files at `/console/{file}`) |
 //!
 //! The token column is the scope a request's token must grant. read*: only when the
 //! controller runs with `--api-reads-need-token`; without it anyone who reaches the port
@@ -47,6 +49,7 @@
 //! the control loop's Zenoh sessions and store need.
 
 mod auth;
+mod console;
 mod error;
 mod extract;
 mod openapi;
@@ -81,6 +84,7 @@ pub use extract::{
 };
 pub use openapi::{openapi, ApiDoc, DOCS_HTML};
 pub use ops::DEFAULT_AUDIT_PAGE;
+pub use vehicles::{EVENTS_INTERVAL, LIVE_PERCEPTION_S, MAX_EVENT_STREAMS};
 
 use crate::fleet::{Fleet, Now};
 use crate::metrics::Metrics;
@@ -260,6 +264,7 @@ pub fn router(state: ApiState) -> Router {
         )
         .route("/v1/params", get(params::get).put(params::put))
         .route("/v1/vehicles", get(vehicles::list))
+        .route("/v1/fleet/events", get(vehicles::events))
         .route("/v1/vehicles/{id}", get(vehicles::get))
         .route("/v1/audit", get(ops::audit))
         .route("/healthz", get(ops::healthz))
@@ -268,10 +273,14 @@ pub fn router(state: ApiState) -> Router {
         .route("/openapi.json", get(openapi::json))
         .route("/docs", get(openapi::docs))
         .route("/docs/{file}", get(openapi::docs_asset))
+        .route("/console", get(console::page))
+        .route("/console/", get(console::page_with_slash))
+        .route("/console/{file}", get(console::file))
         // After the routes: it applies to the method routers registered before it.
         .method_not_allowed_fallback(method_not_allowed)
         .fallback(not_found)
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(axum::Extension(vehicles::EventStreams::default()))
         .layer(middleware::from_fn(log_request))
         .with_state(state)
 }
@@ -360,10 +369,14 @@ async fn serve_on(
         let scheme = if tls.is_some() { "https" } else { "http" };
         tracing::info!(%addr, scheme, ?limits, "operator HTTP API listening");
     }
-    let app = router(state).layer(axum::Extension(BodyReadTimeout(limits.body_read_timeout)));
     let slots = Arc::new(tokio::sync::Semaphore::new(limits.max_connections.max(1)));
     // Dropping the sender tells every connection to finish its request and close.
     let (closing, closing_seen) = tokio::sync::watch::channel(());
+    let app = router(state)
+        .layer(axum::Extension(BodyReadTimeout(limits.body_read_timeout)))
+        .layer(axum::Extension(vehicles::StreamsClosing(
+            closing_seen.clone(),
+        )));
     let mut connections = tokio::task::JoinSet::new();
     let mut shutdown = pin!(shutdown);
     loop {

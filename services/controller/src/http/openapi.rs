@@ -57,6 +57,7 @@ use crosswalk_law::rule_table::RuleTable;
         super::ops::metrics,
         json,
         docs,
+        super::console::page,
     ),
     components(schemas(
         ErrorBody,
@@ -65,6 +66,7 @@ use crosswalk_law::rule_table::RuleTable;
         ZoneDoc,
         ObligationDoc,
         EffectiveRuleDoc,
+        ShippedRuleDoc,
         RuleListDoc,
         ParamsDoc,
         DecisionProfileDoc,
@@ -406,6 +408,22 @@ pub struct EffectiveRuleDoc {
     pub overridden: bool,
     /// The override's revision (0: the shipped row); the ETag.
     pub revision: u64,
+    /// The shipped table's row, in force when there is no override.
+    pub shipped: ShippedRuleDoc,
+}
+
+/// A state's row of the shipped rule table.
+#[derive(ToSchema)]
+#[schema(as = ShippedRule)]
+pub struct ShippedRuleDoc {
+    pub rule: RuleDoc,
+    /// False where the research found no statute text (ND, WV): the rule is the
+    /// conservative default (stop, full roadway), not the law.
+    pub verified: bool,
+    /// The statute the rule comes from, as the research cites it.
+    pub statute: String,
+    /// Where the research read it.
+    pub sources: Vec<String>,
 }
 
 /// `GET /v1/rules`.

@@ -1280,6 +1280,7 @@ async fn openapi_lists_every_route_and_docs_renders_it() {
         ("/metrics", &["get"]),
         ("/openapi.json", &["get"]),
         ("/docs", &["get"]),
+        ("/console", &["get"]),
     ];
     let paths = doc["paths"].as_object().unwrap();
     assert_eq!(
@@ -1308,7 +1309,7 @@ async fn openapi_lists_every_route_and_docs_renders_it() {
     ids.sort_unstable();
     ids.dedup();
     assert_eq!(ids.len(), count, "{ids:?}");
-    assert_eq!(count, 15);
+    assert_eq!(count, 16);
     // Writes and the audit log declare the bearer scheme.
     assert_eq!(
         doc["components"]["securitySchemes"]["bearer"]["scheme"],
@@ -1597,4 +1598,223 @@ async fn serves_over_tcp_and_shuts_down_gracefully() {
     assert!(result.is_ok(), "{result:?}");
     // Nothing listens any more.
     assert!(client.get(format!("{base}/healthz")).send().await.is_err());
+}
+
+/// Reads a server-sent event stream's next event: its `event:` name and `data:` JSON.
+async fn next_event(response: &mut reqwest::Response, buffer: &mut String) -> (String, Value) {
+    loop {
+        if let Some(end) = buffer.find("\n\n") {
+            let block: String = buffer.drain(..end + 2).collect();
+            let mut kind = String::new();
+            let mut data = String::new();
+            for line in block.lines() {
+                if let Some(name) = line.strip_prefix("event:") {
+                    kind = name.trim().to_owned();
+                } else if let Some(text) = line.strip_prefix("data:") {
+                    data.push_str(text.trim_start());
+                }
+            }
+            if data.is_empty() {
+                // A keep-alive comment.
+                continue;
+            }
+            return (kind, serde_json::from_str(&data).unwrap());
+        }
+        let chunk = tokio::time::timeout(Duration::from_secs(10), response.chunk())
+            .await
+            .expect("no event within 10 s")
+            .unwrap()
+            .expect("the stream ended");
+        buffer.push_str(std::str::from_utf8(&chunk).unwrap());
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_fleet_events_send_the_fleet_then_only_what_changes_and_end_at_shutdown() {
+    let api = Api::new("fleet-events");
+    assert_eq!(mode_after_perception(&api, 1), wire::Mode::Driving);
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(serve(listener, api.state.clone(), async move {
+        let _ = stopped.await;
+    }));
+    let client = reqwest::Client::builder().no_proxy().build().unwrap();
+    let url = format!("http://{addr}/v1/fleet/events");
+    let mut stream = client.get(&url).send().await.unwrap();
+    assert_eq!(stream.status(), reqwest::StatusCode::OK);
+    assert_eq!(
+        stream.headers()["content-type"].to_str().unwrap(),
+        "text/event-stream"
+    );
+    let mut buffer = String::new();
+    let (kind, first) = next_event(&mut stream, &mut buffer).await;
+    assert_eq!(kind, "snapshot");
+    assert_eq!(first["vehicles"].as_array().unwrap().len(), 1, "{first}");
+    assert_eq!(first["vehicles"][0]["vehicle_id"], "car-1");
+    assert_eq!(first["vehicles"][0]["mode"], "driving");
+
+    // A second vehicle joins and the first changes mode: only those are sent.
+    let rule = json!({"obligation": "stop", "zone": {"kind": "full_roadway"}});
+    assert_eq!(
+        api.write(Method::PUT, "/v1/rules/CA", &rule).await.status,
+        StatusCode::OK
+    );
+    let now = Now {
+        mono_ns: 40_000_000,
+        wall_ns: WALL_NS,
+    };
+    let settings = api.state.settings.snapshot();
+    assert_ne!(mode_after_perception(&api, 2), wire::Mode::Driving);
+    let mut second = wire::Perception::decode(perception(1).as_slice()).unwrap();
+    second.vehicle_id = "car-2".into();
+    assert!(matches!(
+        api.state
+            .fleet
+            .on_perception("car-2", &second.encode_to_vec(), &settings, now),
+        PerceptionOutcome::Applied(_)
+    ));
+    let (kind, changes) = next_event(&mut stream, &mut buffer).await;
+    assert_eq!(kind, "changes");
+    let ids: Vec<&str> = changes["vehicles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["vehicle_id"].as_str().unwrap())
+        .collect();
+    assert_eq!(ids, ["car-1", "car-2"], "{changes}");
+    assert_ne!(changes["vehicles"][0]["mode"], "driving", "{changes}");
+    assert!(changes.get("removed").is_none(), "{changes}");
+
+    // A vehicle forgotten is sent as removed, and the other, unchanged, is not sent.
+    assert!(api.state.fleet.forget("car-2"));
+    let (kind, changes) = next_event(&mut stream, &mut buffer).await;
+    assert_eq!(kind, "changes");
+    assert_eq!(changes["vehicles"], json!([]), "{changes}");
+    assert_eq!(changes["removed"], json!(["car-2"]), "{changes}");
+
+    // The streams are bounded: with one open, seven more, then the ninth is refused.
+    let mut open = Vec::new();
+    for _ in 1..crosswalk_controller::http::MAX_EVENT_STREAMS {
+        let extra = client.get(&url).send().await.unwrap();
+        assert_eq!(extra.status(), reqwest::StatusCode::OK);
+        open.push(extra);
+    }
+    let refused = client.get(&url).send().await.unwrap();
+    assert_eq!(refused.status(), reqwest::StatusCode::SERVICE_UNAVAILABLE);
+    let error: Value = refused.json().await.unwrap();
+    assert_eq!(error["error"], "too_many_streams");
+    // A stream closed by its client frees its slot.
+    drop(open.pop());
+    let mut freed = None;
+    for _ in 0..100 {
+        let again = client.get(&url).send().await.unwrap();
+        if again.status() == reqwest::StatusCode::OK {
+            freed = Some(again);
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(freed.is_some(), "a closed stream's slot was never freed");
+
+    // Open streams do not hold the server up when it stops: they end.
+    stop.send(()).unwrap();
+    let result = tokio::time::timeout(Duration::from_secs(10), server)
+        .await
+        .expect("serve did not stop within 10 s with event streams open")
+        .unwrap();
+    assert!(result.is_ok(), "{result:?}");
+}
+
+#[tokio::test]
+async fn the_console_is_served_from_the_binary_by_relative_urls_under_a_strict_policy() {
+    let api = Api::new("console");
+    let reply = api.get("/console").await;
+    assert_eq!(reply.status, StatusCode::OK);
+    assert!(reply
+        .header("content-type")
+        .is_some_and(|t| t.starts_with("text/html")));
+    let policy = reply
+        .header("content-security-policy")
+        .unwrap_or_default()
+        .to_owned();
+    // The page may load and talk to this server only.
+    for directive in [
+        "default-src 'none'",
+        "script-src 'self'",
+        "connect-src 'self'",
+    ] {
+        assert!(policy.contains(directive), "{policy}");
+    }
+    let html = String::from_utf8(reply.body.clone()).unwrap();
+    assert!(
+        !html.contains("http://") && !html.contains("https://"),
+        "{html}"
+    );
+    let mut loaded: Vec<String> = ["src=\"", "href=\""]
+        .iter()
+        .flat_map(|attribute| {
+            html.match_indices(attribute)
+                .map(|(i, _)| {
+                    html[i + attribute.len()..]
+                        .split('"')
+                        .next()
+                        .unwrap_or_default()
+                        .to_owned()
+                })
+                .collect::<Vec<_>>()
+        })
+        .filter(|url| !url.starts_with('#'))
+        .collect();
+    loaded.sort();
+    assert_eq!(
+        loaded,
+        [
+            "console/console.css",
+            "console/console.js",
+            "docs",
+            "openapi.json"
+        ],
+        "{html}"
+    );
+    for url in &loaded {
+        let reply = api.get(&format!("/{url}")).await;
+        assert_eq!(reply.status, StatusCode::OK, "{url}");
+    }
+    // The script asks the API by relative URLs too, so a path prefix keeps working.
+    let script = String::from_utf8(api.get("/console/console.js").await.body).unwrap();
+    // The SVG namespace is a name, not a place the page loads from.
+    let script = script.replace("\"http://www.w3.org/2000/svg\"", "SVG_NS");
+    for absolute in [
+        "fetch(\"/",
+        "fetch('/",
+        "\"/v1/",
+        "'/v1/",
+        "http://",
+        "https://",
+    ] {
+        assert!(!script.contains(absolute), "the script has {absolute}");
+    }
+    // The map has one shape for each jurisdiction of the shipped table, by its code.
+    let map = api.get("/console/us-states.svg").await;
+    assert_eq!(map.header("content-type"), Some("image/svg+xml"));
+    let svg = String::from_utf8(map.body).unwrap();
+    let mut drawn: Vec<&str> = svg
+        .match_indices("<path class=\"state\" data-state=\"")
+        .map(|(i, prefix)| &svg[i + prefix.len()..i + prefix.len() + 2])
+        .collect();
+    drawn.sort_unstable();
+    let mut table: Vec<String> = RuleTable::shipped()
+        .iter()
+        .map(|row| row.state_code.as_str().to_owned())
+        .collect();
+    table.sort_unstable();
+    assert_eq!(drawn, table);
+    api.get("/console/index.html")
+        .await
+        .assert_error(StatusCode::NOT_FOUND, "not_found");
+    // `/console/` would resolve the page's relative URLs one level too deep.
+    let slash = api.get("/console/").await;
+    assert_eq!(slash.status, StatusCode::PERMANENT_REDIRECT);
+    assert_eq!(slash.header("location"), Some("../console"));
 }
