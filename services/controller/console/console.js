@@ -635,9 +635,14 @@ setInterval(() => {
 
 const audit = { pages: [null], index: 0, next: null };
 
-function brief(value) {
-  if (value === null || value === undefined) return "—";
+function brief(value, other, target) {
+  if (value === null || value === undefined) return target === "params" ? "the defaults" : "—";
   if (value.obligation && value.zone) return describeRule(value);
+  // Parameters: only the fields that differ from the other side of the change.
+  if (other && typeof other === "object") {
+    const changed = Object.keys(value).filter((key) => JSON.stringify(value[key]) !== JSON.stringify(other[key]));
+    if (changed.length) return changed.map((key) => `${key}: ${JSON.stringify(value[key])}`).join("\n");
+  }
   return JSON.stringify(value);
 }
 
@@ -659,8 +664,8 @@ async function loadAudit() {
       el("td", { text: entry.actor }),
       el("td", {}, el("code", { text: entry.action }), " ", entry.target),
       el("td", { class: "num", text: entry.revision }),
-      el("td", { class: "json", text: brief(entry.before) }),
-      el("td", { class: "json", text: brief(entry.after) })));
+      el("td", { class: "json", text: brief(entry.before, entry.after, entry.target) }),
+      el("td", { class: "json", text: brief(entry.after, entry.before, entry.target) })));
     $("#audit-table tbody").replaceChildren(...rows);
     setStatus(status, body.entries.length ? `Page ${audit.index + 1}, newest first.` : "No changes recorded.");
     $("#audit-newer").disabled = audit.index === 0;
