@@ -70,6 +70,9 @@ async fn schemathesis_finds_nothing_the_document_does_not_promise() {
             .arg("--report-dir")
             .arg(&reports)
             .env("SCHEMATHESIS_HOOKS", python.join("schemathesis_hooks.py"))
+            // The hooks read the writes back.
+            .env("CROSSWALK_API_BASE", &base)
+            .env("CROSSWALK_API_TOKEN", TOKEN)
             .output()
             .expect("python3 runs")
     })

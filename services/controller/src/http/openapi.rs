@@ -3,14 +3,14 @@
 //!
 //! The law's types live in `crosswalk-law`, which knows nothing of HTTP, so their
 //! schemas are described here by mirror types (`*Doc`, never built, only read by
-//! `utoipa`). The integration tests check every mirror against what the API actually
-//! returns, so a field added to the law without its mirror fails the build's tests.
+//! `utoipa`). schemathesis (`tests/tests/suite/api_conformance.rs`) checks every
+//! response against its mirror, so a field added to the law without its mirror fails
+//! the tests.
 //!
 //! The mirrors state the validators' ranges as `minimum`/`maximum` (a generated client
 //! can check them before sending) and `deny_unknown_fields` as `additionalProperties:
-//! false`. `tests/integration/http_schema.rs` sends values at, just inside and just
-//! outside every documented bound, so a bound here that drifts from its validator fails
-//! the tests.
+//! false`. schemathesis's coverage phase sends values at and just outside every
+//! documented bound, so a bound here that drifts from its validator fails the tests.
 
 // The mirrors only describe JSON; nothing constructs them.
 #![allow(dead_code)]

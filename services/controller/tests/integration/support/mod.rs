@@ -1,4 +1,4 @@
-//! What `http_schema.rs` and `http_limits.rs` share: an `ApiState` on a fresh store in its
+//! What `http_refusals.rs` and `http_limits.rs` share: an `ApiState` on a fresh store in its
 //! own temp directory, loaded as the service loads it, with two tokens configured.
 
 // Each module of the suite uses a different part of this one.
