@@ -24,6 +24,7 @@
 //! Needs `chromium` and `chromedriver` (Debian's `chromium` and `chromium-driver`;
 //! `deploy/local/install-test-tools.sh` installs them).
 
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -198,6 +199,7 @@ impl Place {
             .arg(format!("--log-path={}", log.display()))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
+            .process_group(0)
             .spawn()
             .unwrap_or_else(|e| {
                 panic!("chromedriver does not start ({e}): install chromium and chromium-driver (deploy/local/install-test-tools.sh)")
@@ -214,12 +216,15 @@ impl Drop for Place {
     }
 }
 
-/// Kills chromedriver (and so its Chromium) when the test ends, however it ends.
+/// Kills chromedriver and the Chromium it started when the test ends, however it
+/// ends: chromedriver leads a process group of its own, which its browsers join, and
+/// a failed test never asks the browser to quit.
 struct Reaper(Child);
 
 impl Drop for Reaper {
     fn drop(&mut self) {
-        let _ = self.0.kill();
+        let group = format!("-{}", self.0.id());
+        let _ = Command::new("kill").args(["-KILL", "--", &group]).status();
         let _ = self.0.wait();
     }
 }
