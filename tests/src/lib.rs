@@ -76,6 +76,25 @@ pub fn service_config(endpoint: &str, extra: &[&str]) -> ServiceConfig {
         .unwrap_or_else(|e| panic!("config: {e}"))
 }
 
+/// A workspace binary: `cargo test --workspace` builds the services' binaries beside
+/// the test executables' `deps/` folder.
+pub fn workspace_bin(name: &str) -> std::path::PathBuf {
+    let dir = match std::env::var_os("CROSSWALK_BIN_DIR") {
+        Some(dir) => std::path::PathBuf::from(dir),
+        None => std::env::current_exe()
+            .ok()
+            .and_then(|exe| Some(exe.parent()?.parent()?.to_path_buf()))
+            .unwrap_or_else(|| panic!("cannot locate the target directory")),
+    };
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} is missing: run `cargo test --workspace` (it builds the service binaries) or set CROSSWALK_BIN_DIR",
+        path.display()
+    );
+    path
+}
+
 /// A fresh, empty directory under the system's temp dir.
 pub fn temp_dir(tag: &str) -> std::path::PathBuf {
     use std::sync::atomic::{AtomicU64, Ordering};

@@ -42,6 +42,8 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use zenoh::sample::Sample;
 use zenoh::{Config, Session, Wait};
 
+use crosswalk_tests::workspace_bin;
+
 const STALE_MS: u64 = 200;
 /// How long each command holds on the vehicle (the controllers' `--command-horizon-ms`).
 const HORIZON_MS: u64 = 200;
@@ -55,25 +57,6 @@ fn repo_root() -> PathBuf {
         .parent()
         .unwrap_or_else(|| panic!("tests/ has no parent"))
         .to_path_buf()
-}
-
-/// A workspace binary: `cargo test --workspace` builds the services' binaries beside
-/// the test executables' `deps/` folder.
-fn workspace_bin(name: &str) -> PathBuf {
-    let dir = match std::env::var_os("CROSSWALK_BIN_DIR") {
-        Some(dir) => PathBuf::from(dir),
-        None => std::env::current_exe()
-            .ok()
-            .and_then(|exe| Some(exe.parent()?.parent()?.to_path_buf()))
-            .unwrap_or_else(|| panic!("cannot locate the target directory")),
-    };
-    let path = dir.join(name);
-    assert!(
-        path.is_file(),
-        "{} is missing: run `cargo test --workspace` (it builds the service binaries) or set CROSSWALK_BIN_DIR",
-        path.display()
-    );
-    path
 }
 
 fn wall_ns() -> u64 {

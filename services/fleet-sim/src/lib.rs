@@ -17,6 +17,7 @@ pub mod pedestrian;
 pub mod perception;
 pub mod plant;
 pub mod scenario;
+pub mod shard;
 pub mod study;
 pub mod sweep;
 pub mod trial;

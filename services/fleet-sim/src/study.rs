@@ -3,9 +3,11 @@
 //! gap-acceptance model, run on every core. Each crossing's gap comes from its own
 //! seeded stream, so the results do not depend on how the work was split.
 
+use std::ops::Range;
+
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crosswalk_law::policy::pomdp::{PedestrianRates, PomdpError, QmdpPolicy};
 use crosswalk_law::policy::{HybridLaw, PolicyKind};
@@ -18,7 +20,7 @@ use crate::trial::{SharedApproach, TrialConfig, TrialOutcome};
 
 /// A method the study compares: the hybrid controller with either decision profile,
 /// or the POMDP baseline (SPEC section 6).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
     /// The hybrid controller, `paper` decision profile.
@@ -166,6 +168,7 @@ pub fn run_study(
     let params = study_params(decision)?;
     Ok(run_cases(
         crossings,
+        0..crossings,
         decision.into(),
         &params,
         &HybridLaw,
@@ -184,21 +187,39 @@ pub fn run_method(
     seed: u64,
     threads: usize,
 ) -> Result<Vec<StudyCrossing>, StudyError> {
+    run_method_part(crossings, 0..crossings, method, rule, seed, threads)
+}
+
+/// Crossings `indices` of a `crossings`-crossing study of `method`: exactly those rows
+/// of [`run_method`]'s answer, whichever machine runs them.
+pub fn run_method_part(
+    crossings: usize,
+    indices: Range<usize>,
+    method: Method,
+    rule: RightOfWayRule,
+    seed: u64,
+    threads: usize,
+) -> Result<Vec<StudyCrossing>, StudyError> {
+    let indices = indices.start.min(crossings)..indices.end.min(crossings);
+    let params = method_params(method)?;
     match method.decision() {
-        Some(decision) => Ok(run_study(crossings, decision, rule, seed, threads)?),
+        Some(_) => Ok(run_cases(
+            crossings, indices, method, &params, &HybridLaw, rule, seed, threads,
+        )),
         None => {
-            let params = method_params(method)?;
             let rates = PedestrianRates::shipped().map_err(PomdpError::from)?;
             let policy = QmdpPolicy::solve(&params, &rates)?;
             Ok(run_cases(
-                crossings, method, &params, &policy, rule, seed, threads,
+                crossings, indices, method, &params, &policy, rule, seed, threads,
             ))
         }
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_cases<P>(
     crossings: usize,
+    indices: Range<usize>,
     method: Method,
     params: &Params,
     policy: &P,
@@ -227,7 +248,8 @@ where
             outcome: approaches[index % CASES.len()].run(config.accepted_gap_s, policy),
         }
     };
-    crate::parallel::map_indexed(crossings, threads, run_one)
+    let start = indices.start;
+    crate::parallel::map_indexed(indices.len(), threads, |i| run_one(start + i))
 }
 
 fn percentile(values: &mut [f64], q: f64) -> f64 {

@@ -74,3 +74,137 @@ fn each_study_crossing_is_its_set_up_run_alone() {
         }
     }
 }
+
+/// Every file under `dir`, by its path relative to it.
+fn files_under(dir: &std::path::Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let mut files = std::collections::BTreeMap::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(at) = pending.pop() {
+        for entry in std::fs::read_dir(&at).unwrap_or_else(|e| panic!("{}: {e}", at.display())) {
+            let path = entry.unwrap_or_else(|e| panic!("{e}")).path();
+            if path.is_dir() {
+                pending.push(path);
+            } else {
+                let name = path.strip_prefix(dir).unwrap().display().to_string();
+                files.insert(name, std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    files
+}
+
+fn simulator(args: &[&str]) -> std::process::Child {
+    std::process::Command::new(crosswalk_tests::workspace_bin("crosswalk-fleet-sim"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("crosswalk-fleet-sim {args:?}: {e}"))
+}
+
+fn finished(child: std::process::Child, what: &str) -> (bool, String) {
+    let out = child
+        .wait_with_output()
+        .unwrap_or_else(|e| panic!("{what}: {e}"));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+/// What a Kubernetes Indexed Job does: N processes each run their part of the same
+/// seeded study, and `merge` joins them. The tables, the summary and the figures are
+/// the single run's, byte for byte, with every method (the POMDP's too).
+#[test]
+fn a_study_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_byte() {
+    let root = crosswalk_tests::temp_dir("study-shards");
+    let (single, parts, merged) = (root.join("single"), root.join("parts"), root.join("merged"));
+    let (single_s, parts_s, merged_s) = (
+        single.display().to_string(),
+        parts.display().to_string(),
+        merged.display().to_string(),
+    );
+    let common = [
+        "study",
+        "--crossings",
+        "203",
+        "--seed",
+        "5",
+        "--state",
+        "NY",
+    ];
+    let whole = simulator(&[&common[..], &["--out", &single_s]].concat());
+    let shards: Vec<(String, std::process::Child)> = (0..3)
+        .map(|k| {
+            let shard = format!("{k}/3");
+            let child = simulator(&[&common[..], &["--shard", &shard, "--out", &parts_s]].concat());
+            (shard, child)
+        })
+        .collect();
+    let (ok, text) = finished(whole, "the single run");
+    assert!(ok, "the single run: {text}");
+    for (shard, child) in shards {
+        let (ok, text) = finished(child, &shard);
+        assert!(ok, "part {shard}: {text}");
+        assert!(text.starts_with(&format!("part {shard}: ")), "{text}");
+    }
+    let (ok, text) = finished(
+        simulator(&["merge", "--parts", &parts_s, "--out", &merged_s]),
+        "merge",
+    );
+    assert!(ok, "merge: {text}");
+    assert!(text.starts_with("609 crossings from 3 parts"), "{text}");
+
+    let single_files = files_under(&single);
+    let merged_files = files_under(&merged);
+    assert!(single_files.contains_key("study.csv") && single_files.contains_key("summary.json"));
+    assert_eq!(
+        single_files.keys().collect::<Vec<_>>(),
+        merged_files.keys().collect::<Vec<_>>(),
+        "the same files"
+    );
+    for (name, bytes) in &single_files {
+        assert!(
+            merged_files[name] == *bytes,
+            "{name} differs from the single run's"
+        );
+    }
+
+    // A part missing, or one from another study, is refused by name, and nothing merged.
+    let part = parts.join("study-part-00001-of-00003.json");
+    let kept = std::fs::read(&part).unwrap();
+    std::fs::remove_file(&part).unwrap();
+    let (ok, text) = finished(
+        simulator(&[
+            "merge",
+            "--parts",
+            &parts_s,
+            "--out",
+            &root.join("incomplete").display().to_string(),
+        ]),
+        "merge without part 1",
+    );
+    assert!(!ok && text.contains("part 1/3 is missing"), "{text}");
+    assert!(!root.join("incomplete").exists());
+    let other = String::from_utf8(kept)
+        .unwrap()
+        .replacen("\"seed\": 5", "\"seed\": 6", 1);
+    std::fs::write(&part, other).unwrap();
+    let (ok, text) = finished(
+        simulator(&[
+            "merge",
+            "--parts",
+            &parts_s,
+            "--out",
+            &root.join("mixed").display().to_string(),
+        ]),
+        "merge with another seed's part",
+    );
+    assert!(
+        !ok && text.contains("its seed is 6, the other parts' 5"),
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -16,12 +16,14 @@ use crosswalk_law::{DecisionProfile, ParamsError, RightOfWayRule};
 use crate::bus::BusError;
 use crate::figures::FigureError;
 use crate::output::OutputError;
+use crate::shard::MergeError;
 use crate::study::StudyError;
 
 mod bench;
 mod bus;
 mod envelope;
 mod fit_pedestrian;
+mod merge;
 mod paper_trials;
 mod run;
 mod solve_pomdp;
@@ -71,6 +73,9 @@ enum Command {
     Envelope(envelope::EnvelopeArgs),
     /// Sweep accepted gaps over the paper's four cases with the simulation table.
     Sweep(sweep::SweepArgs),
+    /// Join the parts of a sharded study (`study --shard K/N`) into the single run's
+    /// tables, summary and figures.
+    Merge(merge::MergeArgs),
 }
 
 /// Why a command did not complete.
@@ -87,6 +92,8 @@ pub(crate) enum CliError {
     Figure(#[from] FigureError),
     #[error("the study: {0}")]
     Study(#[from] StudyError),
+    #[error("merging the parts: {0}")]
+    Merge(#[from] MergeError),
     #[error("the POMDP: {0}")]
     Pomdp(#[from] PomdpError),
     #[error("solving the POMDP: {0}")]
@@ -148,6 +155,7 @@ fn dispatch(command: Command, out: &mut dyn Write) -> Result<(), CliError> {
         Command::SolvePomdp(args) => solve_pomdp::run(args, out),
         Command::Envelope(args) => envelope::run(args, out),
         Command::Sweep(args) => sweep::run(args, out),
+        Command::Merge(args) => merge::run(args, out),
     }
 }
 

@@ -19,8 +19,9 @@ use super::{
 };
 use crate::bus::{BusArgs, BusError, BusOptions, OperatorApi};
 use crate::bus_study::{check_controllers, run_study_via_bus, LockStep};
-use crate::output::write_crossings;
-use crate::study::{method_params, run_method, Method, StudyCase, StudyCrossing};
+use crate::output::{create_dir, write_crossings, write_json};
+use crate::shard::{Shard, StudyPart};
+use crate::study::{method_params, run_method, run_method_part, Method, StudyCase, StudyCrossing};
 
 /// A method of the study: the hybrid controller with a decision profile, or the POMDP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -70,8 +71,14 @@ pub(crate) struct StudyArgs {
     #[arg(long, default_value = "CA")]
     state: String,
     /// Write study.csv (one row per crossing), summary.json and the figures here.
+    /// With --shard, the part's file (study-part-K-of-N.json) instead.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Run only part K of N (0-based) of the same study: each method's crossings
+    /// K*C/N up to (K+1)*C/N, into --out. `merge` joins the parts into what the
+    /// single run writes. In-process only.
+    #[arg(long, value_parser = Shard::parse)]
+    shard: Option<Shard>,
     #[arg(long)]
     json: bool,
     #[command(flatten)]
@@ -130,13 +137,33 @@ impl LockStepArgs {
     }
 }
 
+/// `summary.json`: what the crossings did, the same for the same study however it was
+/// run (its speed is in the `--json` report only).
 #[derive(Serialize)]
-struct StudySummary {
+pub(crate) struct StudySummary {
     crossings: usize,
-    crossings_per_s: f64,
     via: Via,
     seed: u64,
     cases: Vec<StudyCase>,
+}
+
+impl StudySummary {
+    pub(crate) fn in_process(all: &[StudyCrossing], seed: u64) -> StudySummary {
+        StudySummary {
+            crossings: all.len(),
+            via: Via::InProcess,
+            seed,
+            cases: crate::study::summarise(all),
+        }
+    }
+}
+
+/// What `--json` prints: the summary and how fast it ran.
+#[derive(Serialize)]
+struct StudyReport<'a> {
+    crossings_per_s: f64,
+    #[serde(flatten)]
+    summary: &'a StudySummary,
 }
 
 pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> {
@@ -155,6 +182,21 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
     requested.dedup();
     let threads = threads();
     let seed = args.seed;
+    if let Some(shard) = args.shard {
+        if args.via != Via::InProcess {
+            return Err(usage("--shard runs in-process only"));
+        }
+        let Some(dir) = &args.out else {
+            return Err(usage("--shard needs --out, where the part's file goes"));
+        };
+        let methods = if requested.is_empty() {
+            Method::ALL.to_vec()
+        } else {
+            requested
+        };
+        let state = code.to_string();
+        return run_part(dir, shard, crossings, methods, rule, state, seed, out);
+    }
     let started = Instant::now();
     let all = match args.via {
         Via::InProcess => {
@@ -177,17 +219,22 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
     let elapsed = started.elapsed().as_secs_f64();
     let summary = StudySummary {
         crossings: all.len(),
-        crossings_per_s: all.len() as f64 / elapsed.max(1e-9),
         via: args.via,
         seed,
         cases: crate::study::summarise(&all),
     };
+    let crossings_per_s = all.len() as f64 / elapsed.max(1e-9);
     if let Some(dir) = &args.out {
         write_study(dir, &all, &summary)?;
-        crate::figures::study_figures(&all, dir)?;
     }
     if args.json {
-        return print_json(out, &summary);
+        return print_json(
+            out,
+            &StudyReport {
+                crossings_per_s,
+                summary: &summary,
+            },
+        );
     }
     let how = match args.via {
         Via::InProcess => format!("{threads} threads"),
@@ -195,9 +242,59 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
     };
     writeln!(
         out,
-        "{} crossings in {elapsed:.2} s ({:.0} crossings/s, {how}), seed {seed}",
-        summary.crossings, summary.crossings_per_s
+        "{} crossings in {elapsed:.2} s ({crossings_per_s:.0} crossings/s, {how}), seed {seed}",
+        summary.crossings
     )?;
+    print_cases(out, &summary)
+}
+
+/// One part of a sharded study, into `dir`.
+#[allow(clippy::too_many_arguments)]
+fn run_part(
+    dir: &Path,
+    shard: Shard,
+    crossings: usize,
+    methods: Vec<Method>,
+    rule: RightOfWayRule,
+    state: String,
+    seed: u64,
+    out: &mut dyn Write,
+) -> Result<(), CliError> {
+    let threads = threads();
+    let started = Instant::now();
+    let range = shard.range(crossings);
+    let mut rows = Vec::new();
+    for &method in &methods {
+        rows.extend(run_method_part(
+            crossings,
+            range.clone(),
+            method,
+            rule,
+            seed,
+            threads,
+        )?);
+    }
+    let elapsed = started.elapsed().as_secs_f64();
+    create_dir(dir)?;
+    let path = dir.join(shard.file_name("study"));
+    write_json(
+        &path,
+        &StudyPart::new(seed, state, crossings, methods, shard, &rows),
+    )?;
+    writeln!(
+        out,
+        "part {shard}: crossings {}..{} of each method, {} in all, in {elapsed:.2} s ({:.0} crossings/s, {threads} threads), seed {seed}: {}",
+        range.start,
+        range.end,
+        rows.len(),
+        rows.len() as f64 / elapsed.max(1e-9),
+        path.display()
+    )?;
+    Ok(())
+}
+
+/// The study's table, a row per case and method.
+pub(crate) fn print_cases(out: &mut dyn Write, summary: &StudySummary) -> Result<(), CliError> {
     writeln!(out, "method   lane  side      crossings  collisions  uncleared  min dist  avg speed  p95 |a|  max |a|  hard braking  slowed  median decel (slowed)")?;
     for c in &summary.cases {
         writeln!(
@@ -221,7 +318,8 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
     Ok(())
 }
 
-fn write_study(
+/// `study.csv`, `summary.json` and the figures, into `dir`.
+pub(crate) fn write_study(
     dir: &Path,
     crossings: &[StudyCrossing],
     summary: &StudySummary,
@@ -244,6 +342,7 @@ fn write_study(
         rows,
         summary,
     )?;
+    crate::figures::study_figures(crossings, dir)?;
     Ok(())
 }
 
