@@ -76,6 +76,25 @@ pub fn write_json(path: &Path, value: &(impl Serialize + ?Sized)) -> Result<(), 
     })
 }
 
+/// Writes `value` as JSON on one line: for machine-read files too large to be read by
+/// eye (a study's parts).
+pub fn write_compact_json(
+    path: &Path,
+    value: &(impl Serialize + ?Sized),
+) -> Result<(), OutputError> {
+    let io = |source| OutputError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::create(path).map_err(io)?;
+    let mut writer = std::io::BufWriter::new(file);
+    serde_json::to_writer(&mut writer, value).map_err(|source| OutputError::Json {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    std::io::Write::flush(&mut writer).map_err(io)
+}
+
 /// Writes `<csv_name>` and `summary.json` into `dir`, creating it.
 pub fn write_table_and_summary<R, F>(
     dir: &Path,

@@ -136,10 +136,15 @@ fn a_study_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_
         "NY",
     ];
     let whole = simulator(&[&common[..], &["--out", &single_s]].concat());
+    // The last part reports as JSON.
     let shards: Vec<(String, std::process::Child)> = (0..3)
         .map(|k| {
             let shard = format!("{k}/3");
-            let child = simulator(&[&common[..], &["--shard", &shard, "--out", &parts_s]].concat());
+            let mut argv = [&common[..], &["--shard", &shard, "--out", &parts_s]].concat();
+            if k == 2 {
+                argv.push("--json");
+            }
+            let child = simulator(&argv);
             (shard, child)
         })
         .collect();
@@ -148,7 +153,16 @@ fn a_study_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_
     for (shard, child) in shards {
         let (ok, text) = finished(child, &shard);
         assert!(ok, "part {shard}: {text}");
-        assert!(text.starts_with(&format!("part {shard}: ")), "{text}");
+        if shard == "2/3" {
+            let report: serde_json::Value =
+                serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+            // Crossings 135..203 of each of the three methods.
+            assert_eq!(report["first_index"], 135, "{report}");
+            assert_eq!(report["end_index"], 203, "{report}");
+            assert_eq!(report["crossings"], 3 * 68, "{report}");
+        } else {
+            assert!(text.starts_with(&format!("part {shard}: ")), "{text}");
+        }
     }
     let (ok, text) = finished(
         simulator(&["merge", "--parts", &parts_s, "--out", &merged_s]),
@@ -190,7 +204,7 @@ fn a_study_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_
     assert!(!root.join("incomplete").exists());
     let other = String::from_utf8(kept)
         .unwrap()
-        .replacen("\"seed\": 5", "\"seed\": 6", 1);
+        .replacen("\"seed\":5", "\"seed\":6", 1);
     std::fs::write(&part, other).unwrap();
     let (ok, text) = finished(
         simulator(&[

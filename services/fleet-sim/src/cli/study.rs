@@ -19,7 +19,7 @@ use super::{
 };
 use crate::bus::{BusArgs, BusError, BusOptions, OperatorApi};
 use crate::bus_study::{check_controllers, run_study_via_bus, LockStep};
-use crate::output::{create_dir, write_crossings, write_json};
+use crate::output::{create_dir, write_compact_json, write_crossings};
 use crate::shard::{Shard, StudyPart};
 use crate::study::{method_params, run_method, run_method_part, Method, StudyCase, StudyCrossing};
 
@@ -195,7 +195,9 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
             requested
         };
         let state = code.to_string();
-        return run_part(dir, shard, crossings, methods, rule, state, seed, out);
+        return run_part(
+            dir, shard, crossings, methods, rule, state, seed, args.json, out,
+        );
     }
     let started = Instant::now();
     let all = match args.via {
@@ -258,6 +260,7 @@ fn run_part(
     rule: RightOfWayRule,
     state: String,
     seed: u64,
+    json: bool,
     out: &mut dyn Write,
 ) -> Result<(), CliError> {
     let threads = threads();
@@ -277,17 +280,32 @@ fn run_part(
     let elapsed = started.elapsed().as_secs_f64();
     create_dir(dir)?;
     let path = dir.join(shard.file_name("study"));
-    write_json(
+    write_compact_json(
         &path,
         &StudyPart::new(seed, state, crossings, methods, shard, &rows),
     )?;
+    let crossings_per_s = rows.len() as f64 / elapsed.max(1e-9);
+    if json {
+        return print_json(
+            out,
+            &serde_json::json!({
+                "shard": shard.to_string(),
+                "first_index": range.start,
+                "end_index": range.end,
+                "crossings": rows.len(),
+                "crossings_per_s": crossings_per_s,
+                "threads": threads,
+                "seed": seed,
+                "part": path,
+            }),
+        );
+    }
     writeln!(
         out,
-        "part {shard}: crossings {}..{} of each method, {} in all, in {elapsed:.2} s ({:.0} crossings/s, {threads} threads), seed {seed}: {}",
+        "part {shard}: crossings {}..{} of each method, {} in all, in {elapsed:.2} s ({crossings_per_s:.0} crossings/s, {threads} threads), seed {seed}: {}",
         range.start,
         range.end,
         rows.len(),
-        rows.len() as f64 / elapsed.max(1e-9),
         path.display()
     )?;
     Ok(())
