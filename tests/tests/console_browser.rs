@@ -286,6 +286,13 @@ fn truthy(value: &Value) -> bool {
     }
 }
 
+async fn goto(client: &Client, url: &str) {
+    client
+        .goto(url)
+        .await
+        .unwrap_or_else(|e| panic!("goto {url}: {e}"));
+}
+
 async fn text(client: &Client, selector: &str) -> String {
     client
         .find(Locator::Css(selector))
@@ -495,10 +502,7 @@ async fn an_operator_uses_the_console_in_a_browser_cut_off_from_all_but_the_cont
     let client = browser(&format!("http://{}:{DRIVER_PORT}", place.driver_ip)).await;
 
     // The rules: the map's 51 jurisdictions, each coloured by its rule.
-    client
-        .goto(&format!("{base}/console#rules"))
-        .await
-        .unwrap_or_else(|e| panic!("goto: {e}"));
+    goto(&client, &format!("{base}/console#rules")).await;
     let painted = until(
         &client,
         "the map painted",
@@ -644,10 +648,7 @@ async fn an_operator_uses_the_console_in_a_browser_cut_off_from_all_but_the_cont
     );
 
     // The parameters, with their ranges and units from the document.
-    client
-        .goto(&format!("{base}/console#params"))
-        .await
-        .unwrap_or_else(|e| panic!("goto: {e}"));
+    goto(&client, &format!("{base}/console#params")).await;
     let range = until(
         &client,
         "the parameters' form",
@@ -697,10 +698,7 @@ async fn an_operator_uses_the_console_in_a_browser_cut_off_from_all_but_the_cont
     );
 
     // The fleet, live: a vehicle's mode change shows within a second.
-    client
-        .goto(&format!("{base}/console#fleet"))
-        .await
-        .unwrap_or_else(|e| panic!("goto: {e}"));
+    goto(&client, &format!("{base}/console#fleet")).await;
     until(
         &client,
         "the fleet listed, driving",
@@ -741,10 +739,7 @@ async fn an_operator_uses_the_console_in_a_browser_cut_off_from_all_but_the_cont
     screenshot(&client, "fleet").await;
 
     // The audit log, newest first, paged.
-    client
-        .goto(&format!("{base}/console#audit"))
-        .await
-        .unwrap_or_else(|e| panic!("goto: {e}"));
+    goto(&client, &format!("{base}/console#audit")).await;
     let rows = until(
         &client,
         "the audit log",
@@ -768,10 +763,7 @@ async fn an_operator_uses_the_console_in_a_browser_cut_off_from_all_but_the_cont
     screenshot(&client, "audit").await;
 
     // The API reference renders from the binary's own Swagger UI.
-    client
-        .goto(&format!("{base}/docs"))
-        .await
-        .unwrap_or_else(|e| panic!("goto: {e}"));
+    goto(&client, &format!("{base}/docs")).await;
     let operations = until(
         &client,
         "the API reference",
@@ -783,20 +775,14 @@ async fn an_operator_uses_the_console_in_a_browser_cut_off_from_all_but_the_cont
 
     // Behind a path-prefixing proxy: the same page from /ops/console, map and fleet.
     let proxied = format!("http://{}:{proxy_port}/ops/console", place.host_ip);
-    client
-        .goto(&format!("{proxied}#fleet"))
-        .await
-        .unwrap_or_else(|e| panic!("goto: {e}"));
+    goto(&client, &format!("{proxied}#fleet")).await;
     until(
         &client,
         "the fleet behind the proxy",
         "return document.querySelectorAll('#fleet-table tbody tr').length === 3;",
     )
     .await;
-    client
-        .goto(&format!("{proxied}#rules"))
-        .await
-        .unwrap_or_else(|e| panic!("goto: {e}"));
+    goto(&client, &format!("{proxied}#rules")).await;
     until(
         &client,
         "the map behind the proxy",
@@ -821,10 +807,7 @@ async fn an_operator_uses_the_console_in_a_browser_cut_off_from_all_but_the_cont
         }
     });
     // From a blank page: the console's own policy would refuse the fetch by itself.
-    client
-        .goto("about:blank")
-        .await
-        .unwrap_or_else(|e| panic!("goto: {e}"));
+    goto(&client, "about:blank").await;
     let reached = client
         .execute_async(
             "const done = arguments[arguments.length - 1]; \

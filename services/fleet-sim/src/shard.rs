@@ -15,9 +15,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::scenario::Side;
 use crate::study::{Method, StudyCrossing};
-use crate::trial::TrialOutcome;
 
 /// The `format` of a study part this simulator writes and reads.
 pub const STUDY_PART_FORMAT: &str = "crosswalk-study-part/1";
@@ -80,16 +78,6 @@ impl fmt::Display for Shard {
     }
 }
 
-/// One crossing of a part, as [`StudyCrossing`] holds it.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct PartRow {
-    pub index: usize,
-    pub method: Method,
-    pub lane: String,
-    pub side: Side,
-    pub outcome: TrialOutcome,
-}
-
 /// What one part of a study ran, and everything the merge checks the parts agree on.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StudyPart {
@@ -102,7 +90,7 @@ pub struct StudyPart {
     /// The methods, in the order the single run runs them.
     pub methods: Vec<Method>,
     pub shard: Shard,
-    pub rows: Vec<PartRow>,
+    pub rows: Vec<StudyCrossing>,
 }
 
 impl StudyPart {
@@ -112,7 +100,7 @@ impl StudyPart {
         crossings: usize,
         methods: Vec<Method>,
         shard: Shard,
-        rows: &[StudyCrossing],
+        rows: Vec<StudyCrossing>,
     ) -> StudyPart {
         StudyPart {
             format: STUDY_PART_FORMAT.into(),
@@ -121,16 +109,7 @@ impl StudyPart {
             crossings,
             methods,
             shard,
-            rows: rows
-                .iter()
-                .map(|c| PartRow {
-                    index: c.index,
-                    method: c.method,
-                    lane: c.lane.clone(),
-                    side: c.side,
-                    outcome: c.outcome.clone(),
-                })
-                .collect(),
+            rows,
         }
     }
 }
@@ -295,18 +274,7 @@ pub fn merge_study(parts: Vec<(PathBuf, StudyPart)>) -> Result<MergedStudy, Merg
     let mut rows = Vec::with_capacity(crossings * methods.len());
     for &method in &methods {
         for part in &parts {
-            rows.extend(
-                part.rows
-                    .iter()
-                    .filter(|r| r.method == method)
-                    .map(|r| StudyCrossing {
-                        index: r.index,
-                        method: r.method,
-                        lane: r.lane.clone(),
-                        side: r.side,
-                        outcome: r.outcome.clone(),
-                    }),
-            );
+            rows.extend(part.rows.iter().filter(|r| r.method == method).cloned());
         }
     }
     Ok(MergedStudy {

@@ -72,7 +72,7 @@ pub enum StudyError {
 }
 
 /// One crossing of the study.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StudyCrossing {
     pub index: usize,
     pub method: Method,

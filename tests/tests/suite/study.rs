@@ -121,11 +121,7 @@ fn finished(child: std::process::Child, what: &str) -> (bool, String) {
 fn a_study_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_byte() {
     let root = crosswalk_tests::temp_dir("study-shards");
     let (single, parts, merged) = (root.join("single"), root.join("parts"), root.join("merged"));
-    let (single_s, parts_s, merged_s) = (
-        single.display().to_string(),
-        parts.display().to_string(),
-        merged.display().to_string(),
-    );
+    let (single_s, parts_s) = (single.display().to_string(), parts.display().to_string());
     let common = [
         "study",
         "--crossings",
@@ -164,10 +160,14 @@ fn a_study_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_
             assert!(text.starts_with(&format!("part {shard}: ")), "{text}");
         }
     }
-    let (ok, text) = finished(
-        simulator(&["merge", "--parts", &parts_s, "--out", &merged_s]),
-        "merge",
-    );
+    let merge = |out: &std::path::Path| {
+        let out = out.display().to_string();
+        finished(
+            simulator(&["merge", "--parts", &parts_s, "--out", &out]),
+            &out,
+        )
+    };
+    let (ok, text) = merge(&merged);
     assert!(ok, "merge: {text}");
     assert!(text.starts_with("609 crossings from 3 parts"), "{text}");
 
@@ -190,32 +190,14 @@ fn a_study_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_
     let part = parts.join("study-part-00001-of-00003.json");
     let kept = std::fs::read(&part).unwrap();
     std::fs::remove_file(&part).unwrap();
-    let (ok, text) = finished(
-        simulator(&[
-            "merge",
-            "--parts",
-            &parts_s,
-            "--out",
-            &root.join("incomplete").display().to_string(),
-        ]),
-        "merge without part 1",
-    );
+    let (ok, text) = merge(&root.join("incomplete"));
     assert!(!ok && text.contains("part 1/3 is missing"), "{text}");
     assert!(!root.join("incomplete").exists());
     let other = String::from_utf8(kept)
         .unwrap()
         .replacen("\"seed\":5", "\"seed\":6", 1);
     std::fs::write(&part, other).unwrap();
-    let (ok, text) = finished(
-        simulator(&[
-            "merge",
-            "--parts",
-            &parts_s,
-            "--out",
-            &root.join("mixed").display().to_string(),
-        ]),
-        "merge with another seed's part",
-    );
+    let (ok, text) = merge(&root.join("mixed"));
     assert!(
         !ok && text.contains("its seed is 6, the other parts' 5"),
         "{text}"

@@ -336,7 +336,7 @@ async fn the_token_is_enforced_on_every_operation_that_needs_one() {
                 continue;
             }
             checked += 1;
-            let without = send(&app, request(op, &op.uri(None), None, None)).await;
+            let without = send(&app, provoking(op, 401).expect("a 401 request")).await;
             check_refusal(
                 &mut failures,
                 &format!("{} without a token", op.name()),
@@ -355,7 +355,7 @@ async fn the_token_is_enforced_on_every_operation_that_needs_one() {
                     op.name()
                 ));
             }
-            let wrong = send(&app, request(op, &op.uri(None), Some(WRONG_TOKEN), None)).await;
+            let wrong = send(&app, provoking(op, 403).expect("a 403 request")).await;
             check_refusal(
                 &mut failures,
                 &format!("{} with a wrong token", op.name()),

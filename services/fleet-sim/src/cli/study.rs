@@ -148,13 +148,18 @@ pub(crate) struct StudySummary {
 }
 
 impl StudySummary {
-    pub(crate) fn in_process(all: &[StudyCrossing], seed: u64) -> StudySummary {
+    fn new(all: &[StudyCrossing], via: Via, seed: u64) -> StudySummary {
         StudySummary {
             crossings: all.len(),
-            via: Via::InProcess,
+            via,
             seed,
             cases: crate::study::summarise(all),
         }
+    }
+
+    /// The summary of crossings run in-process, whole or in parts.
+    pub(crate) fn in_process(all: &[StudyCrossing], seed: u64) -> StudySummary {
+        StudySummary::new(all, Via::InProcess, seed)
     }
 }
 
@@ -219,12 +224,7 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
         }
     };
     let elapsed = started.elapsed().as_secs_f64();
-    let summary = StudySummary {
-        crossings: all.len(),
-        via: args.via,
-        seed,
-        cases: crate::study::summarise(&all),
-    };
+    let summary = StudySummary::new(&all, args.via, seed);
     let crossings_per_s = all.len() as f64 / elapsed.max(1e-9);
     if let Some(dir) = &args.out {
         write_study(dir, &all, &summary)?;
@@ -278,13 +278,14 @@ fn run_part(
         )?);
     }
     let elapsed = started.elapsed().as_secs_f64();
+    let count = rows.len();
     create_dir(dir)?;
     let path = dir.join(shard.file_name("study"));
     write_compact_json(
         &path,
-        &StudyPart::new(seed, state, crossings, methods, shard, &rows),
+        &StudyPart::new(seed, state, crossings, methods, shard, rows),
     )?;
-    let crossings_per_s = rows.len() as f64 / elapsed.max(1e-9);
+    let crossings_per_s = count as f64 / elapsed.max(1e-9);
     if json {
         return print_json(
             out,
@@ -292,7 +293,7 @@ fn run_part(
                 "shard": shard.to_string(),
                 "first_index": range.start,
                 "end_index": range.end,
-                "crossings": rows.len(),
+                "crossings": count,
                 "crossings_per_s": crossings_per_s,
                 "threads": threads,
                 "seed": seed,
@@ -305,7 +306,7 @@ fn run_part(
         "part {shard}: crossings {}..{} of each method, {} in all, in {elapsed:.2} s ({crossings_per_s:.0} crossings/s, {threads} threads), seed {seed}: {}",
         range.start,
         range.end,
-        rows.len(),
+        count,
         path.display()
     )?;
     Ok(())
