@@ -9,7 +9,7 @@
 //! envelope's closed form. The replay samples contact at the crossing's own step, as
 //! the crossing itself does.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::trial::Crossing;
 
@@ -37,10 +37,13 @@ impl Escape {
 
 /// The three escapes' margins: the closest the footprint comes to the pedestrian, m;
 /// 0 for contact, infinite when the pedestrian never steps off ahead of the vehicle.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EscapeMargins {
+    #[serde(with = "crate::shard::exact_f64")]
     pub brake_m: f64,
+    #[serde(with = "crate::shard::exact_f64")]
     pub hold_m: f64,
+    #[serde(with = "crate::shard::exact_f64")]
     pub throttle_m: f64,
 }
 

@@ -13,7 +13,7 @@
 
 use std::collections::BTreeMap;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crosswalk_law::{
     ControllerParams, DecisionProfile, Footprint, Mode, ParamsError, RightOfWayRule, RoadGeometry,
@@ -65,6 +65,28 @@ impl EnvelopeGrid {
         EnvelopeGrid::new(0.05, 0.5, 0.1)
     }
 
+    /// The steps' grid, if each is in its range: the gap's 0.01 to 12 s, the speed's 0.1
+    /// to 12 m/s, the delay's 0.01 to 0.5 s.
+    pub fn checked(steps: GridSteps) -> Result<EnvelopeGrid, String> {
+        let within = |what: &str, value: f64, low: f64, high: f64, unit: &str| {
+            if value.is_finite() && (low..=high).contains(&value) {
+                Ok(())
+            } else {
+                Err(format!(
+                    "{what} must be in [{low}, {high}] {unit}, got {value}"
+                ))
+            }
+        };
+        within("--gap-step", steps.gap_step_s, 0.01, 12.0, "s")?;
+        within("--speed-step", steps.speed_step_mps, 0.1, 12.0, "m/s")?;
+        within("--delay-step", steps.delay_step_s, 0.01, 0.5, "s")?;
+        Ok(EnvelopeGrid::new(
+            steps.gap_step_s,
+            steps.speed_step_mps,
+            steps.delay_step_s,
+        ))
+    }
+
     /// Every cell, in a fixed order (road, side, speed, delay, gap).
     pub fn cells(&self) -> Vec<Cell> {
         let mut cells = Vec::new();
@@ -98,6 +120,14 @@ pub(crate) fn road_with(lanes: u8) -> RoadGeometry {
         lanes,
         ..Profile::Simulation.road()
     }
+}
+
+/// The steps of the grid's gap, speed limit and delay axes ([`EnvelopeGrid::new`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GridSteps {
+    pub gap_step_s: f64,
+    pub speed_step_mps: f64,
+    pub delay_step_s: f64,
 }
 
 /// One point of the grid.
@@ -361,12 +391,14 @@ fn margin_m(
 }
 
 /// What one profile did in one cell.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ProfileRun {
     pub decision: DecisionProfile,
+    #[serde(with = "crate::shard::exact_f64")]
     pub min_distance_m: f64,
     pub contact: bool,
     /// Peak |acceleration| of the crossing, m/s^2.
+    #[serde(with = "crate::shard::exact_f64")]
     pub peak_accel_mps2: f64,
 }
 

@@ -77,22 +77,31 @@ pub fn write_json(path: &Path, value: &(impl Serialize + ?Sized)) -> Result<(), 
 }
 
 /// Writes `value` as JSON on one line: for machine-read files too large to be read by
-/// eye (a study's parts).
+/// eye (the parts of a run). The file appears whole or not at all: it is written under
+/// a hidden name beside it and renamed, so a reader polling the folder (a `merge
+/// --wait-s` on a shared volume) never reads half of one.
 pub fn write_compact_json(
     path: &Path,
     value: &(impl Serialize + ?Sized),
 ) -> Result<(), OutputError> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let partial = path.with_file_name(format!(".{name}.partial"));
     let io = |source| OutputError::Io {
         path: path.to_path_buf(),
         source,
     };
-    let file = std::fs::File::create(path).map_err(io)?;
+    let file = std::fs::File::create(&partial).map_err(io)?;
     let mut writer = std::io::BufWriter::new(file);
     serde_json::to_writer(&mut writer, value).map_err(|source| OutputError::Json {
         path: path.to_path_buf(),
         source,
     })?;
-    std::io::Write::flush(&mut writer).map_err(io)
+    let file = writer.into_inner().map_err(|e| io(e.into_error()))?;
+    file.sync_all().map_err(io)?;
+    std::fs::rename(&partial, path).map_err(io)
 }
 
 /// Writes `<csv_name>` and `summary.json` into `dir`, creating it.

@@ -1,24 +1,33 @@
-//! Seeded work split over machines: `study --shard K/N` runs part K of N of the same
-//! study, each part a contiguous range of crossing indices of every method, and
-//! `merge` joins the parts into the rows the single run produces, in its order. Each
-//! crossing draws from its own seeded stream (see [`crate::study`]), so a crossing is
-//! the same whichever part, machine or thread runs it, and the merged tables equal the
+//! Seeded work split over machines: `study --shard K/N` and `envelope --shard K/N` run
+//! part K of N of the same run, each part a contiguous range of its indices (a study's
+//! crossings of every method, an envelope's cells), and `merge` joins the parts into
+//! what the single run produces, in its order. Each crossing draws from its own seeded
+//! stream (see [`crate::study`]) and each cell runs alone, so a part's results are the
+//! same whichever part, machine or thread runs them, and the merged tables equal the
 //! single run's byte for byte.
 //!
 //! A part is JSON with every number as it was computed (serde_json writes the
-//! shortest text that reads back to the same `f64`): the tables are formatted at fixed
-//! precision, so they could not be summarised again exactly.
+//! shortest text that reads back to the same `f64`, and [`exact_f64`] keeps the
+//! infinities JSON has no number for): the tables are formatted at fixed precision, so
+//! they could not be summarised again exactly.
 
 use std::fmt;
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
+use crosswalk_law::DecisionProfile;
+use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+use crate::contact::EscapeMargins;
+use crate::envelope::{CellResult, EnvelopeGrid, GridSteps, ProfileRun};
 use crate::study::{Method, StudyCrossing};
 
 /// The `format` of a study part this simulator writes and reads.
 pub const STUDY_PART_FORMAT: &str = "crosswalk-study-part/1";
+
+/// The `format` of an envelope part this simulator writes and reads.
+pub const ENVELOPE_PART_FORMAT: &str = "crosswalk-envelope-part/1";
 
 /// The most parts a run may be split into.
 pub const MAX_SHARDS: usize = 100_000;
@@ -66,6 +75,11 @@ impl Shard {
         at(self.index)..at(self.index + 1)
     }
 
+    /// The shard a part's file gives, if it is one of [`Shard::parse`]'s.
+    pub fn checked(self) -> Result<Shard, String> {
+        Shard::parse(&self.to_string())
+    }
+
     /// The part's file name: numbered so that a directory lists the parts in order.
     pub fn file_name(self, kind: &str) -> String {
         format!("{kind}-part-{:05}-of-{:05}.json", self.index, self.count)
@@ -76,6 +90,16 @@ impl fmt::Display for Shard {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(f, "{}/{}", self.index, self.count)
     }
+}
+
+/// A kind of part: what `merge` reads it as.
+pub trait Part: DeserializeOwned {
+    /// The file names' prefix: `study` for `study-part-K-of-N.json`.
+    const KIND: &'static str;
+    /// The `format` this simulator writes and reads.
+    const FORMAT: &'static str;
+    fn format(&self) -> &str;
+    fn shard(&self) -> Shard;
 }
 
 /// What one part of a study ran, and everything the merge checks the parts agree on.
@@ -114,6 +138,77 @@ impl StudyPart {
     }
 }
 
+impl Part for StudyPart {
+    const KIND: &'static str = "study";
+    const FORMAT: &'static str = STUDY_PART_FORMAT;
+    fn format(&self) -> &str {
+        &self.format
+    }
+    fn shard(&self) -> Shard {
+        self.shard
+    }
+}
+
+/// One cell's verdict in an envelope part: its cell is the grid's, by its index.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PartCell {
+    pub escapes: EscapeMargins,
+    pub runs: Vec<ProfileRun>,
+}
+
+/// What one part of an envelope (the perfect sensor's dense grid) ran.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EnvelopePart {
+    pub format: String,
+    pub state: String,
+    pub steps: GridSteps,
+    /// The profiles each cell ran, in order.
+    pub decisions: Vec<DecisionProfile>,
+    /// Cells in the whole grid.
+    pub cells: usize,
+    pub shard: Shard,
+    /// The part's cells, in the grid's order.
+    pub results: Vec<PartCell>,
+}
+
+impl EnvelopePart {
+    pub fn new(
+        state: String,
+        steps: GridSteps,
+        decisions: Vec<DecisionProfile>,
+        cells: usize,
+        shard: Shard,
+        results: &[CellResult],
+    ) -> EnvelopePart {
+        EnvelopePart {
+            format: ENVELOPE_PART_FORMAT.into(),
+            state,
+            steps,
+            decisions,
+            cells,
+            shard,
+            results: results
+                .iter()
+                .map(|r| PartCell {
+                    escapes: r.escapes,
+                    runs: r.runs.clone(),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl Part for EnvelopePart {
+    const KIND: &'static str = "envelope";
+    const FORMAT: &'static str = ENVELOPE_PART_FORMAT;
+    fn format(&self) -> &str {
+        &self.format
+    }
+    fn shard(&self) -> Shard {
+        self.shard
+    }
+}
+
 /// Why parts could not be merged; each names the file or the part at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum MergeError {
@@ -123,16 +218,23 @@ pub enum MergeError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{}: not a study part: {source}", path.display())]
+    #[error("{}: not a {kind} part: {source}", path.display())]
     Parse {
         path: PathBuf,
+        kind: &'static str,
         #[source]
         source: serde_json::Error,
     },
-    #[error("{}: format {found:?}, this simulator reads {STUDY_PART_FORMAT:?}", path.display())]
-    Format { path: PathBuf, found: String },
-    #[error("no study parts (study-part-*.json) in {}", .0.display())]
+    #[error("{}: format {found:?}, this simulator reads {expected:?}", path.display())]
+    Format {
+        path: PathBuf,
+        found: String,
+        expected: &'static str,
+    },
+    #[error("no parts (study-part-*.json or envelope-part-*.json) in {}", .0.display())]
     NoParts(PathBuf),
+    #[error("{} holds parts of a study and of an envelope: give each its own directory", .0.display())]
+    Mixed(PathBuf),
     #[error("{}: its {what} is {found}, the other parts' {expected}", path.display())]
     Disagree {
         path: PathBuf,
@@ -140,12 +242,128 @@ pub enum MergeError {
         found: String,
         expected: String,
     },
+    #[error("{}: {reason}", path.display())]
+    Invalid { path: PathBuf, reason: String },
     #[error("part {0} is there twice")]
     Duplicate(Shard),
     #[error("part {index}/{count} is missing")]
     Missing { index: usize, count: usize },
     #[error("{}: its rows are not its part's crossings {}..{} of each method", path.display(), range.start, range.end)]
     Rows { path: PathBuf, range: Range<usize> },
+    #[error("{}: its results are not its part's cells {}..{}, each with every profile", path.display(), range.start, range.end)]
+    Cells { path: PathBuf, range: Range<usize> },
+}
+
+/// The kinds of part in `dir`: a study's or an envelope's, never both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PartKind {
+    Study,
+    Envelope,
+}
+
+fn part_paths(dir: &Path, kind: &str) -> Result<Vec<PathBuf>, MergeError> {
+    let prefix = format!("{kind}-part-");
+    let entries = match std::fs::read_dir(dir) {
+        Ok(entries) => entries,
+        // No folder yet holds no parts yet: a waiting merge waits for it too.
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(source) => {
+            return Err(MergeError::Read {
+                path: dir.to_path_buf(),
+                source,
+            })
+        }
+    };
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|entry| entry.ok().map(|e| e.path()))
+        .filter(|path| {
+            path.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(&prefix) && n.ends_with(".json"))
+        })
+        .collect();
+    paths.sort();
+    Ok(paths)
+}
+
+/// Which kind of parts `dir` holds.
+pub fn part_kind(dir: &Path) -> Result<PartKind, MergeError> {
+    let study = !part_paths(dir, StudyPart::KIND)?.is_empty();
+    let envelope = !part_paths(dir, EnvelopePart::KIND)?.is_empty();
+    match (study, envelope) {
+        (true, true) => Err(MergeError::Mixed(dir.to_path_buf())),
+        (true, false) => Ok(PartKind::Study),
+        (false, true) => Ok(PartKind::Envelope),
+        (false, false) => Err(MergeError::NoParts(dir.to_path_buf())),
+    }
+}
+
+/// Reads every part of kind `P` in `dir` (`<kind>-part-*.json`).
+pub fn read_parts<P: Part>(dir: &Path) -> Result<Vec<(PathBuf, P)>, MergeError> {
+    let paths = part_paths(dir, P::KIND)?;
+    if paths.is_empty() {
+        return Err(MergeError::NoParts(dir.to_path_buf()));
+    }
+    paths
+        .into_iter()
+        .map(|path| {
+            let text = std::fs::read_to_string(&path).map_err(|source| MergeError::Read {
+                path: path.clone(),
+                source,
+            })?;
+            let part: P = serde_json::from_str(&text).map_err(|source| MergeError::Parse {
+                path: path.clone(),
+                kind: P::KIND,
+                source,
+            })?;
+            if part.format() != P::FORMAT {
+                return Err(MergeError::Format {
+                    found: part.format().to_owned(),
+                    path,
+                    expected: P::FORMAT,
+                });
+            }
+            if let Err(reason) = part.shard().checked() {
+                return Err(MergeError::Invalid { path, reason });
+            }
+            Ok((path, part))
+        })
+        .collect()
+}
+
+/// The parts by index, once each, every one of `count` there.
+fn in_order<P: Part>(parts: Vec<P>, count: usize) -> Result<Vec<P>, MergeError> {
+    let mut by_index: Vec<Option<P>> = (0..count).map(|_| None).collect();
+    for part in parts {
+        let slot = &mut by_index[part.shard().index];
+        if slot.is_some() {
+            return Err(MergeError::Duplicate(part.shard()));
+        }
+        *slot = Some(part);
+    }
+    by_index
+        .into_iter()
+        .enumerate()
+        .map(|(index, part)| part.ok_or(MergeError::Missing { index, count }))
+        .collect()
+}
+
+/// `found` unless it differs from the first part's `expected`.
+fn agree<T: PartialEq + fmt::Debug>(
+    path: &Path,
+    what: &'static str,
+    found: &T,
+    expected: &T,
+) -> Result<(), MergeError> {
+    if found == expected {
+        return Ok(());
+    }
+    Err(MergeError::Disagree {
+        path: path.to_path_buf(),
+        what,
+        found: format!("{found:?}"),
+        expected: format!("{expected:?}"),
+    })
 }
 
 /// The merged study: its seed, state, crossings per method and methods, and every
@@ -157,48 +375,6 @@ pub struct MergedStudy {
     pub crossings: usize,
     pub methods: Vec<Method>,
     pub rows: Vec<StudyCrossing>,
-}
-
-/// Reads every `study-part-*.json` in `dir`.
-pub fn read_study_parts(dir: &Path) -> Result<Vec<(PathBuf, StudyPart)>, MergeError> {
-    let read_error = |source| MergeError::Read {
-        path: dir.to_path_buf(),
-        source,
-    };
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(read_error)?
-        .filter_map(|entry| entry.ok().map(|e| e.path()))
-        .filter(|path| {
-            path.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("study-part-") && n.ends_with(".json"))
-        })
-        .collect();
-    paths.sort();
-    if paths.is_empty() {
-        return Err(MergeError::NoParts(dir.to_path_buf()));
-    }
-    paths
-        .into_iter()
-        .map(|path| {
-            let text = std::fs::read_to_string(&path).map_err(|source| MergeError::Read {
-                path: path.clone(),
-                source,
-            })?;
-            let part: StudyPart =
-                serde_json::from_str(&text).map_err(|source| MergeError::Parse {
-                    path: path.clone(),
-                    source,
-                })?;
-            if part.format != STUDY_PART_FORMAT {
-                return Err(MergeError::Format {
-                    path,
-                    found: part.format,
-                });
-            }
-            Ok((path, part))
-        })
-        .collect()
 }
 
 /// Joins the parts of one study: they must agree on everything but their shard, be
@@ -214,41 +390,13 @@ pub fn merge_study(parts: Vec<(PathBuf, StudyPart)>) -> Result<MergedStudy, Merg
         first.methods.clone(),
         first.shard.count,
     );
-    let mut by_index: Vec<Option<(PathBuf, StudyPart)>> = (0..count).map(|_| None).collect();
+    let mut checked = Vec::with_capacity(parts.len());
     for (path, part) in parts {
-        let disagree = |what, found: String, expected: String| MergeError::Disagree {
-            path: path.clone(),
-            what,
-            found,
-            expected,
-        };
-        if part.seed != seed {
-            return Err(disagree("seed", part.seed.to_string(), seed.to_string()));
-        }
-        if part.state != state {
-            return Err(disagree("state", part.state.clone(), state.clone()));
-        }
-        if part.crossings != crossings {
-            return Err(disagree(
-                "number of crossings",
-                part.crossings.to_string(),
-                crossings.to_string(),
-            ));
-        }
-        if part.methods != methods {
-            return Err(disagree(
-                "list of methods",
-                format!("{:?}", part.methods),
-                format!("{methods:?}"),
-            ));
-        }
-        if part.shard.count != count {
-            return Err(disagree(
-                "number of parts",
-                part.shard.count.to_string(),
-                count.to_string(),
-            ));
-        }
+        agree(&path, "seed", &part.seed, &seed)?;
+        agree(&path, "state", &part.state, &state)?;
+        agree(&path, "number of crossings", &part.crossings, &crossings)?;
+        agree(&path, "list of methods", &part.methods, &methods)?;
+        agree(&path, "number of parts", &part.shard.count, &count)?;
         let range = part.shard.range(crossings);
         let expected = methods
             .iter()
@@ -256,20 +404,9 @@ pub fn merge_study(parts: Vec<(PathBuf, StudyPart)>) -> Result<MergedStudy, Merg
         if !part.rows.iter().map(|r| (r.method, r.index)).eq(expected) {
             return Err(MergeError::Rows { path, range });
         }
-        let slot = &mut by_index[part.shard.index];
-        if slot.is_some() {
-            return Err(MergeError::Duplicate(part.shard));
-        }
-        *slot = Some((path, part));
+        checked.push(part);
     }
-    let parts: Vec<StudyPart> = by_index
-        .into_iter()
-        .enumerate()
-        .map(|(index, part)| {
-            part.map(|(_, p)| p)
-                .ok_or(MergeError::Missing { index, count })
-        })
-        .collect::<Result<_, _>>()?;
+    let parts = in_order(checked, count)?;
     // The single run's order: method by method, each in index order.
     let mut rows = Vec::with_capacity(crossings * methods.len());
     for &method in &methods {
@@ -284,6 +421,115 @@ pub fn merge_study(parts: Vec<(PathBuf, StudyPart)>) -> Result<MergedStudy, Merg
         methods,
         rows,
     })
+}
+
+/// The merged envelope: its state, grid, profiles, and every cell's verdict in the
+/// single run's order.
+#[derive(Debug, Clone)]
+pub struct MergedEnvelope {
+    pub state: String,
+    pub steps: GridSteps,
+    pub grid: EnvelopeGrid,
+    pub decisions: Vec<DecisionProfile>,
+    pub results: Vec<CellResult>,
+}
+
+/// Joins the parts of one envelope: they must agree on everything but their shard, be
+/// every part of their count once, and each hold exactly its range of the grid's cells,
+/// each cell with every profile.
+pub fn merge_envelope(parts: Vec<(PathBuf, EnvelopePart)>) -> Result<MergedEnvelope, MergeError> {
+    let Some((first_path, first)) = parts.first() else {
+        return Err(MergeError::NoParts(PathBuf::new()));
+    };
+    let (state, steps, decisions, count) = (
+        first.state.clone(),
+        first.steps,
+        first.decisions.clone(),
+        first.shard.count,
+    );
+    let grid = EnvelopeGrid::checked(steps).map_err(|reason| MergeError::Invalid {
+        path: first_path.clone(),
+        reason,
+    })?;
+    let cells = grid.cells();
+    let mut checked = Vec::with_capacity(parts.len());
+    for (path, part) in parts {
+        agree(&path, "state", &part.state, &state)?;
+        agree(&path, "grid", &part.steps, &steps)?;
+        agree(&path, "list of profiles", &part.decisions, &decisions)?;
+        agree(&path, "number of parts", &part.shard.count, &count)?;
+        agree(&path, "number of cells", &part.cells, &cells.len())?;
+        let range = part.shard.range(cells.len());
+        let every_profile = |c: &PartCell| {
+            c.runs
+                .iter()
+                .map(|r| r.decision)
+                .eq(decisions.iter().copied())
+        };
+        if part.results.len() != range.len() || !part.results.iter().all(every_profile) {
+            return Err(MergeError::Cells { path, range });
+        }
+        checked.push(part);
+    }
+    let parts = in_order(checked, count)?;
+    let results = parts
+        .into_iter()
+        .flat_map(|part| part.results)
+        .zip(cells)
+        .map(|(verdict, cell)| CellResult {
+            cell,
+            avoidable: verdict.escapes.avoidable(),
+            escapes: verdict.escapes,
+            runs: verdict.runs,
+        })
+        .collect();
+    Ok(MergedEnvelope {
+        state,
+        steps,
+        grid,
+        decisions,
+        results,
+    })
+}
+
+/// An `f64` as JSON keeps it, the infinities (a margin when the pedestrian never steps
+/// off ahead) and NaN as the strings `"inf"`, `"-inf"` and `"NaN"`: serde_json would
+/// write `null` and could not read it back.
+pub mod exact_f64 {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(value: &f64, serializer: S) -> Result<S::Ok, S::Error> {
+        if value.is_finite() {
+            serializer.serialize_f64(*value)
+        } else if value.is_nan() {
+            serializer.serialize_str("NaN")
+        } else if *value > 0.0 {
+            serializer.serialize_str("inf")
+        } else {
+            serializer.serialize_str("-inf")
+        }
+    }
+
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Exact {
+        Number(f64),
+        Text(String),
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
+        match Exact::deserialize(deserializer)? {
+            Exact::Number(value) => Ok(value),
+            Exact::Text(text) => match text.as_str() {
+                "inf" => Ok(f64::INFINITY),
+                "-inf" => Ok(f64::NEG_INFINITY),
+                "NaN" => Ok(f64::NAN),
+                _ => Err(serde::de::Error::custom(format!(
+                    "{text:?} is not a number (nor \"inf\", \"-inf\", \"NaN\")"
+                ))),
+            },
+        }
+    }
 }
 
 #[cfg(test)]
@@ -304,6 +550,26 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn a_parts_numbers_read_back_exactly_the_infinities_too() {
+        let margins = EscapeMargins {
+            brake_m: f64::INFINITY,
+            hold_m: 0.1 + 0.2,
+            throttle_m: f64::NEG_INFINITY,
+        };
+        let text = serde_json::to_string(&margins).unwrap();
+        assert_eq!(
+            text,
+            r#"{"brake_m":"inf","hold_m":0.30000000000000004,"throttle_m":"-inf"}"#
+        );
+        let back: EscapeMargins = serde_json::from_str(&text).unwrap();
+        assert_eq!(back, margins);
+        assert!(serde_json::from_str::<EscapeMargins>(
+            r#"{"brake_m":"lots","hold_m":1,"throttle_m":1}"#
+        )
+        .is_err());
     }
 
     #[test]

@@ -538,6 +538,39 @@ fn envelope_json_has_the_issues_fields_and_out_writes_csv_and_heat_maps() {
 }
 
 #[test]
+fn a_part_is_refused_where_it_cannot_be_one() {
+    // Outside an Indexed Job, --shards has no index to take.
+    assert_usage_error(
+        &["envelope", "--shards", "4", "--out", "parts"],
+        &["JOB_COMPLETION_INDEX"],
+    );
+    assert_usage_error(&["study", "--shards", "0", "--out", "parts"], &["--shards"]);
+    assert_usage_error(&["envelope", "--shard", "4/4", "--out", "parts"], &["4/4"]);
+    assert_usage_error(
+        &[
+            "envelope", "--shard", "0/2", "--shards", "2", "--out", "parts",
+        ],
+        &["--shard"],
+    );
+    assert_usage_error(&["envelope", "--shard", "0/2"], &["--out"]);
+    assert_usage_error(
+        &[
+            "envelope",
+            "--perception",
+            "--shard",
+            "0/2",
+            "--out",
+            "parts",
+        ],
+        &["--perception"],
+    );
+    assert_usage_error(
+        &["merge", "--parts", "p", "--out", "o", "--wait-s", "-1"],
+        &["--wait-s"],
+    );
+}
+
+#[test]
 fn envelope_refuses_steps_out_of_range() {
     assert_usage_error(&["envelope", "--gap-step", "0"], &["--gap-step"]);
     assert_usage_error(&["envelope", "--speed-step", "NaN"], &["--speed-step"]);

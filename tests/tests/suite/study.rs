@@ -94,8 +94,13 @@ fn files_under(dir: &std::path::Path) -> std::collections::BTreeMap<String, Vec<
 }
 
 fn simulator(args: &[&str]) -> std::process::Child {
+    simulator_with(args, &[])
+}
+
+fn simulator_with(args: &[&str], env: &[(&str, &str)]) -> std::process::Child {
     std::process::Command::new(crosswalk_tests::workspace_bin("crosswalk-fleet-sim"))
         .args(args)
+        .envs(env.iter().copied())
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -202,5 +207,108 @@ fn a_study_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_
         !ok && text.contains("its seed is 6, the other parts' 5"),
         "{text}"
     );
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The envelope in parts: each process runs its range of the grid's cells, and the
+/// merge writes the single run's envelope.csv, summary.json and heat maps, byte for
+/// byte. Parts of another grid are refused.
+#[test]
+fn an_envelope_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_for_byte() {
+    let root = crosswalk_tests::temp_dir("envelope-shards");
+    let (single, parts, merged) = (root.join("single"), root.join("parts"), root.join("merged"));
+    let (single_s, parts_s) = (single.display().to_string(), parts.display().to_string());
+    // 9 gaps x 5 speeds x 3 delays x 6 roads: 810 cells, split unevenly in 4.
+    let grid = [
+        "envelope",
+        "--gap-step",
+        "1.5",
+        "--speed-step",
+        "3",
+        "--delay-step",
+        "0.25",
+        "--state",
+        "TX",
+    ];
+    let whole = simulator(&[&grid[..], &["--out", &single_s]].concat());
+    // As in an Indexed Job: the last part takes its index from JOB_COMPLETION_INDEX, and
+    // the merge, started with the parts, waits for them.
+    let shards: Vec<(String, std::process::Child)> = (0..4)
+        .map(|k| {
+            let shard = format!("{k}/4");
+            let child = if k == 3 {
+                let argv = [&grid[..], &["--shards", "4", "--out", &parts_s, "--json"]].concat();
+                simulator_with(&argv, &[("JOB_COMPLETION_INDEX", "3")])
+            } else {
+                let argv = [&grid[..], &["--shard", &shard, "--out", &parts_s, "--json"]].concat();
+                simulator(&argv)
+            };
+            (shard, child)
+        })
+        .collect();
+    let merged_s = merged.display().to_string();
+    let waiting = simulator(&[
+        "merge", "--parts", &parts_s, "--out", &merged_s, "--wait-s", "600",
+    ]);
+    let (ok, text) = finished(whole, "the single run");
+    assert!(ok, "the single run: {text}");
+    let mut covered = 0;
+    for (shard, child) in shards {
+        let (ok, text) = finished(child, &shard);
+        assert!(ok, "part {shard}: {text}");
+        let report: serde_json::Value =
+            serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+        assert_eq!(report["first_index"], covered, "{report}");
+        covered = report["end_index"].as_u64().unwrap();
+    }
+    assert_eq!(covered, 810);
+    let (ok, text) = finished(waiting, "the waiting merge");
+    assert!(ok, "merge: {text}");
+    assert!(text.starts_with("810 cells ("), "{text}");
+    let single_files = files_under(&single);
+    assert!(
+        single_files.contains_key("envelope.csv")
+            && single_files.contains_key("summary.json")
+            && single_files.contains_key("envelope_guarded.png"),
+        "{:?}",
+        single_files.keys()
+    );
+    assert_eq!(
+        single_files.keys().collect::<Vec<_>>(),
+        files_under(&merged).keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in files_under(&merged) {
+        assert!(single_files[&name] == bytes, "{name} differs");
+    }
+
+    let merge = |out: &std::path::Path| {
+        let out = out.display().to_string();
+        finished(
+            simulator(&["merge", "--parts", &parts_s, "--out", &out]),
+            &out,
+        )
+    };
+    // A part of a finer grid among them is refused by name.
+    let finer = simulator(
+        &[
+            &["envelope", "--gap-step", "3", "--speed-step", "3"][..],
+            &["--delay-step", "0.25", "--state", "TX", "--shard", "1/4"],
+            &["--out", &root.join("finer").display().to_string()],
+        ]
+        .concat(),
+    );
+    let (ok, text) = finished(finer, "the finer grid's part");
+    assert!(ok, "{text}");
+    std::fs::rename(
+        root.join("finer/envelope-part-00001-of-00004.json"),
+        parts.join("envelope-part-00001-of-00004.json"),
+    )
+    .unwrap();
+    let (ok, text) = merge(&root.join("mixed"));
+    assert!(
+        !ok && text.contains("envelope-part-00001-of-00004.json: its grid is"),
+        "{text}"
+    );
+    assert!(!root.join("mixed").exists());
     let _ = std::fs::remove_dir_all(&root);
 }

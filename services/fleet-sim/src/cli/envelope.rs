@@ -7,15 +7,19 @@ use std::path::{Path, PathBuf};
 use clap::Args;
 use serde::Serialize;
 
-use super::{check_seconds, print_json, rule_for, threads, usage, CliError, ProfilesArg};
+use super::{
+    check_seconds, print_json, rule_for, threads, usage, CliError, ProfilesArg, ShardArgs,
+};
 use crate::envelope::{
     perception_conditions, run_envelope, run_perception_envelope, summarise, Cell, CellResult,
-    Condition, ConditionSummary, EnvelopeGrid, EnvelopeSummary,
+    Condition, ConditionSummary, EnvelopeGrid, EnvelopeSummary, GridSteps,
 };
 use crate::erratic::{erratic_behaviours, run_erratic_envelope, BehaviourSummary};
 use crate::output::write_table_and_summary;
+use crate::output::{create_dir, write_compact_json};
 use crate::perception::Sensor;
 use crate::scenario::lane_name;
+use crate::shard::{EnvelopePart, MergedEnvelope};
 use crate::study::Method;
 
 #[derive(Debug, Args)]
@@ -66,36 +70,52 @@ pub(crate) struct EnvelopeArgs {
     /// perception.csv and summary.json).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// A part of the perfect sensor's grid (cells K*M/N up to (K+1)*M/N), written to
+    /// --out as envelope-part-K-of-N.json.
+    #[command(flatten)]
+    shard: ShardArgs,
     #[arg(long)]
     json: bool,
 }
 
-/// `envelope --json`: the verdict first, then how long the grid took.
+/// The envelope's `summary.json`: the verdict, the state and the grid. Nothing in it
+/// depends on the machine, so the same grid gives the same bytes, in one run or merged
+/// from parts.
 #[derive(Serialize)]
-struct EnvelopeJson<'a> {
+pub(crate) struct EnvelopeFile<'a> {
     #[serde(flatten)]
     verdict: &'a EnvelopeSummary,
-    seconds: f64,
-    cells_per_s: f64,
-    threads: usize,
     state: String,
     grid: &'a EnvelopeGrid,
 }
 
+/// `envelope --json`: the summary, then how long the grid took.
+#[derive(Serialize)]
+struct EnvelopeJson<'a> {
+    #[serde(flatten)]
+    file: EnvelopeFile<'a>,
+    seconds: f64,
+    cells_per_s: f64,
+    threads: usize,
+}
+
 pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliError> {
     let rule = rule_for(&args.state)?;
-    let gap_step = check_seconds("--gap-step", args.gap_step, 0.01, 12.0)?;
-    let delay_step = check_seconds("--delay-step", args.delay_step, 0.01, 0.5)?;
-    let speed_step = args.speed_step;
-    if !(speed_step.is_finite() && (0.1..=12.0).contains(&speed_step)) {
-        return Err(usage(format!(
-            "--speed-step must be a speed in [0.1, 12] m/s, got {speed_step}"
-        )));
-    }
+    let steps = GridSteps {
+        gap_step_s: args.gap_step,
+        speed_step_mps: args.speed_step,
+        delay_step_s: args.delay_step,
+    };
+    let grid = EnvelopeGrid::checked(steps).map_err(usage)?;
     let decisions = args.decision.profiles();
-    let grid = EnvelopeGrid::new(gap_step, speed_step, delay_step);
     let cells = grid.cells();
     let threads = threads();
+    let shard = args.shard.shard()?;
+    if shard.is_some() && (args.perception || args.behaviours) {
+        return Err(usage(
+            "--shard runs the perfect sensor's grid only, not --perception or --behaviours",
+        ));
+    }
     if args.perception {
         return run_perception(&args, &grid, &cells, rule, threads, out);
     }
@@ -113,25 +133,81 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
             "--undeclared-noise needs --perception or --behaviours",
         ));
     }
+    let state = args.state.to_uppercase();
     let started = std::time::Instant::now();
+    if let Some(shard) = shard {
+        let Some(dir) = &args.out else {
+            return Err(usage("--shard needs --out, where the part's file goes"));
+        };
+        let range = shard.range(cells.len());
+        let results = run_envelope(&cells[range.clone()], decisions, rule, threads)?;
+        let seconds = started.elapsed().as_secs_f64();
+        let part = EnvelopePart::new(
+            state,
+            steps,
+            decisions.to_vec(),
+            cells.len(),
+            shard,
+            &results,
+        );
+        create_dir(dir)?;
+        let path = dir.join(shard.file_name("envelope"));
+        write_compact_json(&path, &part)?;
+        let cells_per_s = results.len() as f64 / seconds.max(1e-9);
+        if args.json {
+            return print_json(
+                out,
+                &serde_json::json!({
+                    "shard": shard.to_string(),
+                    "first_index": range.start,
+                    "end_index": range.end,
+                    "cells": results.len(),
+                    "cells_per_s": cells_per_s,
+                    "seconds": seconds,
+                    "threads": threads,
+                    "part": path,
+                }),
+            );
+        }
+        writeln!(
+            out,
+            "part {shard}: cells {}..{} of {}, in {seconds:.2} s ({cells_per_s:.0} cells/s, {threads} threads): {}",
+            range.start,
+            range.end,
+            cells.len(),
+            path.display()
+        )?;
+        return Ok(());
+    }
     let results = run_envelope(&cells, decisions, rule, threads)?;
     let seconds = started.elapsed().as_secs_f64();
     let verdict = summarise(&results, decisions);
-    let summary = EnvelopeJson {
+    let file = EnvelopeFile {
         verdict: &verdict,
-        seconds,
-        cells_per_s: results.len() as f64 / seconds.max(1e-9),
-        threads,
-        state: args.state.to_uppercase(),
+        state,
         grid: &grid,
     };
     if let Some(dir) = &args.out {
-        write_envelope(dir, &results, &summary)?;
+        write_envelope(dir, &results, &file)?;
     }
+    let cells_per_s = results.len() as f64 / seconds.max(1e-9);
+    let head = format!(
+        "{} cells ({} avoidable) in {seconds:.1} s on {threads} threads ({cells_per_s:.0} cells/s), state {}",
+        verdict.cells, verdict.avoidable, file.state
+    );
     if args.json {
-        return print_json(out, &summary);
+        return print_json(
+            out,
+            &EnvelopeJson {
+                file,
+                seconds,
+                cells_per_s,
+                threads,
+            },
+        );
     }
-    write_text(out, &summary)?;
+    writeln!(out, "{head}")?;
+    write_verdict(out, &verdict)?;
     if let Some(dir) = &args.out {
         writeln!(
             out,
@@ -142,13 +218,38 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
     Ok(())
 }
 
-fn write_text(out: &mut dyn Write, s: &EnvelopeJson<'_>) -> Result<(), CliError> {
-    let v = s.verdict;
+/// `merge` of envelope parts: the single run's envelope.csv, summary.json and heat maps
+/// into `dir`, and its verdict.
+pub(crate) fn write_merged(
+    dir: &Path,
+    merged: &MergedEnvelope,
+    parts: usize,
+    json: bool,
+    out: &mut dyn Write,
+) -> Result<(), CliError> {
+    rule_for(&merged.state)?;
+    let verdict = summarise(&merged.results, &merged.decisions);
+    let file = EnvelopeFile {
+        verdict: &verdict,
+        state: merged.state.clone(),
+        grid: &merged.grid,
+    };
+    write_envelope(dir, &merged.results, &file)?;
+    if json {
+        return print_json(out, &file);
+    }
     writeln!(
         out,
-        "{} cells ({} avoidable) in {:.1} s on {} threads ({:.0} cells/s), state {}",
-        v.cells, v.avoidable, s.seconds, s.threads, s.cells_per_s, s.state
+        "{} cells ({} avoidable) from {parts} parts, state {}: {}",
+        verdict.cells,
+        verdict.avoidable,
+        file.state,
+        dir.display()
     )?;
+    write_verdict(out, &verdict)
+}
+
+fn write_verdict(out: &mut dyn Write, v: &EnvelopeSummary) -> Result<(), CliError> {
     writeln!(
         out,
         "decision  contacts where avoidable  contacts where unavoidable  closest where avoidable"
@@ -189,7 +290,7 @@ const ENVELOPE_HEADER: [&str; 14] = [
 fn write_envelope(
     dir: &Path,
     results: &[CellResult],
-    summary: &EnvelopeJson<'_>,
+    summary: &EnvelopeFile<'_>,
 ) -> Result<(), CliError> {
     let rows = results.iter().flat_map(|r| {
         let c = &r.cell;

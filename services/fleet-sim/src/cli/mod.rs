@@ -7,7 +7,7 @@
 
 use std::io::Write;
 
-use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
+use clap::{Args, CommandFactory, Parser, Subcommand, ValueEnum};
 
 use crosswalk_law::policy::pomdp::{PomdpError, RatesError, SolveError};
 use crosswalk_law::rule_table::{RuleTable, StateCode};
@@ -16,7 +16,7 @@ use crosswalk_law::{DecisionProfile, ParamsError, RightOfWayRule};
 use crate::bus::BusError;
 use crate::figures::FigureError;
 use crate::output::OutputError;
-use crate::shard::MergeError;
+use crate::shard::{MergeError, Shard, MAX_SHARDS};
 use crate::study::StudyError;
 
 mod bench;
@@ -73,8 +73,8 @@ enum Command {
     Envelope(envelope::EnvelopeArgs),
     /// Sweep accepted gaps over the paper's four cases with the simulation table.
     Sweep(sweep::SweepArgs),
-    /// Join the parts of a sharded study (`study --shard K/N`) into the single run's
-    /// tables, summary and figures.
+    /// Join the parts of a sharded study or envelope (`study --shard K/N`, `envelope
+    /// --shard K/N`) into the single run's tables, summary and figures.
     Merge(merge::MergeArgs),
 }
 
@@ -203,6 +203,44 @@ pub(crate) fn rule_for(state: &str) -> Result<RightOfWayRule, CliError> {
 
 pub(crate) fn state_code(state: &str) -> Result<StateCode, CliError> {
     StateCode::parse(state).map_err(|e| usage(format!("--state: {e}")))
+}
+
+/// Which part of a sharded run this process runs: `--shard K/N`, or `--shards N` with K
+/// from `JOB_COMPLETION_INDEX`, the variable a Kubernetes Indexed Job sets in each pod.
+#[derive(Debug, Clone, Args)]
+pub(crate) struct ShardArgs {
+    /// Run only part K of N (0-based) of the same run, into --out; `merge` joins the
+    /// parts into what the single run writes.
+    #[arg(long, value_parser = Shard::parse, conflicts_with = "shards")]
+    shard: Option<Shard>,
+    /// Run part $JOB_COMPLETION_INDEX of N (as an Indexed Job's pod does).
+    #[arg(long, value_name = "N")]
+    shards: Option<usize>,
+}
+
+/// The variable that numbers a Kubernetes Indexed Job's pods from 0.
+pub(crate) const COMPLETION_INDEX_VAR: &str = "JOB_COMPLETION_INDEX";
+
+impl ShardArgs {
+    pub(crate) fn shard(&self) -> Result<Option<Shard>, CliError> {
+        let Some(count) = self.shards else {
+            return Ok(self.shard);
+        };
+        if count == 0 || count > MAX_SHARDS {
+            return Err(usage(format!(
+                "--shards must be in 1..={MAX_SHARDS}, got {count}"
+            )));
+        }
+        let index = std::env::var(COMPLETION_INDEX_VAR).map_err(|_| {
+            usage(format!(
+                "--shards {count} takes the part from {COMPLETION_INDEX_VAR}, which is not set \
+                 (give --shard K/{count} outside an Indexed Job)"
+            ))
+        })?;
+        Shard::parse(&format!("{}/{count}", index.trim()))
+            .map(Some)
+            .map_err(|e| usage(format!("{COMPLETION_INDEX_VAR}: {e}")))
+    }
 }
 
 pub(crate) fn check_seconds(flag: &str, value: f64, low: f64, high: f64) -> Result<f64, CliError> {

@@ -16,6 +16,7 @@ use crosswalk_law::{DecisionProfile, Params, RightOfWayRule};
 use super::bus::{connect, progress_bar};
 use super::{
     check_seconds, print_json, rule_for, state_code, threads, usage, CliError, DecisionArg,
+    ShardArgs,
 };
 use crate::bus::{BusArgs, BusError, BusOptions, OperatorApi};
 use crate::bus_study::{check_controllers, run_study_via_bus, LockStep};
@@ -74,11 +75,9 @@ pub(crate) struct StudyArgs {
     /// With --shard, the part's file (study-part-K-of-N.json) instead.
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Run only part K of N (0-based) of the same study: each method's crossings
-    /// K*C/N up to (K+1)*C/N, into --out. `merge` joins the parts into what the
-    /// single run writes. In-process only.
-    #[arg(long, value_parser = Shard::parse)]
-    shard: Option<Shard>,
+    /// A part of the study (each method's crossings K*C/N up to (K+1)*C/N), in-process.
+    #[command(flatten)]
+    shard: ShardArgs,
     #[arg(long)]
     json: bool,
     #[command(flatten)]
@@ -187,7 +186,7 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
     requested.dedup();
     let threads = threads();
     let seed = args.seed;
-    if let Some(shard) = args.shard {
+    if let Some(shard) = args.shard.shard()? {
         if args.via != Via::InProcess {
             return Err(usage("--shard runs in-process only"));
         }
