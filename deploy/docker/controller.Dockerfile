@@ -4,9 +4,16 @@
 #
 #   docker build -f deploy/docker/controller.Dockerfile -t crosswalk/controller:0.1.0 .
 #
-# (deploy/compose/docker-compose.yml does the same.) The test suite builds no image:
-# tests/tests/suite/deploy_manifests.rs checks the image's command, port and health check
-# against the real command-line parser.
+# (deploy/compose/docker-compose.yml does the same.) tests/tests/suite/deploy_manifests.rs
+# checks the image's command, port and health check against the real command-line parser;
+# deploy/local/containers.sh (run by the test suite) builds the image and runs it.
+
+# Where the binary comes from: `builder` (the default) compiles it in the Rust image;
+# `prebuilt` takes it, already split from its debug info, from the build context's bin/
+# and debug/ folders: for a machine that has built it and cannot pull the Rust image
+# (deploy/local/containers.sh builds the images that way, with a context of those two
+# folders only).
+ARG BINARIES=builder
 
 FROM rust:1.95-bookworm AS builder
 WORKDIR /src
@@ -18,7 +25,19 @@ COPY . .
 RUN --mount=type=cache,target=/usr/local/cargo/registry,sharing=locked \
     --mount=type=cache,target=/src/target,sharing=locked \
     cargo build --release --locked -p crosswalk-controller \
-    && install -m 0755 target/release/crosswalk-controller /usr/local/bin/crosswalk-controller
+    && deploy/docker/split-debuginfo.sh target/release/crosswalk-controller \
+        /usr/local/bin/crosswalk-controller /usr/local/lib/debug/crosswalk-controller.debug
+
+FROM scratch AS prebuilt
+COPY bin/crosswalk-controller /usr/local/bin/crosswalk-controller
+COPY debug/crosswalk-controller.debug /usr/local/lib/debug/crosswalk-controller.debug
+
+FROM ${BINARIES} AS binaries
+
+# The debug info, which the image does not carry: `docker build --target debuginfo
+# --output type=local,dest=debug ...` writes crosswalk-controller.debug into debug/.
+FROM scratch AS debuginfo
+COPY --from=binaries /usr/local/lib/debug/ /
 
 FROM debian:bookworm-slim AS runtime
 # A fixed uid/gid (10001) so Kubernetes' runAsUser and file ownership agree with the image.
@@ -26,7 +45,7 @@ RUN groupadd --system --gid 10001 crosswalk \
     && useradd --system --uid 10001 --gid 10001 --no-create-home \
         --home-dir /var/lib/crosswalk --shell /usr/sbin/nologin crosswalk \
     && install -d -o 10001 -g 10001 -m 0750 /var/lib/crosswalk
-COPY --from=builder /usr/local/bin/crosswalk-controller /usr/local/bin/crosswalk-controller
+COPY --from=binaries /usr/local/bin/crosswalk-controller /usr/local/bin/crosswalk-controller
 USER 10001:10001
 # The rules, parameters and audit log (SQLite) and the cached POMDP table live here:
 # mount a volume on it to keep them across restarts.

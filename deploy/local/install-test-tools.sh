@@ -12,7 +12,9 @@
 #   - NetfilterQueue from PyPI, built on Debian's libnetfilter-queue-dev, with which
 #     tests/python/delay_queue.py gives that link latency and jitter;
 #   - Chromium and ChromeDriver (Debian's chromium and chromium-driver), in which the
-#     console's browser test (tests/tests/console_browser.rs) runs.
+#     console's browser test (tests/tests/console_browser.rs) runs;
+#   - podman, runc and debootstrap (Debian's), with which deploy/local/containers.sh
+#     builds the images and runs the compose file for tests/tests/containers.rs.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
@@ -53,4 +55,16 @@ if ! { command -v chromium && command -v chromedriver; } > /dev/null; then
     fi
 fi
 chromedriver --version
+# The containers test fails without them: the images are only shown to work by running.
+if ! { command -v podman && command -v runc && command -v debootstrap; } > /dev/null; then
+    if command -v apt-get > /dev/null && [ "$(id -u)" = 0 ]; then
+        install_podman() { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq podman runc debootstrap > /dev/null 2>&1; }
+        install_podman || { apt-get update -qq > /dev/null && install_podman; } \
+            || { echo "podman, runc and debootstrap could not be installed" >&2; exit 1; }
+    else
+        echo "install podman, runc and debootstrap (Debian: apt-get install podman runc debootstrap)" >&2
+        exit 1
+    fi
+fi
+podman --version
 "$root/deploy/local/install-zenohd.sh"

@@ -22,6 +22,9 @@ use serde_json::Value;
 
 const COMPOSE: &str = "deploy/compose/docker-compose.yml";
 const KUSTOMIZATION: &str = "deploy/kustomization.yaml";
+/// The sharded study's Jobs: applied on their own, so deploying the services starts no
+/// study.
+const STUDY_KUSTOMIZATION: &str = "deploy/k8s/study/kustomization.yaml";
 const README: &str = "deploy/README.md";
 const MAKE_SECRETS: &str = "deploy/compose/make-secrets.sh";
 const ROUTER_CONFIG: &str = "deploy/zenoh/router.json5";
@@ -378,6 +381,8 @@ impl Stage {
 
 struct Dockerfile {
     path: String,
+    /// The ARGs before the first FROM, with their defaults.
+    global_args: BTreeMap<String, String>,
     stages: Vec<Stage>,
 }
 
@@ -386,6 +391,7 @@ impl Dockerfile {
     fn load(rel: &str) -> Dockerfile {
         let text = read(rel);
         let mut stages: Vec<Stage> = Vec::new();
+        let mut global_args = BTreeMap::new();
         let mut pending: Option<(usize, String)> = None;
         for (i, line) in text.lines().enumerate() {
             let trimmed = line.trim();
@@ -424,6 +430,12 @@ impl Dockerfile {
                     name,
                     instructions: Vec::new(),
                 });
+            } else if stages.is_empty() && instruction.keyword == "ARG" {
+                let (name, default) = instruction
+                    .args
+                    .split_once('=')
+                    .unwrap_or((&instruction.args, ""));
+                global_args.insert(name.trim().to_owned(), default.trim().to_owned());
             } else {
                 stages
                     .last_mut()
@@ -436,6 +448,7 @@ impl Dockerfile {
         assert!(!stages.is_empty(), "{rel}: no FROM");
         Dockerfile {
             path: rel.to_owned(),
+            global_args,
             stages,
         }
     }
@@ -444,11 +457,30 @@ impl Dockerfile {
         self.stages.last().expect("at least one stage")
     }
 
+    /// The stage named `name`, following `FROM ${ARG} AS name` to the stage the ARG's
+    /// default names (what a build without --build-arg builds).
     fn stage(&self, name: &str) -> &Stage {
-        self.stages
+        let stage = self
+            .stages
             .iter()
             .find(|s| s.name.as_deref() == Some(name))
-            .unwrap_or_else(|| panic!("{}: no stage named {name:?}", self.path))
+            .unwrap_or_else(|| panic!("{}: no stage named {name:?}", self.path));
+        match stage
+            .from
+            .strip_prefix("${")
+            .and_then(|f| f.strip_suffix('}'))
+        {
+            Some(arg) => {
+                let default = self.global_args.get(arg).unwrap_or_else(|| {
+                    panic!(
+                        "{}: stage {name:?} is FROM ${{{arg}}}, which no ARG before the first FROM gives a default",
+                        self.path
+                    )
+                });
+                self.stage(default)
+            }
+            None => stage,
+        }
     }
 
     fn at(&self, instruction: &Instruction) -> String {
@@ -635,6 +667,15 @@ fn image_binary(dockerfile: &Dockerfile) -> String {
         "{}: the build does not install {source} as /usr/local/bin/{binary}",
         dockerfile.at(build)
     );
+    // The stage deploy/local/containers.sh builds from (BINARIES=prebuilt) puts the same
+    // file in the same place, so the containers it runs are the users' images.
+    let prebuilt = dockerfile.stage("prebuilt");
+    assert!(
+        prebuilt
+            .all("COPY")
+            .any(|c| c.args == format!("bin/{binary} /usr/local/bin/{binary}")),
+        "{path}: the prebuilt stage does not COPY bin/{binary} to /usr/local/bin/{binary}"
+    );
     binary
 }
 
@@ -661,6 +702,8 @@ enum Source {
         items: Vec<(String, String)>,
     },
     EmptyDir,
+    /// A Kubernetes PersistentVolumeClaim: its claim's name.
+    Claim(String),
 }
 
 #[derive(Debug, Clone)]
@@ -729,7 +772,7 @@ impl Container {
             // A file mounted on its own: `join("")` would add a trailing slash.
             Source::Repo(file) if rest.is_empty() => Resolved::RepoFile(file.clone()),
             Source::Repo(dir) => Resolved::RepoFile(dir.join(rest)),
-            Source::Volume | Source::EmptyDir => {
+            Source::Volume | Source::EmptyDir | Source::Claim(_) => {
                 assert!(
                     !mount.read_only,
                     "{}: {path} is on a read-only mount",
@@ -1080,13 +1123,26 @@ struct Kustomization {
 }
 
 fn kustomization() -> Kustomization {
-    let mut docs = yaml(KUSTOMIZATION);
-    assert_eq!(docs.len(), 1, "{KUSTOMIZATION}: one document");
+    let mut all = Kustomization {
+        resources: Vec::new(),
+        config_maps: BTreeMap::new(),
+    };
+    for file in [KUSTOMIZATION, STUDY_KUSTOMIZATION] {
+        let one = kustomization_in(file);
+        all.resources.extend(one.resources);
+        all.config_maps.extend(one.config_maps);
+    }
+    all
+}
+
+fn kustomization_in(file: &str) -> Kustomization {
+    let mut docs = yaml(file);
+    assert_eq!(docs.len(), 1, "{file}: one document");
     let doc = docs.remove(0);
-    assert_eq!(doc["kind"], "Kustomization", "{KUSTOMIZATION}: kind");
-    assert_eq!(doc["namespace"], NAMESPACE, "{KUSTOMIZATION}: namespace");
-    let base = Path::new(KUSTOMIZATION).parent().expect("deploy/");
-    let resources = strings(&doc["resources"], &format!("{KUSTOMIZATION}: resources"))
+    assert_eq!(doc["kind"], "Kustomization", "{file}: kind");
+    assert_eq!(doc["namespace"], NAMESPACE, "{file}: namespace");
+    let base = Path::new(file).parent().expect("its folder");
+    let resources = strings(&doc["resources"], &format!("{file}: resources"))
         .into_iter()
         .map(|r| base.join(r).display().to_string())
         .collect();
@@ -1097,23 +1153,23 @@ fn kustomization() -> Kustomization {
             .expect("configMapGenerator name")
             .to_owned();
         let mut keys = BTreeMap::new();
-        for file in strings(
+        for entry in strings(
             &generator["files"],
-            &format!("{KUSTOMIZATION}: configMapGenerator {name}"),
+            &format!("{file}: configMapGenerator {name}"),
         ) {
-            let (key, path) = file.split_once('=').unwrap_or_else(|| {
+            let (key, path) = entry.split_once('=').unwrap_or_else(|| {
                 (
-                    Path::new(&file)
+                    Path::new(&entry)
                         .file_name()
                         .and_then(|f| f.to_str())
                         .unwrap_or(""),
-                    file.as_str(),
+                    entry.as_str(),
                 )
             });
             let path = base.join(path).display().to_string();
             assert!(
                 root().join(&path).is_file(),
-                "{KUSTOMIZATION}: ConfigMap {name} key {key}: {path} does not exist"
+                "{file}: ConfigMap {name} key {key}: {path} does not exist"
             );
             keys.insert(key.to_owned(), path);
         }
@@ -1251,6 +1307,8 @@ fn k8s_containers() -> Vec<Container> {
                 };
                 let source = if volume.get("emptyDir").is_some() {
                     Source::EmptyDir
+                } else if let Some(claim) = volume.get("persistentVolumeClaim") {
+                    Source::Claim(claim["claimName"].as_str().unwrap_or("").to_owned())
                 } else if let Some(cm) = volume.get("configMap") {
                     Source::Keys {
                         kind: "ConfigMap",
@@ -1264,7 +1322,7 @@ fn k8s_containers() -> Vec<Container> {
                         items: items(secret),
                     }
                 } else {
-                    panic!("{origin}: volume {name}: only emptyDir, configMap and secret are checked by this test")
+                    panic!("{origin}: volume {name}: only emptyDir, persistentVolumeClaim, configMap and secret are checked by this test")
                 };
                 mounts.push(Mount {
                     target: mount["mountPath"].as_str().unwrap_or("").to_owned(),
@@ -1342,6 +1400,16 @@ fn unwrap_shell(argv: &[String], what: &str) -> Vec<String> {
 }
 
 /// A container's command and its checks, as parsed commands of ours.
+/// Whether a command of ours joins Zenoh: all do but the health check and the
+/// simulator's in-process work (a study run in-process, an envelope, a merge).
+fn joins_the_bus(main: &Parsed) -> bool {
+    match main.subcommand.as_str() {
+        "healthcheck" | "merge" | "envelope" => false,
+        "study" => main.value("via").as_deref() == Some("zenoh"),
+        _ => true,
+    }
+}
+
 fn our_commands(container: &Container) -> (Parsed, Vec<(Vec<String>, Parsed)>) {
     let argv = unwrap_shell(&container.argv, &container.origin);
     let main = parse(&argv, &container.origin);
@@ -1585,7 +1653,7 @@ fn every_file_a_container_is_given_is_mounted_from_a_file_that_exists() {
             continue;
         }
         let (main, _) = our_commands(&container);
-        if main.subcommand == "healthcheck" {
+        if !joins_the_bus(&main) {
             continue;
         }
         // The Zenoh configuration: mounted, from the client configuration, and it loads.
@@ -2529,7 +2597,7 @@ fn every_secret_a_service_is_given_is_mounted_where_it_looks() {
         let (main, _) = our_commands(&container);
         let Some(file) = main.value("zenoh-password-file") else {
             assert!(
-                main.subcommand == "healthcheck",
+                !joins_the_bus(&main),
                 "{}: {} joins Zenoh without --zenoh-password-file",
                 container.origin,
                 main.subcommand
@@ -2552,4 +2620,97 @@ fn every_secret_a_service_is_given_is_mounted_where_it_looks() {
         checked += 1;
     }
     assert!(checked >= 8, "expected the router, two controllers and the simulator in compose and Kubernetes, checked {checked}");
+}
+
+/// The sharded study: an Indexed Job whose pods each run their part of one study into a
+/// shared claim (`--shards N`, N the Job's completions), and a merge that waits on the
+/// same claim for the parts that Job writes.
+#[test]
+fn the_sharded_study_job_runs_every_part_and_merges_them_from_a_shared_claim() {
+    let objects = k8s_objects();
+    let containers = k8s_containers();
+    let job = |name: &str| {
+        objects
+            .iter()
+            .map(|(_, o)| o)
+            .find(|o| o["kind"] == "Job" && o["metadata"]["name"] == name)
+            .unwrap_or_else(|| panic!("{STUDY_KUSTOMIZATION}: no Job {name}"))
+    };
+    let container_of = |name: &str| {
+        let origin = format!("Job/{name} container");
+        containers
+            .iter()
+            .find(|c| c.origin.contains(&origin))
+            .unwrap_or_else(|| panic!("Job {name}: no container"))
+    };
+    // The claim a path is on, in a container.
+    let claim_of = |container: &Container, path: &str| -> String {
+        container
+            .mounts
+            .iter()
+            .filter(|m| path.starts_with(&m.target) && !m.read_only)
+            .max_by_key(|m| m.target.len())
+            .and_then(|m| match &m.source {
+                Source::Claim(name) => Some(name.clone()),
+                _ => None,
+            })
+            .unwrap_or_else(|| {
+                panic!(
+                    "{}: {path} is not on a writable PersistentVolumeClaim",
+                    container.origin
+                )
+            })
+    };
+
+    let parts = job("fleet-sim-study");
+    let spec = &parts["spec"];
+    assert_eq!(spec["completionMode"], "Indexed", "fleet-sim-study");
+    let completions = spec["completions"].as_u64().expect("completions");
+    assert!(spec["parallelism"].as_u64().unwrap_or(1) <= completions);
+    let part = container_of("fleet-sim-study");
+    let (study, _) = our_commands(part);
+    assert_eq!(study.subcommand, "study", "{}", part.origin);
+    assert_eq!(
+        study.value("shards"),
+        Some(completions.to_string()),
+        "{}: --shards is not the Job's completions",
+        part.origin
+    );
+    let out = study.value("out").expect("study --out");
+    let claim = claim_of(part, &out);
+
+    let merge = container_of("fleet-sim-study-merge");
+    let (merged, _) = our_commands(merge);
+    assert_eq!(merged.subcommand, "merge", "{}", merge.origin);
+    assert_eq!(
+        merged.value("parts"),
+        Some(out.clone()),
+        "{}: --parts is not where the parts go",
+        merge.origin
+    );
+    assert_eq!(
+        claim_of(merge, &out),
+        claim,
+        "the merge reads another claim"
+    );
+    let merged_out = merged.value("out").expect("merge --out");
+    assert_eq!(claim_of(merge, &merged_out), claim);
+    let wait: f64 = merged
+        .value("wait-s")
+        .and_then(|w| w.parse().ok())
+        .unwrap_or(0.0);
+    assert!(
+        wait > 0.0,
+        "{}: the merge starts with the parts and must wait for them (--wait-s)",
+        merge.origin
+    );
+    let pvc = objects
+        .iter()
+        .map(|(_, o)| o)
+        .find(|o| o["kind"] == "PersistentVolumeClaim" && o["metadata"]["name"] == claim.as_str())
+        .unwrap_or_else(|| panic!("no PersistentVolumeClaim {claim}"));
+    assert!(
+        strings(&pvc["spec"]["accessModes"], "accessModes").contains(&"ReadWriteMany".to_owned()),
+        "{claim}: pods on several nodes write it: ReadWriteMany"
+    );
 }
