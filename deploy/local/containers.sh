@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# deploy/local/containers.sh [--bin-dir DIR] [--vehicles N] [--duration S] [--report FILE]
+# deploy/local/containers.sh [--bin-dir DIR] [--zenohd FILE] [--vehicles N] [--duration S] [--report FILE]
 #
 # The compose load test (deploy/compose/docker-compose.yml) in real containers, with
 # podman, on a machine that reaches no image registry:
 #   1. installs podman (Debian's, run with runc and the cgroupfs manager) and
 #      podman-compose if they are missing;
 #   2. makes the Debian base image with debootstrap (once; reused after) and the Zenoh
-#      router's image from the zenohd that deploy/local/install-zenohd.sh installs;
+#      router's image from the zenohd that deploy/local/install-zenohd.sh installs (a
+#      debug build, enough for a test's 20 vehicles; give a release build with --zenohd
+#      for the compose file's 200, as the official image is);
 #   3. builds crosswalk/controller and crosswalk/fleet-sim from deploy/docker/*.Dockerfile
 #      with BINARIES=prebuilt: the binaries of --bin-dir (default target/release), split
 #      from their debug info by deploy/docker/split-debuginfo.sh;
@@ -28,17 +30,19 @@ set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
 bin_dir="$root/target/release"
+zenohd=""
 vehicles=200
 duration=60
 report=""
 while [ $# -gt 0 ]; do
     case "$1" in
         --bin-dir) bin_dir=$(cd "$2" && pwd); shift 2 ;;
+        --zenohd) zenohd=$2; shift 2 ;;
         --vehicles) vehicles=$2; shift 2 ;;
         --duration) duration=$2; shift 2 ;;
         --report) report=$2; shift 2 ;;
-        -h | --help) sed -n '2,26p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-        *) echo "usage: $0 [--bin-dir DIR] [--vehicles N] [--duration S] [--report FILE]" >&2; exit 2 ;;
+        -h | --help) sed -n '2,28p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        *) echo "usage: $0 [--bin-dir DIR] [--zenohd FILE] [--vehicles N] [--duration S] [--report FILE]" >&2; exit 2 ;;
     esac
 done
 case "$vehicles$duration" in *[!0-9]*) echo "--vehicles and --duration are whole numbers" >&2; exit 2 ;; esac
@@ -46,29 +50,10 @@ for bin in crosswalk-controller crosswalk-fleet-sim; do
     [ -x "$bin_dir/$bin" ] || { echo "$bin_dir/$bin: not built (cargo build --release)" >&2; exit 2; }
 done
 
-as_root() { if [ "$(id -u)" = 0 ]; then "$@"; else sudo "$@"; fi; }
-
-# --- 1. podman ------------------------------------------------------------------------
-if ! { command -v podman && command -v runc && command -v debootstrap; } > /dev/null; then
-    echo "== installing podman, runc and debootstrap (Debian's)"
-    apt_install() { as_root env DEBIAN_FRONTEND=noninteractive apt-get -o DPkg::Lock::Timeout=300 install -y -qq podman runc debootstrap > /dev/null; }
-    apt_install || { as_root apt-get update -qq > /dev/null && apt_install; }
-fi
-if ! command -v podman-compose > /dev/null; then
-    python3 -m pip install --quiet --disable-pip-version-check --root-user-action=ignore podman-compose==1.6.0
-fi
 work=$(mktemp -d /tmp/crosswalk-containers.XXXXXX)
-# This run's engine settings only, not the machine's: crun (Debian's default) refuses
-# hybrid cgroup hierarchies, and the default ulimits cannot be raised in some sandboxes.
-cat > "$work/containers.conf" <<'EOF'
-[containers]
-default_ulimits = []
-[engine]
-runtime = "runc"
-cgroup_manager = "cgroupfs"
-events_logger = "file"
-EOF
-export CONTAINERS_CONF="$work/containers.conf"
+# shellcheck source=deploy/local/podman-images.sh
+source "$root/deploy/local/podman-images.sh"
+podman_setup
 project="crosswalk-test-$$"
 compose_file="$work/docker-compose.yml"
 failures="$work/failures"
@@ -83,39 +68,15 @@ cleanup() {
 trap cleanup EXIT
 echo "== $(podman --version), $(podman-compose --version 2>/dev/null | grep -i compose | head -1)"
 
-# --- 2. base and router images ----------------------------------------------------------
-base=docker.io/library/debian:bookworm-slim
-if ! podman image exists "$base"; then
-    echo "== making $base with debootstrap --variant=minbase bookworm"
-    rootfs="$work/rootfs"
-    as_root debootstrap --variant=minbase bookworm "$rootfs" http://deb.debian.org/debian > "$work/debootstrap.log" 2>&1 \
-        || { tail -20 "$work/debootstrap.log" >&2; exit 1; }
-    # What debian:bookworm-slim leaves out too: the downloaded packages, the package
-    # lists, documentation and translations.
-    as_root rm -rf "$rootfs"/var/cache/apt/archives/*.deb "$rootfs"/var/lib/apt/lists/* \
-        "$rootfs"/usr/share/doc/* "$rootfs"/usr/share/man/* "$rootfs"/usr/share/locale/* "$rootfs"/usr/share/info/*
-    as_root tar -C "$rootfs" -c . | podman import - "$base" > /dev/null
-    as_root rm -rf "$rootfs"
+# --- 2. and 3. the images -------------------------------------------------------------------
+base_image
+if [ -z "$zenohd" ]; then
+    "$root/deploy/local/install-zenohd.sh" > /dev/null
+    zenohd="${CARGO_HOME:-$HOME/.cargo}/bin/zenohd"
 fi
-zenohd=$(command -v zenohd || echo "${CARGO_HOME:-$HOME/.cargo}/bin/zenohd")
-[ -x "$zenohd" ] || "$root/deploy/local/install-zenohd.sh"
-router_image=localhost/crosswalk-local/zenoh:1.10.2
-mkdir -p "$work/ctx-zenoh"
-cp "$zenohd" "$work/ctx-zenoh/zenohd"
-echo "== building $router_image from $zenohd"
-podman build --quiet --pull=never -f "$root/deploy/local/zenohd.Dockerfile" -t "$router_image" "$work/ctx-zenoh" > /dev/null
-
-# --- 3. the services' images --------------------------------------------------------------
-declare -A image_of=([controller]=crosswalk/controller:0.1.0 [fleet-sim]=crosswalk/fleet-sim:0.1.0)
-for name in controller fleet-sim; do
-    bin="crosswalk-$name"
-    ctx="$work/ctx-$name"
-    "$root/deploy/docker/split-debuginfo.sh" "$bin_dir/$bin" "$ctx/bin/$bin" "$ctx/debug/$bin.debug"
-    echo "== building ${image_of[$name]} (BINARIES=prebuilt, from $bin_dir/$bin)"
-    # The docker format: OCI images have no HEALTHCHECK, and the controller's is tested.
-    podman build --quiet --pull=never --format docker --build-arg BINARIES=prebuilt \
-        -f "$root/deploy/docker/$name.Dockerfile" -t "${image_of[$name]}" "$ctx" > /dev/null
-done
+router_image_from "$zenohd"
+service_image controller "$bin_dir"
+service_image fleet-sim "$bin_dir"
 image_size() { podman image inspect --format '{{.Size}}' "$1"; }
 
 # --- 4. the compose project -----------------------------------------------------------------

@@ -11,8 +11,7 @@
 # parts' and the whole run's speed printed as JSON.
 #
 # The image is built as deploy/local/containers.sh builds it, from the binary of
-# --bin-dir (default target/release) without its debug info, on the base image that
-# script makes: run it once first.
+# --bin-dir (default target/release) without its debug info.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
@@ -33,16 +32,10 @@ done
 case "$crossings$shards" in *[!0-9]*) echo "--crossings and --shards are whole numbers" >&2; exit 2 ;; esac
 
 work=$(mktemp -d /tmp/crosswalk-study.XXXXXX)
-cat > "$work/containers.conf" <<'EOF'
-[containers]
-default_ulimits = []
-[engine]
-runtime = "runc"
-cgroup_manager = "cgroupfs"
-events_logger = "file"
-EOF
-export CONTAINERS_CONF="$work/containers.conf"
-image=crosswalk/fleet-sim:0.1.0
+# shellcheck source=deploy/local/podman-images.sh
+source "$root/deploy/local/podman-images.sh"
+podman_setup
+image=${image_of[fleet-sim]}
 volume="crosswalk-study-$$"
 cleanup() {
     podman rm -f $(podman ps -aq --filter "label=crosswalk-study=$volume") > /dev/null 2>&1 || true
@@ -50,14 +43,8 @@ cleanup() {
     rm -rf "$work"
 }
 trap cleanup EXIT
-
-base=docker.io/library/debian:bookworm-slim
-podman image exists "$base" || { echo "no $base: run deploy/local/containers.sh first" >&2; exit 1; }
-bin=crosswalk-fleet-sim
-[ -x "$bin_dir/$bin" ] || { echo "$bin_dir/$bin: not built (cargo build --release)" >&2; exit 2; }
-"$root/deploy/docker/split-debuginfo.sh" "$bin_dir/$bin" "$work/ctx/bin/$bin" "$work/ctx/debug/$bin.debug"
-podman build --quiet --pull=never --format docker --build-arg BINARIES=prebuilt \
-    -f "$root/deploy/docker/fleet-sim.Dockerfile" -t "$image" "$work/ctx" > /dev/null
+base_image
+service_image fleet-sim "$bin_dir"
 
 # The two Jobs' arguments, completions and volume mount, from the manifest itself.
 python3 - "$root/deploy/k8s/study/study.yaml" "$work" "$crossings" "$shards" <<'EOF'

@@ -2,8 +2,9 @@
 //! images from the repository's Dockerfiles (with the binaries this `cargo test` built)
 //! and runs deploy/compose/docker-compose.yml under podman, the router with the
 //! deployment's access control, two controller shards and the simulator's bench. This
-//! test holds the script's report to what the compose file promises, then runs the
-//! sharded study's Jobs in the same images (deploy/local/study-containers.sh).
+//! test holds the script's report to what the compose file promises, then plays the
+//! Kubernetes manifests with `podman kube play` (deploy/local/kube-play.sh) and runs the
+//! sharded study's Jobs (deploy/local/study-containers.sh) in the same images.
 
 use std::path::Path;
 use std::process::Command;
@@ -84,6 +85,54 @@ fn the_compose_load_test_runs_in_containers_and_keeps_the_compose_files_promises
         );
     }
     assert_eq!(report["failures"], serde_json::json!([]), "{report}");
+
+    // The Kubernetes manifests, played by podman: the same promises from the cluster's
+    // side (readiness probes, the pods' runAsUser, the Services' names on the network).
+    let kube_path = dir.join("kube.json");
+    let out = Command::new(root.join("deploy/local/kube-play.sh"))
+        .arg("--bin-dir")
+        .arg(&bin_dir)
+        .args(["--vehicles", &VEHICLES.to_string()])
+        .args(["--duration", &DURATION_S.to_string()])
+        .arg("--report")
+        .arg(&kube_path)
+        .output()
+        .expect("deploy/local/kube-play.sh runs");
+    let log = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "kube-play.sh failed:\n{log}");
+    let text = std::fs::read_to_string(&kube_path)
+        .unwrap_or_else(|e| panic!("{}: {e}\n{log}", kube_path.display()));
+    let kube: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    for pod in ["zenoh-router", "controller-a", "controller-b"] {
+        assert_eq!(kube["readiness"][pod], "ready", "{kube}");
+        assert_eq!(kube["users"][pod], "10001", "{kube}");
+    }
+    for shard in ["controller-a", "controller-b"] {
+        let applied = kube["perceptions_applied"][shard].as_u64().unwrap_or(0);
+        assert!(
+            applied >= per_shard / 2 && applied <= per_shard + per_shard / 10,
+            "{shard} applied {applied} perceptions of its {per_shard}: {kube}"
+        );
+    }
+    assert_eq!(kube["acl"]["anonymous_refused"], true, "{kube}");
+    assert_eq!(kube["acl"]["rogue_commands_heard"], 0, "{kube}");
+    assert_eq!(
+        kube["acl"]["perceptions_heard"], kube["acl"]["sent"],
+        "{kube}"
+    );
+    assert_eq!(kube["bench"]["vehicles"], VEHICLES, "{kube}");
+    let missing = kube["bench"]["missing_commands"]
+        .as_u64()
+        .expect("missing_commands");
+    assert!(
+        missing * 10 <= commands,
+        "{missing} of {commands} commands missing: {kube}"
+    );
+    assert_eq!(kube["failures"], serde_json::json!([]), "{kube}");
 
     // The sharded study's Jobs (deploy/k8s/study/study.yaml) as containers: three parts
     // and the merge waiting beside them, on one volume. What comes out is the single
