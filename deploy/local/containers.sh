@@ -29,36 +29,13 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
-bin_dir="$root/target/release"
-zenohd=""
-vehicles=200
-duration=60
-report=""
-while [ $# -gt 0 ]; do
-    case "$1" in
-        --bin-dir) bin_dir=$(cd "$2" && pwd); shift 2 ;;
-        --zenohd) zenohd=$2; shift 2 ;;
-        --vehicles) vehicles=$2; shift 2 ;;
-        --duration) duration=$2; shift 2 ;;
-        --report) report=$2; shift 2 ;;
-        -h | --help) sed -n '2,28p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-        *) echo "usage: $0 [--bin-dir DIR] [--zenohd FILE] [--vehicles N] [--duration S] [--report FILE]" >&2; exit 2 ;;
-    esac
-done
-case "$vehicles$duration" in *[!0-9]*) echo "--vehicles and --duration are whole numbers" >&2; exit 2 ;; esac
-for bin in crosswalk-controller crosswalk-fleet-sim; do
-    [ -x "$bin_dir/$bin" ] || { echo "$bin_dir/$bin: not built (cargo build --release)" >&2; exit 2; }
-done
-
-work=$(mktemp -d /tmp/crosswalk-containers.XXXXXX)
 # shellcheck source=deploy/local/podman-images.sh
 source "$root/deploy/local/podman-images.sh"
+load_test_args "$@"
+work=$(mktemp -d /tmp/crosswalk-containers.XXXXXX)
 podman_setup
 project="crosswalk-test-$$"
 compose_file="$work/docker-compose.yml"
-failures="$work/failures"
-: > "$failures"
-fail() { echo "$1" >> "$failures"; echo "FAILED: $1" >&2; }
 cleanup() {
     if [ -f "$compose_file" ]; then
         podman-compose --in-pod false -p "$project" -f "$compose_file" down -v > /dev/null 2>&1 || true
@@ -69,18 +46,8 @@ trap cleanup EXIT
 echo "== $(podman --version), $(podman-compose --version 2>/dev/null | grep -i compose | head -1)"
 
 # --- 2. and 3. the images -------------------------------------------------------------------
-base_image
-if [ -z "$zenohd" ]; then
-    "$root/deploy/local/install-zenohd.sh" > /dev/null
-    zenohd="${CARGO_HOME:-$HOME/.cargo}/bin/zenohd"
-fi
-router_image_from "$zenohd"
-service_image controller "$bin_dir"
-service_image fleet-sim "$bin_dir"
+load_test_images
 image_size() { podman image inspect --format '{{.Size}}' "$1"; }
-
-# --- 4. the compose project -----------------------------------------------------------------
-"$root/deploy/compose/make-secrets.sh" > /dev/null
 free_port() { python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 router_port=$(free_port) api_a=$(free_port) api_b=$(free_port)
 # The users' compose file, with what this machine needs instead: the local router image,
@@ -167,39 +134,22 @@ done
 # A rogue publisher: the simulator's identity putting a controller's command, which the
 # router's ACL denies, beside a perception it may put (so the path is shown to work); a
 # client without credentials is refused outright.
-acl=$(timeout 120 python3 "$root/deploy/local/acl_probe.py" "tcp/127.0.0.1:$router_port" "$root/deploy/compose/secrets") || { fail "the ACL probe could not run"; acl='{}'; }
-python3 -c '
+check_acl "tcp/127.0.0.1:$router_port"
+fields=$(python3 - "$work/bench.json" <<EOF
 import json, sys
-a = json.loads(sys.argv[1])
-sys.exit(0 if a.get("anonymous_refused") and a.get("rogue_commands_heard") == 0 and a.get("perceptions_heard") == 20 else 1)
-' "$acl" || fail "the router's access control: $acl (want the anonymous client refused, none of the rogue's 20 commands heard and all 20 perceptions)"
-
-python3 - "$work/bench.json" "$acl" "$report" "$failures" <<EOF
-import json, os, sys
-bench = json.load(open(sys.argv[1]))
-result = {
-    "bench": bench,
+print(json.dumps({
+    "bench": json.load(open(sys.argv[1])),
     "health": {"controller-a": "${health[controller-a]}", "controller-b": "${health[controller-b]}"},
     "perceptions_applied": {"controller-a": int("${applied[controller-a]:-0}" or 0), "controller-b": int("${applied[controller-b]:-0}" or 0)},
     "users": {"controller-a": "${uid_of[controller-a]}", "controller-b": "${uid_of[controller-b]}",
               "fleet-sim": "${uid_of[fleet-sim]}", "zenoh-router": "${uid_of[zenoh-router]}"},
-    "acl": json.loads(sys.argv[2]),
     "image_bytes": {"crosswalk/controller:0.1.0": $(image_size crosswalk/controller:0.1.0),
                     "crosswalk/fleet-sim:0.1.0": $(image_size crosswalk/fleet-sim:0.1.0),
                     "$router_image": $(image_size "$router_image"),
                     "$base": $(image_size "$base")},
     "debug_info_bytes": {"crosswalk-controller": $(stat -c %s "$work/ctx-controller/debug/crosswalk-controller.debug"),
                          "crosswalk-fleet-sim": $(stat -c %s "$work/ctx-fleet-sim/debug/crosswalk-fleet-sim.debug")},
-    "failures": open(sys.argv[4]).read().splitlines(),
-}
-text = json.dumps(result, indent=2)
-if sys.argv[3]:
-    os.makedirs(os.path.dirname(os.path.abspath(sys.argv[3])), exist_ok=True)
-    open(sys.argv[3], "w").write(text + "\n")
-print(text)
+}))
 EOF
-if [ -s "$failures" ]; then
-    sed 's/^/FAILED: /' "$failures" >&2
-    exit 1
-fi
-echo "== every check passed"
+)
+finish_report "$fields"

@@ -24,32 +24,12 @@
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
-bin_dir="$root/target/release"
-zenohd=""
-vehicles=200
-duration=60
-report=""
-while [ $# -gt 0 ]; do
-    case "$1" in
-        --bin-dir) bin_dir=$(cd "$2" && pwd); shift 2 ;;
-        --zenohd) zenohd=$2; shift 2 ;;
-        --vehicles) vehicles=$2; shift 2 ;;
-        --duration) duration=$2; shift 2 ;;
-        --report) report=$2; shift 2 ;;
-        -h | --help) sed -n '2,24p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
-        *) echo "usage: $0 [--bin-dir DIR] [--zenohd FILE] [--vehicles N] [--duration S] [--report FILE]" >&2; exit 2 ;;
-    esac
-done
-case "$vehicles$duration" in *[!0-9]*) echo "--vehicles and --duration are whole numbers" >&2; exit 2 ;; esac
-
-work=$(mktemp -d /tmp/crosswalk-kube.XXXXXX)
 # shellcheck source=deploy/local/podman-images.sh
 source "$root/deploy/local/podman-images.sh"
+load_test_args "$@"
+work=$(mktemp -d /tmp/crosswalk-kube.XXXXXX)
 podman_setup
 net="crosswalk-kube-$$"
-failures="$work/failures"
-: > "$failures"
-fail() { echo "$1" >> "$failures"; echo "FAILED: $1" >&2; }
 cleanup() {
     for file in "$work"/play-*.yaml; do
         [ -f "$file" ] && podman kube down "$file" > /dev/null 2>&1
@@ -60,15 +40,7 @@ cleanup() {
 trap cleanup EXIT
 echo "== $(podman --version): podman kube play"
 
-base_image
-if [ -z "$zenohd" ]; then
-    "$root/deploy/local/install-zenohd.sh" > /dev/null
-    zenohd="${CARGO_HOME:-$HOME/.cargo}/bin/zenohd"
-fi
-router_image_from "$zenohd"
-service_image controller "$bin_dir"
-service_image fleet-sim "$bin_dir"
-"$root/deploy/compose/make-secrets.sh" > /dev/null
+load_test_images
 
 # One file per workload, in the order they start, each with the ConfigMaps it mounts;
 # plays.tsv: file, the Service name its pod joins the network as (or -), the pod's name,
@@ -207,33 +179,16 @@ for shard in controller-a controller-b; do
 done
 uid_of[zenoh-router]=$(podman exec zenoh-router-pod-0-zenohd sh -c 'id -u' 2> /dev/null || echo "?")
 [ "${uid_of[zenoh-router]}" = 10001 ] || fail "the router runs as uid ${uid_of[zenoh-router]}, not the pod's runAsUser 10001"
-acl=$(timeout 120 python3 "$root/deploy/local/acl_probe.py" "tcp/$(pod_ip zenoh-router-pod-0):7447" "$root/deploy/compose/secrets") \
-    || { fail "the ACL probe could not run"; acl='{}'; }
-python3 -c '
+check_acl "tcp/$(pod_ip zenoh-router-pod-0):7447"
+fields=$(python3 - "$bench" <<EOF
 import json, sys
-a = json.loads(sys.argv[1])
-sys.exit(0 if a.get("anonymous_refused") and a.get("rogue_commands_heard") == 0 and a.get("perceptions_heard") == a.get("sent") else 1)
-' "$acl" || fail "the router's access control: $acl"
-
-python3 - "$bench" "$acl" "$report" "$failures" <<EOF
-import json, os, sys
-result = {
+print(json.dumps({
     "bench": json.load(open(sys.argv[1])),
     "readiness": {"controller-a": "${readiness[controller-a-pod-0]:-}", "controller-b": "${readiness[controller-b-pod-0]:-}",
                   "zenoh-router": "${readiness[zenoh-router-pod-0]:-}"},
     "perceptions_applied": {"controller-a": int("${applied[controller-a]:-0}" or 0), "controller-b": int("${applied[controller-b]:-0}" or 0)},
     "users": {"controller-a": "${uid_of[controller-a]}", "controller-b": "${uid_of[controller-b]}", "zenoh-router": "${uid_of[zenoh-router]}"},
-    "acl": json.loads(sys.argv[2]),
-    "failures": open(sys.argv[4]).read().splitlines(),
-}
-text = json.dumps(result, indent=2)
-if sys.argv[3]:
-    os.makedirs(os.path.dirname(os.path.abspath(sys.argv[3])), exist_ok=True)
-    open(sys.argv[3], "w").write(text + "\n")
-print(text)
+}))
 EOF
-if [ -s "$failures" ]; then
-    sed 's/^/FAILED: /' "$failures" >&2
-    exit 1
-fi
-echo "== every check passed"
+)
+finish_report "$fields"

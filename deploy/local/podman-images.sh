@@ -73,3 +73,86 @@ service_image() {
     podman build --quiet --pull=never --format docker --build-arg BINARIES=prebuilt \
         -f "$root/deploy/docker/$name.Dockerfile" -t "${image_of[$name]}" "$ctx" > /dev/null
 }
+
+# --- what containers.sh and kube-play.sh share ---------------------------------------------
+#
+#   load_test_args "$@"          --bin-dir, --zenohd, --vehicles, --duration, --report
+#                                (and --help: the calling script's header) into bin_dir,
+#                                zenohd, vehicles, duration and report
+#   load_test_images             the base, router and both service images
+#   fail MESSAGE                 a failed check, kept for the report and the exit code
+#   check_acl ENDPOINT           deploy/local/acl_probe.py against the router: sets acl
+#   finish_report JSON           the report (the caller's fields, then the ACL and the
+#                                failures) to --report and stdout; exit 1 if any failed
+
+load_test_args() {
+    bin_dir="$root/target/release"
+    zenohd=""
+    vehicles=200
+    duration=60
+    report=""
+    local usage="usage: $0 [--bin-dir DIR] [--zenohd FILE] [--vehicles N] [--duration S] [--report FILE]"
+    while [ $# -gt 0 ]; do
+        case "$1" in
+            --bin-dir) bin_dir=$(cd "$2" && pwd); shift 2 ;;
+            --zenohd) zenohd=$2; shift 2 ;;
+            --vehicles) vehicles=$2; shift 2 ;;
+            --duration) duration=$2; shift 2 ;;
+            --report) report=$2; shift 2 ;;
+            -h | --help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
+            *) echo "$usage" >&2; exit 2 ;;
+        esac
+    done
+    case "$vehicles$duration" in *[!0-9]*) echo "--vehicles and --duration are whole numbers" >&2; exit 2 ;; esac
+    local bin
+    for bin in crosswalk-controller crosswalk-fleet-sim; do
+        [ -x "$bin_dir/$bin" ] || { echo "$bin_dir/$bin: not built (cargo build --release)" >&2; exit 2; }
+    done
+}
+
+load_test_images() {
+    base_image
+    if [ -z "$zenohd" ]; then
+        "$root/deploy/local/install-zenohd.sh" > /dev/null
+        zenohd="${CARGO_HOME:-$HOME/.cargo}/bin/zenohd"
+    fi
+    router_image_from "$zenohd"
+    service_image controller "$bin_dir"
+    service_image fleet-sim "$bin_dir"
+    "$root/deploy/compose/make-secrets.sh" > /dev/null
+}
+
+fail() { echo "$1" >> "$work/failures"; echo "FAILED: $1" >&2; }
+
+# A client without credentials refused, none of a rogue's commands heard, every one of
+# its perceptions heard.
+check_acl() {
+    acl=$(timeout 120 python3 "$root/deploy/local/acl_probe.py" "$1" "$root/deploy/compose/secrets") \
+        || { fail "the ACL probe could not run"; acl='{}'; return 0; }
+    python3 -c '
+import json, sys
+a = json.loads(sys.argv[1])
+sys.exit(0 if a.get("anonymous_refused") and a.get("rogue_commands_heard") == 0 and a.get("perceptions_heard") == a.get("sent") else 1)
+' "$acl" || fail "the router's access control: $acl (want the anonymous client refused, none of the rogue's commands heard and all its perceptions)"
+}
+
+finish_report() {
+    touch "$work/failures"
+    python3 - "$1" "$acl" "$report" "$work/failures" <<'PY'
+import json, os, sys
+fields, acl, path, failures = sys.argv[1:]
+result = json.loads(fields)
+result["acl"] = json.loads(acl)
+result["failures"] = open(failures).read().splitlines()
+text = json.dumps(result, indent=2)
+if path:
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    open(path, "w").write(text + "\n")
+print(text)
+PY
+    if [ -s "$work/failures" ]; then
+        sed 's/^/FAILED: /' "$work/failures" >&2
+        exit 1
+    fi
+    echo "== every check passed"
+}
