@@ -12,6 +12,7 @@
 //! avoidable when at least one of the three escapes makes no contact.
 
 use std::collections::BTreeMap;
+use std::ops::Range;
 
 use serde::{Deserialize, Serialize};
 
@@ -828,40 +829,87 @@ pub fn run_perception_envelope(
     conditions
         .iter()
         .map(|condition| {
-            run_condition(cells, methods, rule, condition, &policies, threads)
-                .map_err(StudyError::from)
+            let verdicts =
+                condition_verdicts(cells, 0, methods, rule, condition, &policies, threads)?;
+            Ok(summarise_condition(cells, methods, condition, &verdicts))
         })
         .collect()
 }
 
-/// A cell under one condition: whether it was avoidable for every seed, and per profile
-/// (a contact in a seed for which it was avoidable, a contact in one for which it was
-/// not, the closest approach over the avoidable seeds, the mean speed over all seeds).
-type CellVerdict = (Cell, EscapeMargins, bool, Vec<SeedsVerdict>);
-
-/// One profile in one cell over its seeds.
-#[derive(Debug, Clone, Copy)]
-struct SeedsVerdict {
-    contact_in_avoidable: bool,
-    contact_in_unavoidable: bool,
-    closest_in_avoidable_m: f64,
-    closest_m: f64,
-    mean_speed_mps: f64,
-    peak_accel_mps2: f64,
+/// Part of [`run_perception_envelope`]: the verdicts of the cells `range` of `cells`
+/// under each condition, each cell seeded by its place in the whole grid.
+pub fn run_perception_part(
+    cells: &[Cell],
+    range: Range<usize>,
+    methods: &[Method],
+    rule: RightOfWayRule,
+    conditions: &[Condition],
+    threads: usize,
+) -> Result<Vec<Vec<CellVerdict>>, StudyError> {
+    let part = &cells[range.clone()];
+    let policies = MethodPolicies::for_cells(part, methods, rule)?;
+    conditions
+        .iter()
+        .map(|condition| {
+            condition_verdicts(
+                part,
+                range.start,
+                methods,
+                rule,
+                condition,
+                &policies,
+                threads,
+            )
+            .map_err(StudyError::from)
+        })
+        .collect()
 }
 
-fn run_condition(
+/// A cell under one condition: whether it was avoidable for every seed, the tightest
+/// seed's escapes, and each method's run over the seeds.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CellVerdict {
+    pub escapes: EscapeMargins,
+    pub avoidable: bool,
+    /// Per method, in the order they ran.
+    pub runs: Vec<SeedsVerdict>,
+}
+
+/// One method in one cell over its seeds: a contact in a seed for which the cell was
+/// avoidable, a contact in one for which it was not, the closest approach over the
+/// avoidable seeds and over all, the mean speed and the peak |acceleration|.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct SeedsVerdict {
+    pub contact_in_avoidable: bool,
+    pub contact_in_unavoidable: bool,
+    #[serde(with = "crate::shard::exact_f64")]
+    pub closest_in_avoidable_m: f64,
+    #[serde(with = "crate::shard::exact_f64")]
+    pub closest_m: f64,
+    #[serde(with = "crate::shard::exact_f64")]
+    pub mean_speed_mps: f64,
+    #[serde(with = "crate::shard::exact_f64")]
+    pub peak_accel_mps2: f64,
+}
+
+/// Each cell of `cells` under `condition`, the first being the grid's cell
+/// `first_index` (its seeds are its place's).
+#[allow(clippy::too_many_arguments)]
+fn condition_verdicts(
     cells: &[Cell],
+    first_index: usize,
     decisions: &[Method],
     rule: RightOfWayRule,
     condition: &Condition,
     policies: &MethodPolicies,
     threads: usize,
-) -> Result<ConditionSummary, ParamsError> {
-    let verdicts = crate::parallel::map_indexed(cells.len(), threads, |i| {
+) -> Result<Vec<CellVerdict>, ParamsError> {
+    crate::parallel::map_indexed(cells.len(), threads, |i| {
         let cell = &cells[i];
         let physics = cell.trial_config(DecisionProfile::Guarded, rule)?;
-        let seeds: Vec<u64> = (0..condition.seeds).map(|k| cell_seed(i, k)).collect();
+        let seeds: Vec<u64> = (0..condition.seeds)
+            .map(|k| cell_seed(first_index + i, k))
+            .collect();
         let escapes: Vec<EscapeMargins> = seeds
             .iter()
             .map(|&seed| escape_margins_seen(&physics, &condition.sensor, seed))
@@ -911,10 +959,23 @@ fn run_condition(
                 throttle_m: f64::INFINITY,
             });
         let avoidable = escapes.iter().all(EscapeMargins::avoidable);
-        Ok::<CellVerdict, ParamsError>((*cell, tightest, avoidable, runs))
+        Ok::<CellVerdict, ParamsError>(CellVerdict {
+            escapes: tightest,
+            avoidable,
+            runs,
+        })
     })
     .into_iter()
-    .collect::<Result<Vec<_>, ParamsError>>()?;
+    .collect()
+}
+
+/// `condition`'s verdict from each cell's (`verdicts[i]` being `cells[i]`'s).
+pub fn summarise_condition(
+    cells: &[Cell],
+    decisions: &[Method],
+    condition: &Condition,
+    verdicts: &[CellVerdict],
+) -> ConditionSummary {
     let runs = decisions
         .iter()
         .enumerate()
@@ -927,8 +988,8 @@ fn run_condition(
                 mean_speed_mps: 0.0,
                 avoidable_contacts: Vec::new(),
             };
-            for (cell, escapes, _, per_decision) in &verdicts {
-                let seen = per_decision[d];
+            for (cell, verdict) in cells.iter().zip(verdicts) {
+                let (escapes, seen) = (&verdict.escapes, verdict.runs[d]);
                 run.mean_speed_mps += seen.mean_speed_mps / verdicts.len().max(1) as f64;
                 run.min_margin_m = run.min_margin_m.min(seen.closest_in_avoidable_m);
                 if seen.contact_in_avoidable {
@@ -952,9 +1013,11 @@ fn run_condition(
         .collect();
     // For the heat maps: a contact where the cell was avoidable for the seed that made
     // it is drawn as one where an escape existed.
-    let cell_results = verdicts
+    let cell_results = cells
         .iter()
-        .map(|(cell, escapes, avoidable, per_decision)| {
+        .zip(verdicts)
+        .map(|(cell, verdict)| {
+            let per_decision = &verdict.runs;
             // The heat maps are the hybrid profiles'.
             let runs = decisions
                 .iter()
@@ -971,19 +1034,19 @@ fn run_condition(
             let any_avoidable_contact = per_decision.iter().any(|s| s.contact_in_avoidable);
             CellResult {
                 cell: *cell,
-                escapes: *escapes,
-                avoidable: *avoidable || any_avoidable_contact,
+                escapes: verdict.escapes,
+                avoidable: verdict.avoidable || any_avoidable_contact,
                 runs,
             }
         })
         .collect();
-    Ok(ConditionSummary {
+    ConditionSummary {
         condition: condition.clone(),
         cells: verdicts.len(),
-        avoidable: verdicts.iter().filter(|v| v.2).count(),
+        avoidable: verdicts.iter().filter(|v| v.avoidable).count(),
         runs,
         cell_results,
-    })
+    }
 }
 
 #[cfg(test)]

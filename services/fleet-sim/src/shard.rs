@@ -20,7 +20,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::contact::EscapeMargins;
-use crate::envelope::{CellResult, EnvelopeGrid, GridSteps, ProfileRun};
+use crate::envelope::{CellResult, CellVerdict, EnvelopeGrid, GridSteps, ProfileRun};
 use crate::study::{Method, StudyCrossing};
 
 /// The `format` of a study part this simulator writes and reads.
@@ -28,6 +28,9 @@ pub const STUDY_PART_FORMAT: &str = "crosswalk-study-part/1";
 
 /// The `format` of an envelope part this simulator writes and reads.
 pub const ENVELOPE_PART_FORMAT: &str = "crosswalk-envelope-part/1";
+
+/// The `format` of a perception envelope's part (`envelope --perception --shard`).
+pub const PERCEPTION_PART_FORMAT: &str = "crosswalk-perception-part/1";
 
 /// The most parts a run may be split into.
 pub const MAX_SHARDS: usize = 100_000;
@@ -209,6 +212,37 @@ impl Part for EnvelopePart {
     }
 }
 
+/// What one part of the perception envelope (`envelope --perception`) ran: each
+/// condition's verdicts of the part's cells.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct PerceptionPart {
+    pub format: String,
+    pub state: String,
+    pub steps: GridSteps,
+    /// The methods each cell ran, in order.
+    pub methods: Vec<Method>,
+    /// The conditions, by their folder's name, in the order they ran.
+    pub conditions: Vec<String>,
+    /// The sensors' noise was left out of the controller's parameters.
+    pub undeclared_noise: bool,
+    /// Cells in the whole grid.
+    pub cells: usize,
+    pub shard: Shard,
+    /// Per condition, the part's cells in the grid's order.
+    pub verdicts: Vec<Vec<CellVerdict>>,
+}
+
+impl Part for PerceptionPart {
+    const KIND: &'static str = "perception";
+    const FORMAT: &'static str = PERCEPTION_PART_FORMAT;
+    fn format(&self) -> &str {
+        &self.format
+    }
+    fn shard(&self) -> Shard {
+        self.shard
+    }
+}
+
 /// Why parts could not be merged; each names the file or the part at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum MergeError {
@@ -231,9 +265,9 @@ pub enum MergeError {
         found: String,
         expected: &'static str,
     },
-    #[error("no parts (study-part-*.json or envelope-part-*.json) in {}", .0.display())]
+    #[error("no parts (study-part-*.json, envelope-part-*.json or perception-part-*.json) in {}", .0.display())]
     NoParts(PathBuf),
-    #[error("{} holds parts of a study and of an envelope: give each its own directory", .0.display())]
+    #[error("{} holds parts of more than one kind of run (study, envelope, perception): give each its own directory", .0.display())]
     Mixed(PathBuf),
     #[error("{}: its {what} is {found}, the other parts' {expected}", path.display())]
     Disagree {
@@ -250,15 +284,17 @@ pub enum MergeError {
     Missing { index: usize, count: usize },
     #[error("{}: its rows are not its part's crossings {}..{} of each method", path.display(), range.start, range.end)]
     Rows { path: PathBuf, range: Range<usize> },
-    #[error("{}: its results are not its part's cells {}..{}, each with every profile", path.display(), range.start, range.end)]
+    #[error("{}: its results are not its part's cells {}..{}, each with every profile (or method) and condition", path.display(), range.start, range.end)]
     Cells { path: PathBuf, range: Range<usize> },
 }
 
-/// The kinds of part in `dir`: a study's or an envelope's, never both.
+/// The kind of part in `dir`: a study's, an envelope's or a perception envelope's,
+/// never more than one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PartKind {
     Study,
     Envelope,
+    Perception,
 }
 
 fn part_paths(dir: &Path, kind: &str) -> Result<Vec<PathBuf>, MergeError> {
@@ -288,13 +324,20 @@ fn part_paths(dir: &Path, kind: &str) -> Result<Vec<PathBuf>, MergeError> {
 
 /// Which kind of parts `dir` holds.
 pub fn part_kind(dir: &Path) -> Result<PartKind, MergeError> {
-    let study = !part_paths(dir, StudyPart::KIND)?.is_empty();
-    let envelope = !part_paths(dir, EnvelopePart::KIND)?.is_empty();
-    match (study, envelope) {
-        (true, true) => Err(MergeError::Mixed(dir.to_path_buf())),
-        (true, false) => Ok(PartKind::Study),
-        (false, true) => Ok(PartKind::Envelope),
-        (false, false) => Err(MergeError::NoParts(dir.to_path_buf())),
+    let mut found = Vec::new();
+    for (kind, prefix) in [
+        (PartKind::Study, StudyPart::KIND),
+        (PartKind::Envelope, EnvelopePart::KIND),
+        (PartKind::Perception, PerceptionPart::KIND),
+    ] {
+        if !part_paths(dir, prefix)?.is_empty() {
+            found.push(kind);
+        }
+    }
+    match found.as_slice() {
+        [kind] => Ok(*kind),
+        [] => Err(MergeError::NoParts(dir.to_path_buf())),
+        _ => Err(MergeError::Mixed(dir.to_path_buf())),
     }
 }
 
@@ -489,6 +532,80 @@ pub fn merge_envelope(parts: Vec<(PathBuf, EnvelopePart)>) -> Result<MergedEnvel
         grid,
         decisions,
         results,
+    })
+}
+
+/// The merged perception envelope: its state, grid, methods, conditions (by folder
+/// name), and each condition's verdicts of every cell in the grid's order.
+#[derive(Debug, Clone)]
+pub struct MergedPerception {
+    pub state: String,
+    pub grid: EnvelopeGrid,
+    pub methods: Vec<Method>,
+    pub conditions: Vec<String>,
+    pub undeclared_noise: bool,
+    pub verdicts: Vec<Vec<CellVerdict>>,
+}
+
+/// Joins the parts of one perception envelope, as [`merge_envelope`] joins a plain one.
+pub fn merge_perception(
+    parts: Vec<(PathBuf, PerceptionPart)>,
+) -> Result<MergedPerception, MergeError> {
+    let Some((first_path, first)) = parts.first() else {
+        return Err(MergeError::NoParts(PathBuf::new()));
+    };
+    let (state, steps, methods, conditions, undeclared_noise, count) = (
+        first.state.clone(),
+        first.steps,
+        first.methods.clone(),
+        first.conditions.clone(),
+        first.undeclared_noise,
+        first.shard.count,
+    );
+    let grid = EnvelopeGrid::checked(steps).map_err(|reason| MergeError::Invalid {
+        path: first_path.clone(),
+        reason,
+    })?;
+    let cells = grid.cells().len();
+    let mut checked = Vec::with_capacity(parts.len());
+    for (path, part) in parts {
+        agree(&path, "state", &part.state, &state)?;
+        agree(&path, "grid", &part.steps, &steps)?;
+        agree(&path, "list of methods", &part.methods, &methods)?;
+        agree(&path, "list of conditions", &part.conditions, &conditions)?;
+        agree(
+            &path,
+            "undeclared noise",
+            &part.undeclared_noise,
+            &undeclared_noise,
+        )?;
+        agree(&path, "number of parts", &part.shard.count, &count)?;
+        agree(&path, "number of cells", &part.cells, &cells)?;
+        let range = part.shard.range(cells);
+        let whole = part.verdicts.len() == conditions.len()
+            && part.verdicts.iter().all(|condition| {
+                condition.len() == range.len()
+                    && condition.iter().all(|v| v.runs.len() == methods.len())
+            });
+        if !whole {
+            return Err(MergeError::Cells { path, range });
+        }
+        checked.push(part);
+    }
+    let parts = in_order(checked, count)?;
+    let mut verdicts: Vec<Vec<CellVerdict>> = conditions.iter().map(|_| Vec::new()).collect();
+    for part in parts {
+        for (all, mine) in verdicts.iter_mut().zip(part.verdicts) {
+            all.extend(mine);
+        }
+    }
+    Ok(MergedPerception {
+        state,
+        grid,
+        methods,
+        conditions,
+        undeclared_noise,
+        verdicts,
     })
 }
 

@@ -556,13 +556,13 @@ fn a_part_is_refused_where_it_cannot_be_one() {
     assert_usage_error(
         &[
             "envelope",
-            "--perception",
+            "--behaviours",
             "--shard",
             "0/2",
             "--out",
             "parts",
         ],
-        &["--perception"],
+        &["--behaviours"],
     );
     assert_usage_error(
         &["merge", "--parts", "p", "--out", "o", "--wait-s", "-1"],

@@ -312,3 +312,70 @@ fn an_envelope_run_in_parts_by_separate_processes_merges_to_the_single_run_byte_
     assert!(!root.join("mixed").exists());
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// The perception envelope in parts: each condition's cells split between processes,
+/// each cell's sensor noise seeded by its place in the whole grid, so the merged
+/// perception.csv, summary.json and every condition's heat maps are the single run's.
+#[test]
+fn a_perception_envelope_run_in_parts_merges_to_the_single_run_byte_for_byte() {
+    let root = crosswalk_tests::temp_dir("perception-shards");
+    let (single, parts, merged) = (root.join("single"), root.join("parts"), root.join("merged"));
+    let (single_s, parts_s, merged_s) = (
+        single.display().to_string(),
+        parts.display().to_string(),
+        merged.display().to_string(),
+    );
+    // 3 gaps x 3 speeds x 2 delays x 6 roads: 108 cells, under a noisy condition (3
+    // seeds a cell) and dropouts, with both profiles and the POMDP.
+    let grid = [
+        "envelope",
+        "--perception",
+        "--condition",
+        "position-noise-0_3-m",
+        "--condition",
+        "dropouts-30",
+        "--gap-step",
+        "6",
+        "--speed-step",
+        "6",
+        "--delay-step",
+        "0.5",
+    ];
+    let whole = simulator(&[&grid[..], &["--out", &single_s]].concat());
+    let shards: Vec<(String, std::process::Child)> = (0..2)
+        .map(|k| {
+            let shard = format!("{k}/2");
+            let argv = [&grid[..], &["--shard", &shard, "--out", &parts_s]].concat();
+            let child = simulator(&argv);
+            (shard, child)
+        })
+        .collect();
+    let (ok, text) = finished(whole, "the single run");
+    assert!(ok, "the single run: {text}");
+    for (shard, child) in shards {
+        let (ok, text) = finished(child, &shard);
+        assert!(ok, "part {shard}: {text}");
+    }
+    let (ok, text) = finished(
+        simulator(&["merge", "--parts", &parts_s, "--out", &merged_s]),
+        "merge",
+    );
+    assert!(ok, "merge: {text}");
+    assert!(text.starts_with("2 conditions x 108 cells"), "{text}");
+    let single_files = files_under(&single);
+    assert!(
+        single_files.contains_key("perception.csv")
+            && single_files.contains_key("dropouts-30/envelope_guarded.png"),
+        "{:?}",
+        single_files.keys()
+    );
+    let merged_files = files_under(&merged);
+    assert_eq!(
+        single_files.keys().collect::<Vec<_>>(),
+        merged_files.keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in &merged_files {
+        assert!(single_files[name] == *bytes, "{name} differs");
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -11,15 +11,19 @@ use super::{
     check_seconds, print_json, rule_for, threads, usage, CliError, ProfilesArg, ShardArgs,
 };
 use crate::envelope::{
-    perception_conditions, run_envelope, run_perception_envelope, summarise, Cell, CellResult,
-    Condition, ConditionSummary, EnvelopeGrid, EnvelopeSummary, GridSteps,
+    perception_conditions, run_envelope, run_perception_envelope, run_perception_part, summarise,
+    summarise_condition, Cell, CellResult, Condition, ConditionSummary, EnvelopeGrid,
+    EnvelopeSummary, GridSteps,
 };
 use crate::erratic::{erratic_behaviours, run_erratic_envelope, BehaviourSummary};
 use crate::output::write_table_and_summary;
 use crate::output::{create_dir, write_compact_json};
 use crate::perception::Sensor;
 use crate::scenario::lane_name;
-use crate::shard::{EnvelopePart, MergedEnvelope};
+use crate::shard::{
+    EnvelopePart, MergedEnvelope, MergedPerception, Part, PerceptionPart, Shard,
+    PERCEPTION_PART_FORMAT,
+};
 use crate::study::Method;
 
 #[derive(Debug, Args)]
@@ -111,13 +115,16 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
     let cells = grid.cells();
     let threads = threads();
     let shard = args.shard.shard()?;
-    if shard.is_some() && (args.perception || args.behaviours) {
+    if shard.is_some() && args.behaviours {
         return Err(usage(
-            "--shard runs the perfect sensor's grid only, not --perception or --behaviours",
+            "--shard runs the perfect sensor's grid and --perception's, not --behaviours",
         ));
     }
+    if shard.is_some() && args.out.is_none() {
+        return Err(usage("--shard needs --out, where the part's file goes"));
+    }
     if args.perception {
-        return run_perception(&args, &grid, &cells, rule, threads, out);
+        return run_perception(&args, steps, &grid, &cells, rule, threads, shard, out);
     }
     if args.behaviours {
         let latency_s = check_seconds("--latency", args.latency, 0.0, 0.5)?;
@@ -135,10 +142,7 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
     }
     let state = args.state.to_uppercase();
     let started = std::time::Instant::now();
-    if let Some(shard) = shard {
-        let Some(dir) = &args.out else {
-            return Err(usage("--shard needs --out, where the part's file goes"));
-        };
+    if let (Some(shard), Some(dir)) = (shard, &args.out) {
         let range = shard.range(cells.len());
         let results = run_envelope(&cells[range.clone()], decisions, rule, threads)?;
         let seconds = started.elapsed().as_secs_f64();
@@ -150,34 +154,14 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
             shard,
             &results,
         );
-        create_dir(dir)?;
-        let path = dir.join(shard.file_name("envelope"));
-        write_compact_json(&path, &part)?;
-        let cells_per_s = results.len() as f64 / seconds.max(1e-9);
-        if args.json {
-            return print_json(
-                out,
-                &serde_json::json!({
-                    "shard": shard.to_string(),
-                    "first_index": range.start,
-                    "end_index": range.end,
-                    "cells": results.len(),
-                    "cells_per_s": cells_per_s,
-                    "seconds": seconds,
-                    "threads": threads,
-                    "part": path,
-                }),
-            );
-        }
-        writeln!(
-            out,
-            "part {shard}: cells {}..{} of {}, in {seconds:.2} s ({cells_per_s:.0} cells/s, {threads} threads): {}",
-            range.start,
-            range.end,
-            cells.len(),
-            path.display()
-        )?;
-        return Ok(());
+        let done = PartDone {
+            shard,
+            range,
+            cells: cells.len(),
+            seconds,
+            threads,
+        };
+        return done.write(dir, EnvelopePart::KIND, &part, args.json, out);
     }
     let results = run_envelope(&cells, decisions, rule, threads)?;
     let seconds = started.elapsed().as_secs_f64();
@@ -249,6 +233,61 @@ pub(crate) fn write_merged(
     write_verdict(out, &verdict)
 }
 
+/// A part of the grid, run: where it goes and how it is reported.
+struct PartDone {
+    shard: Shard,
+    range: std::ops::Range<usize>,
+    /// Cells in the whole grid.
+    cells: usize,
+    seconds: f64,
+    threads: usize,
+}
+
+impl PartDone {
+    /// Writes `part` to `dir` as `<kind>-part-K-of-N.json` and reports it.
+    fn write(
+        &self,
+        dir: &Path,
+        kind: &str,
+        part: &impl Serialize,
+        json: bool,
+        out: &mut dyn Write,
+    ) -> Result<(), CliError> {
+        create_dir(dir)?;
+        let path = dir.join(self.shard.file_name(kind));
+        write_compact_json(&path, part)?;
+        let done = self.range.len();
+        let cells_per_s = done as f64 / self.seconds.max(1e-9);
+        if json {
+            return print_json(
+                out,
+                &serde_json::json!({
+                    "shard": self.shard.to_string(),
+                    "first_index": self.range.start,
+                    "end_index": self.range.end,
+                    "cells": done,
+                    "cells_per_s": cells_per_s,
+                    "seconds": self.seconds,
+                    "threads": self.threads,
+                    "part": path,
+                }),
+            );
+        }
+        writeln!(
+            out,
+            "part {}: cells {}..{} of {}, in {:.2} s ({cells_per_s:.0} cells/s, {} threads): {}",
+            self.shard,
+            self.range.start,
+            self.range.end,
+            self.cells,
+            self.seconds,
+            self.threads,
+            path.display()
+        )?;
+        Ok(())
+    }
+}
+
 fn write_verdict(out: &mut dyn Write, v: &EnvelopeSummary) -> Result<(), CliError> {
     writeln!(
         out,
@@ -318,91 +357,209 @@ fn write_envelope(
     Ok(())
 }
 
-/// `envelope --perception --json`: one verdict per condition, then the run's size.
+/// The perception envelope's `summary.json`: one verdict per condition, then the run's
+/// size; nothing that depends on the machine.
 #[derive(Serialize)]
-struct PerceptionJson<'a> {
+struct PerceptionFile<'a> {
     conditions: &'a [ConditionSummary],
     cells_per_condition: usize,
     crossings: usize,
-    seconds: f64,
-    threads: usize,
     state: String,
     grid: &'a EnvelopeGrid,
 }
 
+/// `envelope --perception --json`: the summary, then how long it took.
+#[derive(Serialize)]
+struct PerceptionJson<'a> {
+    #[serde(flatten)]
+    file: PerceptionFile<'a>,
+    seconds: f64,
+    threads: usize,
+}
+
+/// The conditions `--condition` names (all without it), with the sensors' noise left
+/// undeclared if asked.
+fn conditions_for(names: &[String], undeclared_noise: bool) -> Result<Vec<Condition>, CliError> {
+    let mut conditions = chosen_conditions(names)?;
+    for condition in &mut conditions {
+        condition.sensor.noise_declared &= !undeclared_noise;
+    }
+    Ok(conditions)
+}
+
+#[allow(clippy::too_many_arguments)]
 fn run_perception(
     args: &EnvelopeArgs,
+    steps: GridSteps,
     grid: &EnvelopeGrid,
     cells: &[Cell],
     rule: crosswalk_law::RightOfWayRule,
     threads: usize,
+    shard: Option<Shard>,
     out: &mut dyn Write,
 ) -> Result<(), CliError> {
     let methods = with_pomdp(args.decision.profiles());
-    let mut conditions = chosen_conditions(&args.conditions)?;
-    for condition in &mut conditions {
-        condition.sensor.noise_declared &= !args.undeclared_noise;
-    }
+    let conditions = conditions_for(&args.conditions, args.undeclared_noise)?;
+    let state = args.state.to_uppercase();
     let started = std::time::Instant::now();
+    if let (Some(shard), Some(dir)) = (shard, &args.out) {
+        let range = shard.range(cells.len());
+        let verdicts =
+            run_perception_part(cells, range.clone(), &methods, rule, &conditions, threads)?;
+        let part = PerceptionPart {
+            format: PERCEPTION_PART_FORMAT.into(),
+            state,
+            steps,
+            methods,
+            conditions: conditions.iter().map(Condition::slug).collect(),
+            undeclared_noise: args.undeclared_noise,
+            cells: cells.len(),
+            shard,
+            verdicts,
+        };
+        let done = PartDone {
+            shard,
+            range,
+            cells: cells.len(),
+            seconds: started.elapsed().as_secs_f64(),
+            threads,
+        };
+        return done.write(dir, PerceptionPart::KIND, &part, args.json, out);
+    }
     let verdicts = run_perception_envelope(cells, &methods, rule, &conditions, threads)?;
     let seconds = started.elapsed().as_secs_f64();
-    let crossings = conditions
-        .iter()
-        .map(|c| c.seeds as usize * cells.len() * methods.len())
-        .sum();
-    let summary = PerceptionJson {
-        conditions: &verdicts,
-        cells_per_condition: cells.len(),
-        crossings,
-        seconds,
-        threads,
-        state: args.state.to_uppercase(),
-        grid,
-    };
+    let file = perception_file(&verdicts, &methods, cells.len(), state, grid);
     if let Some(dir) = &args.out {
-        let rows = verdicts.iter().flat_map(|v| {
-            v.runs.iter().map(move |run| {
-                let s = &v.condition.sensor;
-                vec![
-                    v.condition.name.clone(),
-                    format!("{:.3}", s.latency_s),
-                    v.condition.latency_told.to_string(),
-                    s.age_known.to_string(),
-                    s.noise_declared.to_string(),
-                    format!("{:.2}", s.position_sigma_m),
-                    format!("{:.2}", s.velocity_sigma_mps),
-                    format!("{:.2}", s.dropout),
-                    s.seen_within_m.map_or(String::new(), |m| format!("{m:.2}")),
-                    v.condition.seeds.to_string(),
-                    v.cells.to_string(),
-                    v.avoidable.to_string(),
-                    run.decision.as_str().to_owned(),
-                    run.contacts_in_avoidable.to_string(),
-                    run.contacts_in_unavoidable.to_string(),
-                    format!("{:.4}", run.min_margin_m),
-                    format!("{:.4}", run.mean_speed_mps),
-                ]
-            })
-        });
-        write_table_and_summary(dir, "perception.csv", &PERCEPTION_HEADER, rows, &summary)?;
-        for verdict in &verdicts {
-            let condition_dir = dir.join(verdict.condition.slug());
-            crate::figures::envelope_figures(&verdict.cell_results, &condition_dir)?;
-        }
+        write_perception(dir, &verdicts, &file)?;
     }
+    let head = format!(
+        "{} conditions x {} cells, {} crossings in {seconds:.1} s on {threads} threads, state {}",
+        verdicts.len(),
+        cells.len(),
+        file.crossings,
+        file.state
+    );
     if args.json {
-        return print_json(out, &summary);
+        return print_json(
+            out,
+            &PerceptionJson {
+                file,
+                seconds,
+                threads,
+            },
+        );
+    }
+    writeln!(out, "{head}")?;
+    print_conditions(out, &verdicts)?;
+    if let Some(dir) = &args.out {
+        writeln!(
+            out,
+            "wrote {0}/perception.csv, {0}/summary.json and a folder of heat maps per condition",
+            dir.display()
+        )?;
+    }
+    Ok(())
+}
+
+fn perception_file<'a>(
+    verdicts: &'a [ConditionSummary],
+    methods: &[Method],
+    cells: usize,
+    state: String,
+    grid: &'a EnvelopeGrid,
+) -> PerceptionFile<'a> {
+    PerceptionFile {
+        conditions: verdicts,
+        cells_per_condition: cells,
+        crossings: verdicts
+            .iter()
+            .map(|v| v.condition.seeds as usize * cells * methods.len())
+            .sum(),
+        state,
+        grid,
+    }
+}
+
+/// `merge` of perception parts: the single run's perception.csv, summary.json and heat
+/// maps into `dir`, and its verdicts.
+pub(crate) fn write_merged_perception(
+    dir: &Path,
+    merged: MergedPerception,
+    parts: usize,
+    json: bool,
+    out: &mut dyn Write,
+) -> Result<(), CliError> {
+    rule_for(&merged.state)?;
+    let conditions = conditions_for(&merged.conditions, merged.undeclared_noise)?;
+    let cells = merged.grid.cells();
+    let verdicts: Vec<ConditionSummary> = conditions
+        .iter()
+        .zip(&merged.verdicts)
+        .map(|(condition, verdicts)| {
+            summarise_condition(&cells, &merged.methods, condition, verdicts)
+        })
+        .collect();
+    let file = perception_file(
+        &verdicts,
+        &merged.methods,
+        cells.len(),
+        merged.state.clone(),
+        &merged.grid,
+    );
+    write_perception(dir, &verdicts, &file)?;
+    if json {
+        return print_json(out, &file);
     }
     writeln!(
         out,
-        "{} conditions x {} cells, {} crossings in {:.1} s on {} threads, state {}",
+        "{} conditions x {} cells, {} crossings from {parts} parts, state {}: {}",
         verdicts.len(),
         cells.len(),
-        crossings,
-        seconds,
-        threads,
-        summary.state
+        file.crossings,
+        file.state,
+        dir.display()
     )?;
+    print_conditions(out, &verdicts)
+}
+
+fn write_perception(
+    dir: &Path,
+    verdicts: &[ConditionSummary],
+    file: &PerceptionFile<'_>,
+) -> Result<(), CliError> {
+    let rows = verdicts.iter().flat_map(|v| {
+        v.runs.iter().map(move |run| {
+            let s = &v.condition.sensor;
+            vec![
+                v.condition.name.clone(),
+                format!("{:.3}", s.latency_s),
+                v.condition.latency_told.to_string(),
+                s.age_known.to_string(),
+                s.noise_declared.to_string(),
+                format!("{:.2}", s.position_sigma_m),
+                format!("{:.2}", s.velocity_sigma_mps),
+                format!("{:.2}", s.dropout),
+                s.seen_within_m.map_or(String::new(), |m| format!("{m:.2}")),
+                v.condition.seeds.to_string(),
+                v.cells.to_string(),
+                v.avoidable.to_string(),
+                run.decision.as_str().to_owned(),
+                run.contacts_in_avoidable.to_string(),
+                run.contacts_in_unavoidable.to_string(),
+                format!("{:.4}", run.min_margin_m),
+                format!("{:.4}", run.mean_speed_mps),
+            ]
+        })
+    });
+    write_table_and_summary(dir, "perception.csv", &PERCEPTION_HEADER, rows, file)?;
+    for verdict in verdicts {
+        let condition_dir = dir.join(verdict.condition.slug());
+        crate::figures::envelope_figures(&verdict.cell_results, &condition_dir)?;
+    }
+    Ok(())
+}
+
+fn print_conditions(out: &mut dyn Write, verdicts: &[ConditionSummary]) -> Result<(), CliError> {
     writeln!(
         out,
         "{:<34}  {:>9}  {:<8}  {:>19}  {:>21}  {:>16}  {:>10}",
@@ -414,7 +571,7 @@ fn run_perception(
         "closest avoid.",
         "mean speed"
     )?;
-    for v in &verdicts {
+    for v in verdicts {
         for run in &v.runs {
             writeln!(
                 out,
@@ -429,19 +586,12 @@ fn run_perception(
             )?;
         }
     }
-    for v in &verdicts {
+    for v in verdicts {
         for run in &v.runs {
             for c in run.avoidable_contacts.iter().take(3) {
                 writeln!(out, "  {}, {c}", v.condition.name)?;
             }
         }
-    }
-    if let Some(dir) = &args.out {
-        writeln!(
-            out,
-            "wrote {0}/perception.csv, {0}/summary.json and a folder of heat maps per condition",
-            dir.display()
-        )?;
     }
     Ok(())
 }

@@ -10,8 +10,8 @@ use clap::Args;
 use super::study::{print_cases, write_study, StudySummary};
 use super::{check_seconds, envelope, print_json, CliError};
 use crate::shard::{
-    merge_envelope, merge_study, part_kind, read_parts, EnvelopePart, MergeError, PartKind,
-    StudyPart,
+    merge_envelope, merge_perception, merge_study, part_kind, read_parts, EnvelopePart, MergeError,
+    PartKind, PerceptionPart, StudyPart,
 };
 
 #[derive(Debug, Args)]
@@ -63,6 +63,12 @@ fn merge(args: &MergeArgs, out: &mut dyn Write) -> Result<(), CliError> {
             let count = parts.len();
             let merged = merge_envelope(parts)?;
             envelope::write_merged(&args.out, &merged, count, args.json, out)
+        }
+        PartKind::Perception => {
+            let parts = read_parts::<PerceptionPart>(&args.parts)?;
+            let count = parts.len();
+            let merged = merge_perception(parts)?;
+            envelope::write_merged_perception(&args.out, merged, count, args.json, out)
         }
     }
 }
