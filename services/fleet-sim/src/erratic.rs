@@ -14,7 +14,9 @@
 //! from any change avoids is unavoidable. With two pedestrians, a change of either's is
 //! a change of the scene the method faces, and the escapes must miss both.
 
-use serde::Serialize;
+use std::ops::Range;
+
+use serde::{Deserialize, Serialize};
 
 use crosswalk_law::policy::{HybridLaw, Policy};
 use crosswalk_law::{RightOfWayRule, RoadGeometry};
@@ -165,7 +167,7 @@ pub fn erratic_behaviours() -> Vec<Erratic> {
 }
 
 /// How a crossing's contact, if any, is judged.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Judgement {
     NoContact,
@@ -178,11 +180,14 @@ pub enum Judgement {
 }
 
 /// One crossing, judged.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Judged {
     pub judgement: Judgement,
+    #[serde(with = "crate::shard::exact_f64")]
     pub min_distance_m: f64,
+    #[serde(with = "crate::shard::exact_f64")]
     pub avg_speed_mps: f64,
+    #[serde(with = "crate::shard::exact_f64")]
     pub peak_accel_mps2: f64,
     /// The escapes from her last change of behaviour before the contact (or before the
     /// crossing ended, without one).
@@ -394,29 +399,86 @@ pub fn run_erratic_envelope(
     let policies = MethodPolicies::for_cells(cells, methods, rule)?;
     behaviours
         .iter()
-        .map(|erratic| run_behaviour(cells, methods, rule, erratic, sensor, &policies, threads))
+        .map(|erratic| {
+            let judged = behaviour_verdicts(
+                cells,
+                0..cells.len(),
+                methods,
+                rule,
+                erratic,
+                sensor,
+                &policies,
+                threads,
+            )?;
+            Ok(summarise_behaviour(cells, methods, erratic, &judged))
+        })
         .collect()
 }
 
-fn run_behaviour(
+/// Part of [`run_erratic_envelope`]: per behaviour, the judged crossings of the cells
+/// `range` of `cells` that have a place for it, each seeded by its place among all of
+/// them.
+pub fn run_erratic_part(
     cells: &[Cell],
+    range: Range<usize>,
+    methods: &[Method],
+    rule: RightOfWayRule,
+    behaviours: &[Erratic],
+    sensor: Sensor,
+    threads: usize,
+) -> Result<Vec<Vec<Vec<Judged>>>, StudyError> {
+    let policies = MethodPolicies::for_cells(&cells[range.clone()], methods, rule)?;
+    behaviours
+        .iter()
+        .map(|erratic| {
+            behaviour_verdicts(
+                cells,
+                range.clone(),
+                methods,
+                rule,
+                erratic,
+                sensor,
+                &policies,
+                threads,
+            )
+        })
+        .collect()
+}
+
+/// The cells of `cells` whose road has a place for `erratic`, with their index in it.
+pub fn placed_cells(cells: &[Cell], erratic: &Erratic) -> Vec<(usize, Cell)> {
+    cells
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|(_, cell)| {
+            let road = crate::envelope::road_with(cell.lanes);
+            erratic.behaviour(&road, cell.lane, cell.side).is_some()
+        })
+        .collect()
+}
+
+/// Each method's judged crossing in each placed cell of `cells` whose index is in
+/// `range`; a crossing's seed is its cell's place among all the placed cells.
+#[allow(clippy::too_many_arguments)]
+fn behaviour_verdicts(
+    cells: &[Cell],
+    range: Range<usize>,
     methods: &[Method],
     rule: RightOfWayRule,
     erratic: &Erratic,
     sensor: Sensor,
     policies: &MethodPolicies,
     threads: usize,
-) -> Result<BehaviourSummary, StudyError> {
-    let placed: Vec<Cell> = cells
-        .iter()
-        .filter(|cell| {
-            let road = crate::envelope::road_with(cell.lanes);
-            erratic.behaviour(&road, cell.lane, cell.side).is_some()
-        })
-        .copied()
+) -> Result<Vec<Vec<Judged>>, StudyError> {
+    let placed: Vec<(usize, Cell)> = placed_cells(cells, erratic)
+        .into_iter()
+        .enumerate()
+        .filter(|(_, (index, _))| range.contains(index))
+        .map(|(seed, (_, cell))| (seed, cell))
         .collect();
-    let judged = crate::parallel::map_indexed(placed.len(), threads, |i| {
-        let cell = placed[i];
+    crate::parallel::map_indexed(placed.len(), threads, |i| {
+        let (seed, cell) = placed[i];
         methods
             .iter()
             .filter_map(|&method| {
@@ -429,8 +491,8 @@ fn run_behaviour(
                             Err(e) => return Some(Err(StudyError::from(e))),
                         };
                         let judged = match policies.pomdp_for(method, &config) {
-                            None => judge_crossing(&config, sensor, i as u64, &HybridLaw),
-                            Some(pomdp) => judge_crossing(&config, sensor, i as u64, pomdp),
+                            None => judge_crossing(&config, sensor, seed as u64, &HybridLaw),
+                            Some(pomdp) => judge_crossing(&config, sensor, seed as u64, pomdp),
                         };
                         Some(Ok(judged))
                     }
@@ -440,7 +502,21 @@ fn run_behaviour(
             .collect::<Result<Vec<Judged>, StudyError>>()
     })
     .into_iter()
-    .collect::<Result<Vec<_>, StudyError>>()?;
+    .collect()
+}
+
+/// `erratic`'s verdict from the judged crossings of every placed cell of `cells`, in
+/// order ([`placed_cells`]).
+pub fn summarise_behaviour(
+    cells: &[Cell],
+    methods: &[Method],
+    erratic: &Erratic,
+    judged: &[Vec<Judged>],
+) -> BehaviourSummary {
+    let placed: Vec<Cell> = placed_cells(cells, erratic)
+        .into_iter()
+        .map(|(_, cell)| cell)
+        .collect();
     let runs = methods
         .iter()
         .enumerate()
@@ -454,7 +530,7 @@ fn run_behaviour(
                 mean_speed_mps: 0.0,
                 avoidable_contacts: Vec::new(),
             };
-            for (cell, per_method) in placed.iter().zip(&judged) {
+            for (cell, per_method) in placed.iter().zip(judged) {
                 let j = per_method[m];
                 run.mean_speed_mps += j.avg_speed_mps / placed.len().max(1) as f64;
                 match j.judgement {
@@ -484,7 +560,7 @@ fn run_behaviour(
         let Some(decision) = method.decision() else {
             continue;
         };
-        for (cell, per_method) in placed.iter().zip(&judged) {
+        for (cell, per_method) in placed.iter().zip(judged) {
             let j = per_method[m];
             cell_results.push(CellResult {
                 cell: *cell,
@@ -499,13 +575,13 @@ fn run_behaviour(
             });
         }
     }
-    Ok(BehaviourSummary {
+    BehaviourSummary {
         name: erratic.name(),
         behaviour: *erratic,
         cells: placed.len(),
         runs,
         cell_results,
-    })
+    }
 }
 
 #[cfg(test)]

@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::contact::EscapeMargins;
 use crate::envelope::{CellResult, CellVerdict, EnvelopeGrid, GridSteps, ProfileRun};
+use crate::erratic::{erratic_behaviours, placed_cells, Judged};
 use crate::study::{Method, StudyCrossing};
 
 /// The `format` of a study part this simulator writes and reads.
@@ -31,6 +32,9 @@ pub const ENVELOPE_PART_FORMAT: &str = "crosswalk-envelope-part/1";
 
 /// The `format` of a perception envelope's part (`envelope --perception --shard`).
 pub const PERCEPTION_PART_FORMAT: &str = "crosswalk-perception-part/1";
+
+/// The `format` of a behaviour envelope's part (`envelope --behaviours --shard`).
+pub const BEHAVIOURS_PART_FORMAT: &str = "crosswalk-behaviours-part/1";
 
 /// The most parts a run may be split into.
 pub const MAX_SHARDS: usize = 100_000;
@@ -243,6 +247,38 @@ impl Part for PerceptionPart {
     }
 }
 
+/// What one part of the behaviour envelope (`envelope --behaviours`) ran: per
+/// behaviour, the judged crossings of the part's cells that have a place for it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BehavioursPart {
+    pub format: String,
+    pub state: String,
+    pub steps: GridSteps,
+    pub methods: Vec<Method>,
+    /// The perception condition the pedestrians were perceived through, by its
+    /// folder's name, if one was named.
+    pub condition: Option<String>,
+    #[serde(with = "exact_f64")]
+    pub latency_s: f64,
+    pub undeclared_noise: bool,
+    /// Cells in the whole grid.
+    pub cells: usize,
+    pub shard: Shard,
+    /// Per behaviour, per placed cell of the part in the grid's order, per method.
+    pub judged: Vec<Vec<Vec<Judged>>>,
+}
+
+impl Part for BehavioursPart {
+    const KIND: &'static str = "behaviours";
+    const FORMAT: &'static str = BEHAVIOURS_PART_FORMAT;
+    fn format(&self) -> &str {
+        &self.format
+    }
+    fn shard(&self) -> Shard {
+        self.shard
+    }
+}
+
 /// Why parts could not be merged; each names the file or the part at fault.
 #[derive(Debug, thiserror::Error)]
 pub enum MergeError {
@@ -265,9 +301,9 @@ pub enum MergeError {
         found: String,
         expected: &'static str,
     },
-    #[error("no parts (study-part-*.json, envelope-part-*.json or perception-part-*.json) in {}", .0.display())]
+    #[error("no parts (study-part-*.json, envelope-part-*.json, perception-part-*.json or behaviours-part-*.json) in {}", .0.display())]
     NoParts(PathBuf),
-    #[error("{} holds parts of more than one kind of run (study, envelope, perception): give each its own directory", .0.display())]
+    #[error("{} holds parts of more than one kind of run (study, envelope, perception, behaviours): give each its own directory", .0.display())]
     Mixed(PathBuf),
     #[error("{}: its {what} is {found}, the other parts' {expected}", path.display())]
     Disagree {
@@ -295,6 +331,7 @@ pub enum PartKind {
     Study,
     Envelope,
     Perception,
+    Behaviours,
 }
 
 fn part_paths(dir: &Path, kind: &str) -> Result<Vec<PathBuf>, MergeError> {
@@ -329,6 +366,7 @@ pub fn part_kind(dir: &Path) -> Result<PartKind, MergeError> {
         (PartKind::Study, StudyPart::KIND),
         (PartKind::Envelope, EnvelopePart::KIND),
         (PartKind::Perception, PerceptionPart::KIND),
+        (PartKind::Behaviours, BehavioursPart::KIND),
     ] {
         if !part_paths(dir, prefix)?.is_empty() {
             found.push(kind);
@@ -606,6 +644,97 @@ pub fn merge_perception(
         conditions,
         undeclared_noise,
         verdicts,
+    })
+}
+
+/// The merged behaviour envelope: what its parts agree on, and per behaviour the judged
+/// crossings of every placed cell in the grid's order.
+#[derive(Debug, Clone)]
+pub struct MergedBehaviours {
+    pub state: String,
+    pub grid: EnvelopeGrid,
+    pub methods: Vec<Method>,
+    pub condition: Option<String>,
+    pub latency_s: f64,
+    pub undeclared_noise: bool,
+    pub judged: Vec<Vec<Vec<Judged>>>,
+}
+
+/// Joins the parts of one behaviour envelope, as [`merge_envelope`] joins a plain one.
+pub fn merge_behaviours(
+    parts: Vec<(PathBuf, BehavioursPart)>,
+) -> Result<MergedBehaviours, MergeError> {
+    let Some((first_path, first)) = parts.first() else {
+        return Err(MergeError::NoParts(PathBuf::new()));
+    };
+    let (state, steps, methods, condition, latency_s, undeclared_noise, count) = (
+        first.state.clone(),
+        first.steps,
+        first.methods.clone(),
+        first.condition.clone(),
+        first.latency_s,
+        first.undeclared_noise,
+        first.shard.count,
+    );
+    let grid = EnvelopeGrid::checked(steps).map_err(|reason| MergeError::Invalid {
+        path: first_path.clone(),
+        reason,
+    })?;
+    let cells = grid.cells();
+    let behaviours = erratic_behaviours();
+    let mut checked = Vec::with_capacity(parts.len());
+    for (path, part) in parts {
+        agree(&path, "state", &part.state, &state)?;
+        agree(&path, "grid", &part.steps, &steps)?;
+        agree(&path, "list of methods", &part.methods, &methods)?;
+        agree(&path, "condition", &part.condition, &condition)?;
+        agree(
+            &path,
+            "latency",
+            &part.latency_s.to_bits(),
+            &latency_s.to_bits(),
+        )?;
+        agree(
+            &path,
+            "undeclared noise",
+            &part.undeclared_noise,
+            &undeclared_noise,
+        )?;
+        agree(&path, "number of parts", &part.shard.count, &count)?;
+        agree(&path, "number of cells", &part.cells, &cells.len())?;
+        let range = part.shard.range(cells.len());
+        let whole = part.judged.len() == behaviours.len()
+            && part
+                .judged
+                .iter()
+                .zip(&behaviours)
+                .all(|(judged, erratic)| {
+                    let placed = placed_cells(&cells, erratic)
+                        .iter()
+                        .filter(|(index, _)| range.contains(index))
+                        .count();
+                    judged.len() == placed && judged.iter().all(|j| j.len() == methods.len())
+                });
+        if !whole {
+            return Err(MergeError::Cells { path, range });
+        }
+        checked.push(part);
+    }
+    let parts = in_order(checked, count)?;
+    let mut judged: Vec<Vec<Vec<Judged>>> = behaviours.iter().map(|_| Vec::new()).collect();
+    for part in parts {
+        for (all, mine) in judged.iter_mut().zip(part.judged) {
+            all.extend(mine);
+        }
+    }
+    Ok(MergedBehaviours {
+        state,
+        grid,
+        methods,
+        condition,
+        latency_s,
+        undeclared_noise,
+        judged,
     })
 }
 

@@ -557,12 +557,12 @@ fn a_part_is_refused_where_it_cannot_be_one() {
         &[
             "envelope",
             "--behaviours",
-            "--shard",
-            "0/2",
+            "--shards",
+            "2",
             "--out",
             "parts",
         ],
-        &["--behaviours"],
+        &["JOB_COMPLETION_INDEX"],
     );
     assert_usage_error(
         &["merge", "--parts", "p", "--out", "o", "--wait-s", "-1"],

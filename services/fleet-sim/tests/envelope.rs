@@ -220,3 +220,59 @@ fn guarded_makes_no_avoidable_contact_with_an_erratic_pedestrian() {
         assert!(verdict.cells >= cells.len() * 2 / 3, "{}", verdict.name);
     }
 }
+
+/// The behaviour envelope in parts (`envelope --behaviours --shard K/N`): each part
+/// judges the crossings of its cells, each seeded by its cell's place among all the
+/// cells with a place for the behaviour, so parts written out and read back, joined in
+/// order, give every behaviour's verdict and heat maps of the whole run, for all three
+/// methods, through a noisy sensor.
+#[test]
+fn the_behaviour_envelope_in_parts_is_the_whole_run() {
+    use crosswalk_fleet_sim::erratic::{
+        erratic_behaviours, run_erratic_envelope, run_erratic_part, summarise_behaviour, Judged,
+    };
+    use crosswalk_fleet_sim::perception::Sensor;
+    use crosswalk_fleet_sim::study::Method;
+
+    let cells = EnvelopeGrid::new(4.0, 6.0, 0.5).cells();
+    let methods = [Method::Paper, Method::Guarded, Method::Pomdp];
+    let rule = RightOfWayRule::CONSERVATIVE;
+    let behaviours = erratic_behaviours();
+    let sensor = Sensor {
+        position_sigma_m: 0.3,
+        noise_declared: true,
+        ..Sensor::PERFECT
+    };
+    let whole =
+        run_erratic_envelope(&cells, &methods, rule, &behaviours, sensor, threads()).unwrap();
+    // Three uneven parts, each through JSON as a part's file carries it.
+    let bounds = [0, 7, cells.len() / 2, cells.len()];
+    let mut joined: Vec<Vec<Vec<Judged>>> = behaviours.iter().map(|_| Vec::new()).collect();
+    for part in bounds.windows(2) {
+        let judged = run_erratic_part(
+            &cells,
+            part[0]..part[1],
+            &methods,
+            rule,
+            &behaviours,
+            sensor,
+            2,
+        )
+        .unwrap();
+        let text = serde_json::to_string(&judged).unwrap();
+        let judged: Vec<Vec<Vec<Judged>>> = serde_json::from_str(&text).unwrap();
+        for (all, mine) in joined.iter_mut().zip(judged) {
+            all.extend(mine);
+        }
+    }
+    for ((erratic, judged), whole) in behaviours.iter().zip(&joined).zip(&whole) {
+        let merged = summarise_behaviour(&cells, &methods, erratic, judged);
+        assert_eq!(&merged, whole, "{}", erratic.name());
+        assert_eq!(
+            merged.cell_results,
+            whole.cell_results,
+            "{}",
+            erratic.name()
+        );
+    }
+}

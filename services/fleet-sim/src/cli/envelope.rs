@@ -15,14 +15,17 @@ use crate::envelope::{
     summarise_condition, Cell, CellResult, Condition, ConditionSummary, EnvelopeGrid,
     EnvelopeSummary, GridSteps,
 };
-use crate::erratic::{erratic_behaviours, run_erratic_envelope, BehaviourSummary};
+use crate::erratic::{
+    erratic_behaviours, run_erratic_envelope, run_erratic_part, summarise_behaviour,
+    BehaviourSummary,
+};
 use crate::output::write_table_and_summary;
 use crate::output::{create_dir, write_compact_json};
 use crate::perception::Sensor;
 use crate::scenario::lane_name;
 use crate::shard::{
-    EnvelopePart, MergedEnvelope, MergedPerception, Part, PerceptionPart, Shard,
-    PERCEPTION_PART_FORMAT,
+    BehavioursPart, EnvelopePart, MergedBehaviours, MergedEnvelope, MergedPerception, Part,
+    PerceptionPart, Shard, BEHAVIOURS_PART_FORMAT, PERCEPTION_PART_FORMAT,
 };
 use crate::study::Method;
 
@@ -115,11 +118,6 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
     let cells = grid.cells();
     let threads = threads();
     let shard = args.shard.shard()?;
-    if shard.is_some() && args.behaviours {
-        return Err(usage(
-            "--shard runs the perfect sensor's grid and --perception's, not --behaviours",
-        ));
-    }
     if shard.is_some() && args.out.is_none() {
         return Err(usage("--shard needs --out, where the part's file goes"));
     }
@@ -130,7 +128,14 @@ pub(crate) fn run(args: EnvelopeArgs, out: &mut dyn Write) -> Result<(), CliErro
         let latency_s = check_seconds("--latency", args.latency, 0.0, 0.5)?;
         let (condition, mut sensor) = behaviours_sensor(&args.conditions, latency_s)?;
         sensor.noise_declared &= !args.undeclared_noise;
-        return run_behaviours(&args, &grid, &cells, rule, condition, sensor, threads, out);
+        let chosen = Behaviours {
+            condition,
+            sensor,
+            latency_s,
+        };
+        return run_behaviours(
+            &args, steps, &grid, &cells, rule, chosen, threads, shard, out,
+        );
     }
     if !args.conditions.is_empty() {
         return Err(usage("--condition needs --perception or --behaviours"));
@@ -646,9 +651,10 @@ fn with_pomdp(profiles: &[crosswalk_law::DecisionProfile]) -> Vec<Method> {
     methods
 }
 
-/// `envelope --behaviours --json`: one verdict per behaviour, then the run's size.
+/// The behaviour envelope's `summary.json`: one verdict per behaviour, then the run's
+/// size; nothing that depends on the machine.
 #[derive(Serialize)]
-struct BehavioursJson<'a> {
+struct BehavioursFile<'a> {
     behaviours: &'a [BehaviourSummary],
     /// The perception condition the pedestrians were perceived through, if one was named.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -657,10 +663,25 @@ struct BehavioursJson<'a> {
     /// The controller's parameters declared the sensor's noise (SPEC section 5.10).
     noise_declared: bool,
     crossings: usize,
-    seconds: f64,
-    threads: usize,
     state: String,
     grid: &'a EnvelopeGrid,
+}
+
+/// `envelope --behaviours --json`: the summary, then how long it took.
+#[derive(Serialize)]
+struct BehavioursJson<'a> {
+    #[serde(flatten)]
+    file: BehavioursFile<'a>,
+    seconds: f64,
+    threads: usize,
+}
+
+/// What the behaviour envelope perceives through: a condition's sensor (by name), or a
+/// perfect one with a latency.
+struct Behaviours {
+    condition: Option<String>,
+    sensor: Sensor,
+    latency_s: f64,
 }
 
 /// The sensor `--behaviours` perceives through: the one `--condition` named, or a perfect
@@ -696,70 +717,189 @@ fn behaviours_sensor(
 #[allow(clippy::too_many_arguments)]
 fn run_behaviours(
     args: &EnvelopeArgs,
+    steps: GridSteps,
     grid: &EnvelopeGrid,
     cells: &[Cell],
     rule: crosswalk_law::RightOfWayRule,
-    condition: Option<String>,
-    sensor: Sensor,
+    chosen: Behaviours,
     threads: usize,
+    shard: Option<Shard>,
     out: &mut dyn Write,
 ) -> Result<(), CliError> {
     let methods = with_pomdp(args.decision.profiles());
     let behaviours = erratic_behaviours();
-    let latency_s = sensor.latency_s;
+    let state = args.state.to_uppercase();
     let started = std::time::Instant::now();
-    let verdicts = run_erratic_envelope(cells, &methods, rule, &behaviours, sensor, threads)?;
-    let seconds = started.elapsed().as_secs_f64();
-    let crossings = verdicts.iter().map(|v| v.cells * methods.len()).sum();
-    let summary = BehavioursJson {
-        behaviours: &verdicts,
-        condition: condition.as_deref(),
-        latency_s,
-        noise_declared: sensor.noise_declared,
-        crossings,
-        seconds,
-        threads,
-        state: args.state.to_uppercase(),
-        grid,
-    };
-    if let Some(dir) = &args.out {
-        let rows = verdicts.iter().flat_map(|v| {
-            v.runs.iter().map(move |run| {
-                vec![
-                    v.name.clone(),
-                    format!("{latency_s:.3}"),
-                    v.cells.to_string(),
-                    run.method.as_str().to_owned(),
-                    run.contacts_avoidable.to_string(),
-                    run.contacts_clairvoyant_only.to_string(),
-                    run.contacts_unavoidable.to_string(),
-                    format!("{:.4}", run.min_margin_m),
-                    format!("{:.4}", run.mean_speed_mps),
-                ]
-            })
-        });
-        write_table_and_summary(dir, "behaviours.csv", &BEHAVIOURS_HEADER, rows, &summary)?;
-        for verdict in &verdicts {
-            let slug = crate::output::slug(&verdict.name);
-            crate::figures::envelope_figures(&verdict.cell_results, &dir.join(slug))?;
-        }
+    if let (Some(shard), Some(dir)) = (shard, &args.out) {
+        let range = shard.range(cells.len());
+        let judged = run_erratic_part(
+            cells,
+            range.clone(),
+            &methods,
+            rule,
+            &behaviours,
+            chosen.sensor,
+            threads,
+        )?;
+        let part = BehavioursPart {
+            format: BEHAVIOURS_PART_FORMAT.into(),
+            state,
+            steps,
+            methods,
+            condition: args.conditions.first().cloned(),
+            latency_s: chosen.latency_s,
+            undeclared_noise: args.undeclared_noise,
+            cells: cells.len(),
+            shard,
+            judged,
+        };
+        let done = PartDone {
+            shard,
+            range,
+            cells: cells.len(),
+            seconds: started.elapsed().as_secs_f64(),
+            threads,
+        };
+        return done.write(dir, BehavioursPart::KIND, &part, args.json, out);
     }
+    let verdicts =
+        run_erratic_envelope(cells, &methods, rule, &behaviours, chosen.sensor, threads)?;
+    let seconds = started.elapsed().as_secs_f64();
+    let file = behaviours_file(&verdicts, &methods, &chosen, state, grid);
+    if let Some(dir) = &args.out {
+        write_behaviours(dir, &verdicts, &file)?;
+    }
+    let head = format!(
+        "{} behaviours, {} crossings in {seconds:.1} s on {threads} threads, {}, state {}",
+        verdicts.len(),
+        file.crossings,
+        perceived(&chosen),
+        file.state
+    );
     if args.json {
-        return print_json(out, &summary);
+        return print_json(
+            out,
+            &BehavioursJson {
+                file,
+                seconds,
+                threads,
+            },
+        );
+    }
+    writeln!(out, "{head}")?;
+    print_behaviours(out, &verdicts)?;
+    if let Some(dir) = &args.out {
+        writeln!(
+            out,
+            "wrote {0}/behaviours.csv, {0}/summary.json and a folder of heat maps per behaviour",
+            dir.display()
+        )?;
+    }
+    Ok(())
+}
+
+fn perceived(chosen: &Behaviours) -> String {
+    match &chosen.condition {
+        Some(name) => format!("perceived through \"{name}\""),
+        None => format!("latency {:.0} ms", chosen.latency_s * 1e3),
+    }
+}
+
+fn behaviours_file<'a>(
+    verdicts: &'a [BehaviourSummary],
+    methods: &[Method],
+    chosen: &'a Behaviours,
+    state: String,
+    grid: &'a EnvelopeGrid,
+) -> BehavioursFile<'a> {
+    BehavioursFile {
+        behaviours: verdicts,
+        condition: chosen.condition.as_deref(),
+        latency_s: chosen.sensor.latency_s,
+        noise_declared: chosen.sensor.noise_declared,
+        crossings: verdicts.iter().map(|v| v.cells * methods.len()).sum(),
+        state,
+        grid,
+    }
+}
+
+/// `merge` of behaviour parts: the single run's behaviours.csv, summary.json and heat
+/// maps into `dir`, and its verdicts.
+pub(crate) fn write_merged_behaviours(
+    dir: &Path,
+    merged: MergedBehaviours,
+    parts: usize,
+    json: bool,
+    out: &mut dyn Write,
+) -> Result<(), CliError> {
+    rule_for(&merged.state)?;
+    let names: Vec<String> = merged.condition.iter().cloned().collect();
+    let (condition, mut sensor) = behaviours_sensor(&names, merged.latency_s)?;
+    sensor.noise_declared &= !merged.undeclared_noise;
+    let chosen = Behaviours {
+        condition,
+        sensor,
+        latency_s: merged.latency_s,
+    };
+    let cells = merged.grid.cells();
+    let verdicts: Vec<BehaviourSummary> = erratic_behaviours()
+        .iter()
+        .zip(&merged.judged)
+        .map(|(erratic, judged)| summarise_behaviour(&cells, &merged.methods, erratic, judged))
+        .collect();
+    let file = behaviours_file(
+        &verdicts,
+        &merged.methods,
+        &chosen,
+        merged.state.clone(),
+        &merged.grid,
+    );
+    write_behaviours(dir, &verdicts, &file)?;
+    if json {
+        return print_json(out, &file);
     }
     writeln!(
         out,
-        "{} behaviours, {} crossings in {:.1} s on {} threads, {}, state {}",
+        "{} behaviours, {} crossings from {parts} parts, {}, state {}: {}",
         verdicts.len(),
-        crossings,
-        seconds,
-        threads,
-        match &condition {
-            Some(name) => format!("perceived through \"{name}\""),
-            None => format!("latency {:.0} ms", latency_s * 1e3),
-        },
-        summary.state
+        file.crossings,
+        perceived(&chosen),
+        file.state,
+        dir.display()
     )?;
+    print_behaviours(out, &verdicts)
+}
+
+fn write_behaviours(
+    dir: &Path,
+    verdicts: &[BehaviourSummary],
+    file: &BehavioursFile<'_>,
+) -> Result<(), CliError> {
+    let latency_s = file.latency_s;
+    let rows = verdicts.iter().flat_map(|v| {
+        v.runs.iter().map(move |run| {
+            vec![
+                v.name.clone(),
+                format!("{latency_s:.3}"),
+                v.cells.to_string(),
+                run.method.as_str().to_owned(),
+                run.contacts_avoidable.to_string(),
+                run.contacts_clairvoyant_only.to_string(),
+                run.contacts_unavoidable.to_string(),
+                format!("{:.4}", run.min_margin_m),
+                format!("{:.4}", run.mean_speed_mps),
+            ]
+        })
+    });
+    write_table_and_summary(dir, "behaviours.csv", &BEHAVIOURS_HEADER, rows, file)?;
+    for verdict in verdicts {
+        let slug = crate::output::slug(&verdict.name);
+        crate::figures::envelope_figures(&verdict.cell_results, &dir.join(slug))?;
+    }
+    Ok(())
+}
+
+fn print_behaviours(out: &mut dyn Write, verdicts: &[BehaviourSummary]) -> Result<(), CliError> {
     writeln!(
         out,
         "{:<40}  {:>5}  {:<8}  {:>9}  {:>16}  {:>11}  {:>14}  {:>10}",
@@ -772,7 +912,7 @@ fn run_behaviours(
         "closest",
         "mean speed"
     )?;
-    for v in &verdicts {
+    for v in verdicts {
         for run in &v.runs {
             writeln!(
                 out,
@@ -788,19 +928,12 @@ fn run_behaviours(
             )?;
         }
     }
-    for v in &verdicts {
+    for v in verdicts {
         for run in &v.runs {
             for c in run.avoidable_contacts.iter().take(3) {
                 writeln!(out, "  {}, {c}", v.name)?;
             }
         }
-    }
-    if let Some(dir) = &args.out {
-        writeln!(
-            out,
-            "wrote {0}/behaviours.csv, {0}/summary.json and a folder of heat maps per behaviour",
-            dir.display()
-        )?;
     }
     Ok(())
 }

@@ -10,8 +10,8 @@ use clap::Args;
 use super::study::{print_cases, write_study, StudySummary};
 use super::{check_seconds, envelope, print_json, CliError};
 use crate::shard::{
-    merge_envelope, merge_perception, merge_study, part_kind, read_parts, EnvelopePart, MergeError,
-    PartKind, PerceptionPart, StudyPart,
+    merge_behaviours, merge_envelope, merge_perception, merge_study, part_kind, read_parts,
+    BehavioursPart, EnvelopePart, MergeError, PartKind, PerceptionPart, StudyPart,
 };
 
 #[derive(Debug, Args)]
@@ -69,6 +69,12 @@ fn merge(args: &MergeArgs, out: &mut dyn Write) -> Result<(), CliError> {
             let count = parts.len();
             let merged = merge_perception(parts)?;
             envelope::write_merged_perception(&args.out, merged, count, args.json, out)
+        }
+        PartKind::Behaviours => {
+            let parts = read_parts::<BehavioursPart>(&args.parts)?;
+            let count = parts.len();
+            let merged = merge_behaviours(parts)?;
+            envelope::write_merged_behaviours(&args.out, merged, count, args.json, out)
         }
     }
 }
