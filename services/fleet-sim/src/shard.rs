@@ -20,7 +20,7 @@ use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
 use crate::contact::EscapeMargins;
-use crate::envelope::{CellResult, CellVerdict, EnvelopeGrid, GridSteps, ProfileRun};
+use crate::envelope::{Cell, CellResult, CellVerdict, EnvelopeGrid, GridSteps, ProfileRun};
 use crate::erratic::{erratic_behaviours, placed_cells, Judged};
 use crate::study::{Method, StudyCrossing};
 
@@ -109,6 +109,23 @@ pub trait Part: DeserializeOwned {
     fn shard(&self) -> Shard;
 }
 
+/// A part kind: its file names' prefix and its `format`, and the two fields every
+/// part has.
+macro_rules! part {
+    ($part:ty, $kind:literal, $format:expr) => {
+        impl Part for $part {
+            const KIND: &'static str = $kind;
+            const FORMAT: &'static str = $format;
+            fn format(&self) -> &str {
+                &self.format
+            }
+            fn shard(&self) -> Shard {
+                self.shard
+            }
+        }
+    };
+}
+
 /// What one part of a study ran, and everything the merge checks the parts agree on.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StudyPart {
@@ -145,16 +162,7 @@ impl StudyPart {
     }
 }
 
-impl Part for StudyPart {
-    const KIND: &'static str = "study";
-    const FORMAT: &'static str = STUDY_PART_FORMAT;
-    fn format(&self) -> &str {
-        &self.format
-    }
-    fn shard(&self) -> Shard {
-        self.shard
-    }
-}
+part!(StudyPart, "study", STUDY_PART_FORMAT);
 
 /// One cell's verdict in an envelope part: its cell is the grid's, by its index.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -205,16 +213,7 @@ impl EnvelopePart {
     }
 }
 
-impl Part for EnvelopePart {
-    const KIND: &'static str = "envelope";
-    const FORMAT: &'static str = ENVELOPE_PART_FORMAT;
-    fn format(&self) -> &str {
-        &self.format
-    }
-    fn shard(&self) -> Shard {
-        self.shard
-    }
-}
+part!(EnvelopePart, "envelope", ENVELOPE_PART_FORMAT);
 
 /// What one part of the perception envelope (`envelope --perception`) ran: each
 /// condition's verdicts of the part's cells.
@@ -236,16 +235,7 @@ pub struct PerceptionPart {
     pub verdicts: Vec<Vec<CellVerdict>>,
 }
 
-impl Part for PerceptionPart {
-    const KIND: &'static str = "perception";
-    const FORMAT: &'static str = PERCEPTION_PART_FORMAT;
-    fn format(&self) -> &str {
-        &self.format
-    }
-    fn shard(&self) -> Shard {
-        self.shard
-    }
-}
+part!(PerceptionPart, "perception", PERCEPTION_PART_FORMAT);
 
 /// What one part of the behaviour envelope (`envelope --behaviours`) ran: per
 /// behaviour, the judged crossings of the part's cells that have a place for it.
@@ -268,16 +258,7 @@ pub struct BehavioursPart {
     pub judged: Vec<Vec<Vec<Judged>>>,
 }
 
-impl Part for BehavioursPart {
-    const KIND: &'static str = "behaviours";
-    const FORMAT: &'static str = BEHAVIOURS_PART_FORMAT;
-    fn format(&self) -> &str {
-        &self.format
-    }
-    fn shard(&self) -> Shard {
-        self.shard
-    }
-}
+part!(BehavioursPart, "behaviours", BEHAVIOURS_PART_FORMAT);
 
 /// Why parts could not be merged; each names the file or the part at fault.
 #[derive(Debug, thiserror::Error)]
@@ -504,6 +485,49 @@ pub fn merge_study(parts: Vec<(PathBuf, StudyPart)>) -> Result<MergedStudy, Merg
     })
 }
 
+/// What an envelope's parts must agree on with its first: the state, the grid and its
+/// size, the number of parts.
+struct GridAgreement {
+    state: String,
+    steps: GridSteps,
+    grid: EnvelopeGrid,
+    cells: Vec<Cell>,
+    count: usize,
+}
+
+impl GridAgreement {
+    fn of(path: &Path, state: &str, steps: GridSteps, count: usize) -> Result<Self, MergeError> {
+        let grid = EnvelopeGrid::checked(steps).map_err(|reason| MergeError::Invalid {
+            path: path.to_path_buf(),
+            reason,
+        })?;
+        Ok(GridAgreement {
+            state: state.to_owned(),
+            steps,
+            cells: grid.cells(),
+            grid,
+            count,
+        })
+    }
+
+    /// The part's range of the grid's cells, once its state, grid, size and number of
+    /// parts agree with the first's.
+    fn range_of(
+        &self,
+        path: &Path,
+        state: &str,
+        steps: GridSteps,
+        cells: usize,
+        shard: Shard,
+    ) -> Result<Range<usize>, MergeError> {
+        agree(path, "state", &state, &self.state.as_str())?;
+        agree(path, "grid", &steps, &self.steps)?;
+        agree(path, "number of parts", &shard.count, &self.count)?;
+        agree(path, "number of cells", &cells, &self.cells.len())?;
+        Ok(shard.range(cells))
+    }
+}
+
 /// The merged envelope: its state, grid, profiles, and every cell's verdict in the
 /// single run's order.
 #[derive(Debug, Clone)]
@@ -522,25 +546,12 @@ pub fn merge_envelope(parts: Vec<(PathBuf, EnvelopePart)>) -> Result<MergedEnvel
     let Some((first_path, first)) = parts.first() else {
         return Err(MergeError::NoParts(PathBuf::new()));
     };
-    let (state, steps, decisions, count) = (
-        first.state.clone(),
-        first.steps,
-        first.decisions.clone(),
-        first.shard.count,
-    );
-    let grid = EnvelopeGrid::checked(steps).map_err(|reason| MergeError::Invalid {
-        path: first_path.clone(),
-        reason,
-    })?;
-    let cells = grid.cells();
+    let decisions = first.decisions.clone();
+    let agreed = GridAgreement::of(first_path, &first.state, first.steps, first.shard.count)?;
     let mut checked = Vec::with_capacity(parts.len());
     for (path, part) in parts {
-        agree(&path, "state", &part.state, &state)?;
-        agree(&path, "grid", &part.steps, &steps)?;
+        let range = agreed.range_of(&path, &part.state, part.steps, part.cells, part.shard)?;
         agree(&path, "list of profiles", &part.decisions, &decisions)?;
-        agree(&path, "number of parts", &part.shard.count, &count)?;
-        agree(&path, "number of cells", &part.cells, &cells.len())?;
-        let range = part.shard.range(cells.len());
         let every_profile = |c: &PartCell| {
             c.runs
                 .iter()
@@ -552,11 +563,11 @@ pub fn merge_envelope(parts: Vec<(PathBuf, EnvelopePart)>) -> Result<MergedEnvel
         }
         checked.push(part);
     }
-    let parts = in_order(checked, count)?;
+    let parts = in_order(checked, agreed.count)?;
     let results = parts
         .into_iter()
         .flat_map(|part| part.results)
-        .zip(cells)
+        .zip(agreed.cells)
         .map(|(verdict, cell)| CellResult {
             cell,
             avoidable: verdict.escapes.avoidable(),
@@ -565,9 +576,9 @@ pub fn merge_envelope(parts: Vec<(PathBuf, EnvelopePart)>) -> Result<MergedEnvel
         })
         .collect();
     Ok(MergedEnvelope {
-        state,
-        steps,
-        grid,
+        state: agreed.state,
+        steps: agreed.steps,
+        grid: agreed.grid,
         decisions,
         results,
     })
@@ -592,23 +603,15 @@ pub fn merge_perception(
     let Some((first_path, first)) = parts.first() else {
         return Err(MergeError::NoParts(PathBuf::new()));
     };
-    let (state, steps, methods, conditions, undeclared_noise, count) = (
-        first.state.clone(),
-        first.steps,
+    let (methods, conditions, undeclared_noise) = (
         first.methods.clone(),
         first.conditions.clone(),
         first.undeclared_noise,
-        first.shard.count,
     );
-    let grid = EnvelopeGrid::checked(steps).map_err(|reason| MergeError::Invalid {
-        path: first_path.clone(),
-        reason,
-    })?;
-    let cells = grid.cells().len();
+    let agreed = GridAgreement::of(first_path, &first.state, first.steps, first.shard.count)?;
     let mut checked = Vec::with_capacity(parts.len());
     for (path, part) in parts {
-        agree(&path, "state", &part.state, &state)?;
-        agree(&path, "grid", &part.steps, &steps)?;
+        let range = agreed.range_of(&path, &part.state, part.steps, part.cells, part.shard)?;
         agree(&path, "list of methods", &part.methods, &methods)?;
         agree(&path, "list of conditions", &part.conditions, &conditions)?;
         agree(
@@ -617,9 +620,6 @@ pub fn merge_perception(
             &part.undeclared_noise,
             &undeclared_noise,
         )?;
-        agree(&path, "number of parts", &part.shard.count, &count)?;
-        agree(&path, "number of cells", &part.cells, &cells)?;
-        let range = part.shard.range(cells);
         let whole = part.verdicts.len() == conditions.len()
             && part.verdicts.iter().all(|condition| {
                 condition.len() == range.len()
@@ -630,7 +630,7 @@ pub fn merge_perception(
         }
         checked.push(part);
     }
-    let parts = in_order(checked, count)?;
+    let parts = in_order(checked, agreed.count)?;
     let mut verdicts: Vec<Vec<CellVerdict>> = conditions.iter().map(|_| Vec::new()).collect();
     for part in parts {
         for (all, mine) in verdicts.iter_mut().zip(part.verdicts) {
@@ -638,8 +638,8 @@ pub fn merge_perception(
         }
     }
     Ok(MergedPerception {
-        state,
-        grid,
+        state: agreed.state,
+        grid: agreed.grid,
         methods,
         conditions,
         undeclared_noise,
@@ -667,25 +667,17 @@ pub fn merge_behaviours(
     let Some((first_path, first)) = parts.first() else {
         return Err(MergeError::NoParts(PathBuf::new()));
     };
-    let (state, steps, methods, condition, latency_s, undeclared_noise, count) = (
-        first.state.clone(),
-        first.steps,
+    let (methods, condition, latency_s, undeclared_noise) = (
         first.methods.clone(),
         first.condition.clone(),
         first.latency_s,
         first.undeclared_noise,
-        first.shard.count,
     );
-    let grid = EnvelopeGrid::checked(steps).map_err(|reason| MergeError::Invalid {
-        path: first_path.clone(),
-        reason,
-    })?;
-    let cells = grid.cells();
+    let agreed = GridAgreement::of(first_path, &first.state, first.steps, first.shard.count)?;
     let behaviours = erratic_behaviours();
     let mut checked = Vec::with_capacity(parts.len());
     for (path, part) in parts {
-        agree(&path, "state", &part.state, &state)?;
-        agree(&path, "grid", &part.steps, &steps)?;
+        let range = agreed.range_of(&path, &part.state, part.steps, part.cells, part.shard)?;
         agree(&path, "list of methods", &part.methods, &methods)?;
         agree(&path, "condition", &part.condition, &condition)?;
         agree(
@@ -700,16 +692,13 @@ pub fn merge_behaviours(
             &part.undeclared_noise,
             &undeclared_noise,
         )?;
-        agree(&path, "number of parts", &part.shard.count, &count)?;
-        agree(&path, "number of cells", &part.cells, &cells.len())?;
-        let range = part.shard.range(cells.len());
         let whole = part.judged.len() == behaviours.len()
             && part
                 .judged
                 .iter()
                 .zip(&behaviours)
                 .all(|(judged, erratic)| {
-                    let placed = placed_cells(&cells, erratic)
+                    let placed = placed_cells(&agreed.cells, erratic)
                         .iter()
                         .filter(|(index, _)| range.contains(index))
                         .count();
@@ -720,7 +709,7 @@ pub fn merge_behaviours(
         }
         checked.push(part);
     }
-    let parts = in_order(checked, count)?;
+    let parts = in_order(checked, agreed.count)?;
     let mut judged: Vec<Vec<Vec<Judged>>> = behaviours.iter().map(|_| Vec::new()).collect();
     for part in parts {
         for (all, mine) in judged.iter_mut().zip(part.judged) {
@@ -728,8 +717,8 @@ pub fn merge_behaviours(
         }
     }
     Ok(MergedBehaviours {
-        state,
-        grid,
+        state: agreed.state,
+        grid: agreed.grid,
         methods,
         condition,
         latency_s,
