@@ -825,15 +825,12 @@ pub fn run_perception_envelope(
     conditions: &[Condition],
     threads: usize,
 ) -> Result<Vec<ConditionSummary>, StudyError> {
-    let policies = MethodPolicies::for_cells(cells, methods, rule)?;
-    conditions
+    let verdicts = run_perception_part(cells, 0..cells.len(), methods, rule, conditions, threads)?;
+    Ok(conditions
         .iter()
-        .map(|condition| {
-            let verdicts =
-                condition_verdicts(cells, 0, methods, rule, condition, &policies, threads)?;
-            Ok(summarise_condition(cells, methods, condition, &verdicts))
-        })
-        .collect()
+        .zip(&verdicts)
+        .map(|(condition, verdicts)| summarise_condition(cells, methods, condition, verdicts))
+        .collect())
 }
 
 /// Part of [`run_perception_envelope`]: the verdicts of the cells `range` of `cells`

@@ -396,23 +396,20 @@ pub fn run_erratic_envelope(
     sensor: Sensor,
     threads: usize,
 ) -> Result<Vec<BehaviourSummary>, StudyError> {
-    let policies = MethodPolicies::for_cells(cells, methods, rule)?;
-    behaviours
+    let judged = run_erratic_part(
+        cells,
+        0..cells.len(),
+        methods,
+        rule,
+        behaviours,
+        sensor,
+        threads,
+    )?;
+    Ok(behaviours
         .iter()
-        .map(|erratic| {
-            let judged = behaviour_verdicts(
-                cells,
-                0..cells.len(),
-                methods,
-                rule,
-                erratic,
-                sensor,
-                &policies,
-                threads,
-            )?;
-            Ok(summarise_behaviour(cells, methods, erratic, &judged))
-        })
-        .collect()
+        .zip(&judged)
+        .map(|(erratic, judged)| summarise_behaviour(cells, methods, erratic, judged))
+        .collect())
 }
 
 /// Part of [`run_erratic_envelope`]: per behaviour, the judged crossings of the cells
