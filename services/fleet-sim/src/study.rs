@@ -175,7 +175,8 @@ pub fn run_study(
         rule,
         seed,
         threads,
-    ))
+    )
+    .crossings)
 }
 
 /// Runs `crossings` crossings for `method`. The POMDP is solved once, for the
@@ -187,7 +188,18 @@ pub fn run_method(
     seed: u64,
     threads: usize,
 ) -> Result<Vec<StudyCrossing>, StudyError> {
-    run_method_part(crossings, 0..crossings, method, rule, seed, threads)
+    Ok(run_method_part(crossings, 0..crossings, method, rule, seed, threads)?.crossings)
+}
+
+/// What a run of the study's crossings gives.
+#[derive(Debug, Clone)]
+pub struct MethodRun {
+    /// In index order.
+    pub crossings: Vec<StudyCrossing>,
+    /// How many of them were stepped: each other one is a stepped crossing of its case
+    /// whose pedestrian stepped off at the same step (see [`SharedApproach::step_off`]),
+    /// with its own accepted gap.
+    pub stepped: usize,
 }
 
 /// Crossings `indices` of a `crossings`-crossing study of `method`: exactly those rows
@@ -199,7 +211,7 @@ pub fn run_method_part(
     rule: RightOfWayRule,
     seed: u64,
     threads: usize,
-) -> Result<Vec<StudyCrossing>, StudyError> {
+) -> Result<MethodRun, StudyError> {
     let indices = indices.start.min(crossings)..indices.end.min(crossings);
     let params = method_params(method)?;
     match method.decision() {
@@ -226,7 +238,7 @@ fn run_cases<P>(
     rule: RightOfWayRule,
     seed: u64,
     threads: usize,
-) -> Vec<StudyCrossing>
+) -> MethodRun
 where
     P: crosswalk_law::policy::Policy + Sync,
     P::Memory: Sync,
@@ -238,18 +250,54 @@ where
             let (_, _, config) = crossing_setup(params, rule, seed, index);
             SharedApproach::new(&config, policy)
         });
-    let run_one = |index: usize| {
-        let (lane, side, config) = crossing_setup(params, rule, seed, index);
-        StudyCrossing {
-            index,
-            method,
-            lane: lane_name(lane),
-            side,
-            outcome: approaches[index % CASES.len()].run(config.accepted_gap_s, policy),
-        }
-    };
     let start = indices.start;
-    crate::parallel::map_indexed(indices.len(), threads, |i| run_one(start + i))
+    let drawn = crate::parallel::map_indexed(indices.len(), threads, |i| {
+        let index = start + i;
+        let (lane, side, config) = crossing_setup(params, rule, seed, index);
+        let case = index % CASES.len();
+        let step_off = approaches[case].step_off(config.accepted_gap_s);
+        (lane, side, config.accepted_gap_s, (case, step_off))
+    });
+    // The steps are 10 ms, so a case's pedestrians step off at one of a few hundred
+    // steps: each of those crossings is stepped once, for the first crossing that meets
+    // it, and the others take its outcome with their own gap.
+    let mut first_of = std::collections::HashMap::new();
+    let mut stepped = Vec::new();
+    let slots: Vec<usize> = drawn
+        .iter()
+        .enumerate()
+        .map(|(i, &(_, _, _, key))| {
+            *first_of.entry(key).or_insert_with(|| {
+                stepped.push(i);
+                stepped.len() - 1
+            })
+        })
+        .collect();
+    let outcomes = crate::parallel::map_indexed(stepped.len(), threads, |j| {
+        let (_, _, gap_s, (case, _)) = drawn[stepped[j]];
+        approaches[case].run(gap_s, policy)
+    });
+    let crossings = drawn
+        .iter()
+        .zip(slots)
+        .enumerate()
+        .map(
+            |(i, (&(lane, side, accepted_gap_s, _), slot))| StudyCrossing {
+                index: start + i,
+                method,
+                lane: lane_name(lane),
+                side,
+                outcome: TrialOutcome {
+                    accepted_gap_s,
+                    ..outcomes[slot].clone()
+                },
+            },
+        )
+        .collect();
+    MethodRun {
+        crossings,
+        stepped: stepped.len(),
+    }
 }
 
 fn percentile(values: &mut [f64], q: f64) -> f64 {

@@ -705,15 +705,19 @@ const KEPT_EVERY_STEPS: u64 = 16;
 /// pedestrian that takes no gap, keeps its state every [`KEPT_EVERY_STEPS`] steps,
 /// and starts each crossing from the last state before its own pedestrian would have
 /// stepped off. The outcome is [`run_trial_with`]'s, bit for bit.
+///
+/// Nor does anything read the gap once she has stepped off: two crossings of a case
+/// whose pedestrians step off at the same step ([`SharedApproach::step_off`]) are the
+/// same crossing but for the gap their outcomes record.
 #[derive(Debug, Clone)]
 pub struct SharedApproach<M> {
     /// The crossing and the policy's memory before observing step
     /// `i * KEPT_EVERY_STEPS`, up to the first step its pedestrian no longer waits (from
     /// there every crossing of the case is the same one).
     kept: Vec<(Crossing, M)>,
-    /// The smallest gap offered before each kept state's step, s (infinite before the
-    /// first step). Never rises from one kept state to the next.
-    lowest_gap_before_s: Vec<f64>,
+    /// The smallest gap offered at each step of the approach and every step before it,
+    /// s: never rises from one step to the next.
+    lowest_gap_through_s: Vec<f64>,
 }
 
 impl<M: Clone + Default> SharedApproach<M> {
@@ -726,12 +730,11 @@ impl<M: Clone + Default> SharedApproach<M> {
         let mut crossing = Crossing::new(&takes_none);
         let mut memory = M::default();
         let mut kept = Vec::new();
-        let mut lowest_gap_before_s = Vec::new();
+        let mut lowest_gap_through_s = Vec::new();
         let mut lowest_gap_s = f64::INFINITY;
         loop {
             if crossing.step % KEPT_EVERY_STEPS == 0 {
                 kept.push((crossing.clone(), memory.clone()));
-                lowest_gap_before_s.push(lowest_gap_s);
             }
             // Once its pedestrian walks (at the ego's pass, or when the ego waits at
             // rest), every crossing of the case that got this far walks too.
@@ -739,32 +742,44 @@ impl<M: Clone + Default> SharedApproach<M> {
                 break;
             }
             lowest_gap_s = lowest_gap_s.min(crossing.offered_gap_s());
+            lowest_gap_through_s.push(lowest_gap_s);
             let command = answer(&mut crossing, &mut memory, policy);
             crossing.apply(command.accel_mps2, command.mode);
         }
         SharedApproach {
             kept,
-            lowest_gap_before_s,
+            lowest_gap_through_s,
         }
+    }
+
+    /// The step at which the pedestrian who accepts `accepted_gap_s` steps off: the
+    /// first the ego offers her that gap at, or, for one the approach never offers it
+    /// to, the approach's own end (every such crossing is the approach run on).
+    pub fn step_off(&self, accepted_gap_s: f64) -> usize {
+        let config = self.config(accepted_gap_s);
+        self.lowest_gap_through_s
+            .partition_point(|&lowest| !takes_gap(&config, lowest))
     }
 
     /// The crossing of this case whose pedestrian accepts `accepted_gap_s`, with
     /// `policy` (the one the approach ran with).
     pub fn run<P: Policy<Memory = M>>(&self, accepted_gap_s: f64, policy: &P) -> TrialOutcome {
-        // A kept state is this crossing's own while no earlier step offered a gap its
-        // pedestrian takes. The first always is (nothing came before it).
-        let config = TrialConfig {
-            accepted_gap_s,
-            ..self.kept[0].0.config
-        };
-        let still_waiting = self
-            .lowest_gap_before_s
-            .partition_point(|&lowest| !takes_gap(&config, lowest));
-        let (crossing, memory) = &self.kept[still_waiting.saturating_sub(1)];
+        // A kept state is this crossing's own while its pedestrian still waits: up to
+        // the step she steps off at. The first always is (nothing came before it), and
+        // the approach kept one at or before its end.
+        let kept_before = self.step_off(accepted_gap_s) / KEPT_EVERY_STEPS as usize;
+        let (crossing, memory) = &self.kept[kept_before];
         let mut crossing = crossing.clone();
-        crossing.config = config;
+        crossing.config = self.config(accepted_gap_s);
         crossing.outcome.accepted_gap_s = accepted_gap_s;
         drive(crossing, memory.clone(), policy, None)
+    }
+
+    fn config(&self, accepted_gap_s: f64) -> TrialConfig {
+        TrialConfig {
+            accepted_gap_s,
+            ..self.kept[0].0.config
+        }
     }
 }
 
@@ -1109,6 +1124,57 @@ mod tests {
                     "{profile:?} {decision:?} {side:?} lane {lane}, gap {gap_s}"
                 );
             }
+        }
+    }
+
+    /// Pedestrians who step off at the same step give the same crossing but for the gap
+    /// it records; one step earlier is another crossing.
+    #[test]
+    fn gaps_that_step_off_at_the_same_step_make_the_same_crossing() {
+        for (decision, side, lane) in [
+            (DecisionProfile::Paper, Side::Same, 0),
+            (DecisionProfile::Guarded, Side::Opposite, 1),
+        ] {
+            let base = TrialConfig {
+                ego_lane: lane,
+                ..config(Profile::Simulation, decision, side, 0.1)
+            };
+            let approach = SharedApproach::new(&base, &HybridLaw);
+            let stop_offset_m = base.params.stop_offset_m;
+            let (_, approach_trace) = run_trial_traced(&TrialConfig {
+                accepted_gap_s: base.available_gap_s,
+                ..base
+            });
+            let offered: Vec<f64> = approach_trace
+                .iter()
+                .map(|s| (s.distance_to_stop_m + stop_offset_m) / s.speed_mps)
+                .collect();
+            for k in [2, 16, 17, 250, 400, 555] {
+                // Offered at step k exactly, and half way up to the gap of step k - 1:
+                // both are first offered at step k.
+                let at = offered[k];
+                let between = (offered[k] + offered[k - 1]) / 2.0;
+                assert_eq!(approach.step_off(at), k);
+                assert_eq!(approach.step_off(between), k);
+                assert_eq!(approach.step_off(offered[k - 1]), k - 1);
+                let alone = run_trial(&TrialConfig {
+                    accepted_gap_s: between,
+                    ..base
+                });
+                let shared = TrialOutcome {
+                    accepted_gap_s: between,
+                    ..approach.run(at, &HybridLaw)
+                };
+                assert_eq!(shared, alone, "{decision:?} {side:?}, step {k}");
+                let earlier = approach.run(offered[k - 1], &HybridLaw);
+                assert_ne!(
+                    earlier.duration_s, alone.duration_s,
+                    "{decision:?} {side:?}, step {k}"
+                );
+            }
+            // No gap the approach offers: every such crossing is the approach run on.
+            let end = approach.step_off(base.available_gap_s);
+            assert_eq!(approach.step_off(40.0), end);
         }
     }
 

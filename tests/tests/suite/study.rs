@@ -3,9 +3,9 @@
 
 use crosswalk_fleet_sim::paper_trials::experiment_rule;
 use crosswalk_fleet_sim::study::{
-    crossing_setup, method_params, run_method, run_study, summarise, Method,
+    crossing_setup, method_params, run_method, run_method_part, run_study, summarise, Method,
 };
-use crosswalk_fleet_sim::trial::run_trial_with;
+use crosswalk_fleet_sim::trial::{run_trial_with, TrialOutcome};
 use crosswalk_law::policy::pomdp::{PedestrianRates, QmdpPolicy};
 use crosswalk_law::policy::HybridLaw;
 use crosswalk_law::DecisionProfile;
@@ -72,6 +72,57 @@ fn each_study_crossing_is_its_set_up_run_alone() {
                 crossing.index
             );
         }
+    }
+}
+
+/// A study steps each distinct crossing of a case once; the crossings that took a
+/// stepped one's outcome are still each their own set-up run alone.
+#[test]
+fn crossings_that_share_an_outcome_are_each_their_own_run_alone() {
+    let rule = experiment_rule();
+    for method in [Method::Paper, Method::Pomdp] {
+        let params = method_params(method).unwrap();
+        let run = run_method_part(4_000, 0..4_000, method, rule, 5, 2).unwrap();
+        assert_eq!(run.crossings.len(), 4_000);
+        assert!(
+            run.stepped < 2_000,
+            "{method:?}: {} stepped of 4,000",
+            run.stepped
+        );
+        let pomdp = (method == Method::Pomdp)
+            .then(|| QmdpPolicy::solve(&params, &PedestrianRates::shipped().unwrap()).unwrap());
+        // Crossings of a case with the same outcome but for the gap: the second and
+        // later of each took the first's.
+        let mut first_with = std::collections::HashMap::new();
+        let mut checked = 0;
+        for crossing in &run.crossings {
+            let without_gap = serde_json::to_string(&TrialOutcome {
+                accepted_gap_s: 0.0,
+                ..crossing.outcome.clone()
+            })
+            .unwrap();
+            let case = (crossing.lane.clone(), crossing.side, without_gap);
+            let Some(&first) = first_with.get(&case) else {
+                first_with.insert(case, crossing.index);
+                continue;
+            };
+            if checked == 30 {
+                continue;
+            }
+            checked += 1;
+            for index in [first, crossing.index] {
+                let (_, _, config) = crossing_setup(&params, rule, 5, index);
+                let alone = match &pomdp {
+                    Some(policy) => run_trial_with(&config, policy),
+                    None => run_trial_with(&config, &HybridLaw),
+                };
+                assert_eq!(
+                    run.crossings[index].outcome, alone,
+                    "{method:?} crossing {index}"
+                );
+            }
+        }
+        assert_eq!(checked, 30, "{method:?}");
     }
 }
 

@@ -22,7 +22,7 @@ use crate::bus::{BusArgs, BusError, BusOptions, OperatorApi};
 use crate::bus_study::{check_controllers, run_study_via_bus, LockStep};
 use crate::output::{create_dir, write_compact_json, write_crossings};
 use crate::shard::{Shard, StudyPart};
-use crate::study::{method_params, run_method, run_method_part, Method, StudyCase, StudyCrossing};
+use crate::study::{method_params, run_method_part, Method, StudyCase, StudyCrossing};
 
 /// A method of the study: the hybrid controller with a decision profile, or the POMDP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -166,6 +166,10 @@ impl StudySummary {
 #[derive(Serialize)]
 struct StudyReport<'a> {
     crossings_per_s: f64,
+    /// In-process: the crossings stepped; each other one had the same step-off as a
+    /// stepped one of its case and took its outcome.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    stepped_crossings: Option<usize>,
     #[serde(flatten)]
     summary: &'a StudySummary,
 }
@@ -204,7 +208,7 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
         );
     }
     let started = Instant::now();
-    let all = match args.via {
+    let (all, stepped_crossings) = match args.via {
         Via::InProcess => {
             let methods = if requested.is_empty() {
                 Method::ALL.to_vec()
@@ -212,14 +216,18 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
                 requested
             };
             let mut all = Vec::new();
+            let mut stepped = 0;
             for method in methods {
-                all.extend(run_method(crossings, method, rule, seed, threads)?);
+                let run = run_method_part(crossings, 0..crossings, method, rule, seed, threads)?;
+                all.extend(run.crossings);
+                stepped += run.stepped;
             }
-            all
+            (all, Some(stepped))
         }
         Via::Zenoh => {
             let bus = args.bus.validate().map_err(|e| usage(e.to_string()))?;
-            via_bus(bus, &args.lock_step, crossings, requested, rule, code, seed)?
+            let all = via_bus(bus, &args.lock_step, crossings, requested, rule, code, seed)?;
+            (all, None)
         }
     };
     let elapsed = started.elapsed().as_secs_f64();
@@ -233,13 +241,14 @@ pub(crate) fn run(args: StudyArgs, out: &mut dyn Write) -> Result<(), CliError> 
             out,
             &StudyReport {
                 crossings_per_s,
+                stepped_crossings,
                 summary: &summary,
             },
         );
     }
-    let how = match args.via {
-        Via::InProcess => format!("{threads} threads"),
-        Via::Zenoh => "through the bus".to_owned(),
+    let how = match stepped_crossings {
+        Some(stepped) => format!("{threads} threads, {stepped} stepped"),
+        None => "through the bus".to_owned(),
     };
     writeln!(
         out,
@@ -266,15 +275,11 @@ fn run_part(
     let started = Instant::now();
     let range = shard.range(crossings);
     let mut rows = Vec::new();
+    let mut stepped = 0;
     for &method in &methods {
-        rows.extend(run_method_part(
-            crossings,
-            range.clone(),
-            method,
-            rule,
-            seed,
-            threads,
-        )?);
+        let run = run_method_part(crossings, range.clone(), method, rule, seed, threads)?;
+        rows.extend(run.crossings);
+        stepped += run.stepped;
     }
     let elapsed = started.elapsed().as_secs_f64();
     let count = rows.len();
@@ -293,6 +298,7 @@ fn run_part(
                 "first_index": range.start,
                 "end_index": range.end,
                 "crossings": count,
+                "stepped_crossings": stepped,
                 "crossings_per_s": crossings_per_s,
                 "threads": threads,
                 "seed": seed,
@@ -302,7 +308,7 @@ fn run_part(
     }
     writeln!(
         out,
-        "part {shard}: crossings {}..{} of each method, {} in all, in {elapsed:.2} s ({crossings_per_s:.0} crossings/s, {threads} threads), seed {seed}: {}",
+        "part {shard}: crossings {}..{} of each method, {} in all, in {elapsed:.2} s ({crossings_per_s:.0} crossings/s, {threads} threads, {stepped} stepped), seed {seed}: {}",
         range.start,
         range.end,
         count,
