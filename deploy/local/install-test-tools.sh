@@ -6,7 +6,7 @@
 #     hashes and CDR against an implementation written apart from this project;
 #     eclipse-zenoh, which plays a ROS 2 node on the bus; protobuf and grpcio-tools, which
 #     run the documented Python client; schemathesis, which fuzzes the operator API
-#     against its OpenAPI document;
+#     against its OpenAPI document; numpy, for the study's NumPy peer;
 #   - iptables (Debian's package, where apt-get is there and we are root), whose random
 #     drops the topology test puts on a controller's link;
 #   - NetfilterQueue from PyPI, built on Debian's libnetfilter-queue-dev, with which

@@ -430,3 +430,69 @@ fn a_perception_envelope_run_in_parts_merges_to_the_single_run_byte_for_byte() {
     }
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// The NumPy peer the study's speed is measured against (deploy/local/study_numpy.py)
+/// steps the same model: on the study's own draws its crossings are the study's, but for
+/// the few whose gap the CSV's four decimals move across a step's offer.
+#[test]
+fn the_numpy_peer_of_the_benchmark_computes_the_studys_crossings() {
+    let root = crosswalk_tests::temp_dir("study-numpy");
+    let study = root.join("study");
+    let (ok, text) = finished(
+        simulator(&[
+            "study",
+            "--decision",
+            "paper",
+            "--crossings",
+            "600",
+            "--seed",
+            "3",
+            "--out",
+            &study.display().to_string(),
+        ]),
+        "study",
+    );
+    assert!(ok, "{text}");
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let python = |args: &[&std::ffi::OsStr]| {
+        let out = std::process::Command::new("python3")
+            .args(args)
+            .output()
+            .expect("python3 runs");
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            !text.contains("No module named 'numpy'"),
+            "numpy is not installed (deploy/local/install-test-tools.sh): {text}"
+        );
+        (out.status.success(), text)
+    };
+    let csv = study.join("study.csv");
+    let peer = root.join("numpy.csv");
+    let (ok, text) = python(&[
+        repo.join("deploy/local/study_numpy.py").as_os_str(),
+        "--from".as_ref(),
+        csv.as_os_str(),
+        "--out".as_ref(),
+        peer.as_os_str(),
+    ]);
+    assert!(ok, "the peer: {text}");
+    let (ok, text) = python(&[
+        repo.join("deploy/local/study_numpy_compare.py").as_os_str(),
+        csv.as_os_str(),
+        peer.as_os_str(),
+        "--json".as_ref(),
+    ]);
+    assert!(ok, "the peer's crossings are not the study's: {text}");
+    let agreement: serde_json::Value = serde_json::from_str(&text).expect("the comparison's JSON");
+    assert_eq!(agreement["crossings"], 600);
+    assert_eq!(agreement["exact"]["collision"]["agree"], 600, "{text}");
+    assert!(
+        agreement["identical_rows"]["share"].as_f64().unwrap() >= 0.98,
+        "{text}"
+    );
+    let _ = std::fs::remove_dir_all(&root);
+}
