@@ -101,6 +101,12 @@ pub struct ControllerInfo {
     pub law_clock: String,
     pub vehicles: u64,
     pub rss_bytes: Option<u64>,
+    /// The process's CPU time so far, s, and the perceptions it has applied: absent
+    /// from a controller that does not say.
+    #[serde(default)]
+    pub cpu_seconds: Option<f64>,
+    #[serde(default)]
+    pub perceptions_applied: Option<u64>,
     pub params_revision: u64,
     pub params: ControllerParams,
     pub overridden_states: Vec<String>,

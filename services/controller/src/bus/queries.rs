@@ -43,6 +43,9 @@ impl Shared {
             "law_clock": self.config.law_clock.as_str(),
             "vehicles": self.controller.fleet.len(),
             "rss_bytes": resident_set_bytes(),
+            // A load test divides the one's growth by the other's over its run.
+            "cpu_seconds": process_cpu_seconds(),
+            "perceptions_applied": load(&metrics.perceptions_applied),
             // Own-key perceptions since the start; ages as the histogram's bucket bounds.
             "decisions": {
                 "decided": metrics.perception_age.count(),
@@ -102,6 +105,21 @@ impl Shared {
 }
 
 /// This process's resident memory, from `/proc` (`None` where there is no `/proc`).
+/// User and system time of every thread of the process so far, s (at the kernel's
+/// clock-tick resolution, 10 ms).
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // The command name, in parentheses, may hold spaces: the fields follow its end.
+    let fields: Vec<&str> = stat
+        .get(stat.rfind(')')? + 1..)?
+        .split_whitespace()
+        .collect();
+    // utime and stime, fields 14 and 15 of proc(5), counted after the name (field 2).
+    let ticks = |field: usize| fields.get(field - 3)?.parse::<u64>().ok();
+    // proc(5)'s clock ticks are USER_HZ, 100 on every Linux ABI.
+    Some((ticks(14)? + ticks(15)?) as f64 / 100.0)
+}
+
 fn resident_set_bytes() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;

@@ -11,7 +11,7 @@ use zenoh::Wait;
 use super::bus::connect;
 use super::run::{live_run, LiveArgs};
 use super::{print_json, usage, CliError};
-use crate::bus::{controller_info, BusArgs, BusError};
+use crate::bus::{controller_info, BusArgs, BusError, ControllerInfo};
 use crate::live::{perception_size, raw_round_trips, LatencyUs};
 
 #[derive(Debug, Args)]
@@ -92,6 +92,9 @@ struct BenchReport {
     messages_per_s: f64,
     controller: String,
     controller_rss_mb: Option<f64>,
+    /// The controller's CPU time over the run (join included) per perception it applied
+    /// in it, µs: its whole process, transport threads and all.
+    controller_cpu_us_per_perception: Option<f64>,
     /// What the controller said after the run of the own-key perceptions it decided
     /// since it started: their wait (bucket bounds), coalesced, stale and refused.
     controller_decisions: Option<crate::bus::DecisionInfo>,
@@ -101,6 +104,16 @@ struct BenchReport {
     keys: &'static str,
     /// The end-to-end latency of each path, side by side in a mixed run.
     latency_by_keys_us: std::collections::BTreeMap<&'static str, BenchLatency>,
+}
+
+/// The controller's CPU time between two of its info answers per perception it applied
+/// between them, µs.
+fn cpu_per_perception_us(before: &ControllerInfo, after: &ControllerInfo) -> Option<f64> {
+    let cpu_s = after.cpu_seconds? - before.cpu_seconds?;
+    let applied = after
+        .perceptions_applied?
+        .checked_sub(before.perceptions_applied?)?;
+    (applied > 0).then(|| cpu_s * 1e6 / applied as f64)
 }
 
 pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> {
@@ -177,8 +190,11 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
         contacts_unavoidable: report.contacts_unavoidable,
         mean_speed_mps: report.mean_speed_mps,
         messages_per_s: report.messages_per_s,
-        controller: info.instance_id,
+        controller: info.instance_id.clone(),
         controller_decisions: after.as_ref().and_then(|a| a.decisions),
+        controller_cpu_us_per_perception: after
+            .as_ref()
+            .and_then(|a| cpu_per_perception_us(&info, a)),
         controller_rss_mb: after
             .and_then(|a| a.rss_bytes)
             .map(|b| b as f64 / (1024.0 * 1024.0)),
@@ -249,6 +265,12 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
         format!("mean speed     {:.2} m/s", bench.mean_speed_mps),
         format!("messages       {:.0} /s", bench.messages_per_s),
         format!("controller RSS {rss}"),
+        format!(
+            "controller CPU {} per perception",
+            bench
+                .controller_cpu_us_per_perception
+                .map_or("unknown".to_owned(), |us| format!("{us:.2} µs"))
+        ),
         match &bench.controller_decisions {
             Some(d) => format!(
                 "controller     {} decided, waited p50 <= {} p99 <= {}; {} coalesced, {} stale, {} refused{}",
