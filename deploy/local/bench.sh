@@ -2,15 +2,18 @@
 # The load figures of docs/performance.md (not in CI): `crosswalk-fleet-sim bench`
 # against one controller on a loopback Zenoh bus, both release builds on this machine,
 # RUNS runs per fleet size, each against a fresh controller on a fresh port. Every run's
-# JSON is kept in OUT_DIR; the summary gives the median of the runs, column by column.
+# JSON is kept in OUT_DIR; the summary gives the median of the runs, column by column:
+# the latency over the whole run and of the perceptions sent once the fleet had joined,
+# the commands missing, the controller's resident memory and its CPU per perception.
 #
 #   deploy/local/bench.sh [OUT_DIR]      (default: results/bench)
 #
 # Environment: VEHICLES (default "100 1000 5000"), KEYS ("per-vehicle batch": each
 # vehicle on its own keys, or the fleet through batch keys as a gateway sends; also
 # "ros2", each vehicle a ROS 2 node on rmw_zenoh, and "mixed", half and half, with each
-# path's latency in the summary), RATE_HZ (50), DURATION_S (10), RUNS (3). Needs python3
-# for the summary.
+# path's latency in the summary), RATE_HZ (50), DURATION_S (10), RUNS (3), CRITERION (1:
+# first run criterion's decode + step + encode of one perception, to set beside the
+# controller's CPU per perception under load; 0 skips it). Needs python3 for the summary.
 set -euo pipefail
 
 out=${1:-results/bench}
@@ -36,6 +39,12 @@ build_release_services
 
 rm -rf "$out"
 mkdir -p "$out"
+if [ "${CRITERION:-1}" = 1 ]; then
+    cargo bench --locked -p crosswalk-controller --bench law -- \
+        --noplot perception_to_command/decode_step_encode > "$out/criterion.log" 2>&1
+    cp "${CARGO_TARGET_DIR:-$root/target}/criterion/perception_to_command_decode_step_encode/new/estimates.json" \
+        "$out/criterion-decode-step-encode.json"
+fi
 data=$(mktemp -d)
 controller_pid=
 cleanup() {
@@ -75,10 +84,16 @@ import glob, json, statistics, sys
 out, rate_hz, layouts = sys.argv[1], float(sys.argv[2]), sys.argv[3].split()
 fleets = [int(v) for v in sys.argv[4:]]
 lines = [
-    f"{'keys':>11}  {'vehicles':>8}  {'runs':>4}  {'p50 us':>9}  {'p99 us':>9}  {'max us':>9}  {'to p50':>8}  "
+    f"{'keys':>11}  {'vehicles':>8}  {'runs':>4}  {'p50 us':>9}  {'p99 us':>9}  {'max us':>9}  {'joined p50':>10}  {'joined p99':>10}  {'to p50':>8}  "
     f"{'to p99':>9}  {'back p50':>8}  {'back p99':>9}  {'raw p50':>8}  {'raw p99':>9}  "
-    f"{'ratio':>5}  {'missing':>19}  {'once joined':>19}  {'join s':>6}  {'msg/s':>8}  {'RSS MB':>6}"
+    f"{'ratio':>5}  {'missing':>19}  {'once joined':>19}  {'join s':>6}  {'msg/s':>8}  {'RSS MB':>6}  {'CPU us':>6}  {'x crit':>6}"
 ]
+# The controller's CPU per perception under load (its whole process over the run: the
+# transport's threads, the join) beside criterion's decode + step + encode of one.
+try:
+    one_us = json.load(open(f"{out}/criterion-decode-step-encode.json"))["median"]["point_estimate"] / 1000
+except FileNotFoundError:
+    one_us = None
 def median(values):
     values = [v for v in values if v is not None]
     return statistics.median(values) if values else None
@@ -96,12 +111,15 @@ for keys, vehicles in [(k, v) for k in layouts for v in fleets]:
     joined = [r for r in results if r["fleet_joined_after_s"] is not None]
     once_joined = median([r["missing_commands"] - r["missing_while_fleet_joins"] for r in joined])
     join_s = median([r["fleet_joined_after_s"] for r in joined])
+    cpu_us = median([r.get("controller_cpu_us_per_perception") for r in results])
     lines.append(
         f"{keys:>11}  {vehicles:>8}  {len(results):>4}  "
         + "  ".join([
             cell(median([r["latency_us"]["p50"] for r in results]), 9),
             cell(median([r["latency_us"]["p99"] for r in results]), 9),
             cell(median([r["latency_us"]["max"] for r in results]), 9),
+            cell(median([r["latency_once_joined_us"]["p50"] for r in results]), 10),
+            cell(median([r["latency_once_joined_us"]["p99"] for r in results]), 10),
             cell(median([r["legs_us"]["to_controller"]["p50"] for r in results]), 8),
             cell(median([r["legs_us"]["to_controller"]["p99"] for r in results]), 9),
             cell(median([r["legs_us"]["from_controller"]["p50"] for r in results]), 8),
@@ -115,6 +133,8 @@ for keys, vehicles in [(k, v) for k in layouts for v in fleets]:
             cell(join_s, 6, 2),
             cell(median([r["messages_per_s"] for r in results]), 8),
             cell(median([r["controller_rss_mb"] for r in results]), 6, 1),
+            cell(cpu_us, 6, 2),
+            cell(None if cpu_us is None or one_us is None else cpu_us / one_us, 6, 1),
         ])
     )
 # Each path of a run with more than one, side by side.
@@ -126,6 +146,9 @@ for keys, vehicles in [(k, v) for k in layouts for v in fleets]:
             p50 = median([r["latency_by_keys_us"].get(path, {}).get("p50") for r in results])
             p99 = median([r["latency_by_keys_us"].get(path, {}).get("p99") for r in results])
             lines.append(f"{keys:>11}  {vehicles:>8}  {path:>11}: p50 {cell(p50, 9)} us  p99 {cell(p99, 9)} us")
+if one_us is not None:
+    lines.append(f"criterion decode + step + encode of one perception: median {one_us:.3f} us; CPU us is the "
+                 "controller's per perception applied under load in the same run, x crit the ratio")
 text = "\n".join(lines)
 print(text)
 open(f"{out}/summary.txt", "w").write(text + "\n")

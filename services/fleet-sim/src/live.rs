@@ -214,6 +214,9 @@ pub struct LiveReport {
     pub mean_speed_mps: f64,
     /// Perception publication to the answering command's arrival.
     pub latency_us: LatencyUs,
+    /// The same, of the perceptions sent once every vehicle had had its first command:
+    /// keeping up with a fleet already joined, apart from taking it on.
+    pub latency_once_joined_us: LatencyUs,
     /// The same, split at the command's stamp (the controller's wall clock when it took
     /// the perception): which way the time goes. Meaningful when both processes read
     /// the same clock, as on one machine.
@@ -364,6 +367,8 @@ fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
 struct Inbox {
     mailboxes: Vec<Mutex<Mailbox>>,
     latency: Mutex<Latencies>,
+    /// When the last vehicle had its first command.
+    joined_at: std::sync::OnceLock<Instant>,
     received: AtomicU64,
     late: AtomicU64,
     ignored: AtomicU64,
@@ -405,6 +410,9 @@ impl Inbox {
             let ns = u64::try_from(ns).unwrap_or(u64::MAX);
             let mut latencies = lock(&self.latency);
             let _ = latencies.end_to_end.record(ns);
+            if self.joined_at.get().is_some_and(|&at| sent_at >= at) {
+                let _ = latencies.once_joined.record(ns);
+            }
             if let Some(link) = mailbox.link {
                 let _ = latencies.by_link[link.index()].record(ns);
             }
@@ -423,6 +431,7 @@ impl Inbox {
 
 struct Latencies {
     end_to_end: Histogram<u64>,
+    once_joined: Histogram<u64>,
     to_controller: Histogram<u64>,
     from_controller: Histogram<u64>,
     /// By [`LinkKind::index`].
@@ -433,6 +442,7 @@ impl Latencies {
     fn new() -> Latencies {
         Latencies {
             end_to_end: histogram(),
+            once_joined: histogram(),
             to_controller: histogram(),
             from_controller: histogram(),
             by_link: [histogram(), histogram(), histogram()],
@@ -654,6 +664,7 @@ pub fn run(
             .map(|_| Mutex::new(Mailbox::new(None, config.command_timeout)))
             .collect(),
         latency: Mutex::new(Latencies::new()),
+        joined_at: std::sync::OnceLock::new(),
         received: AtomicU64::new(0),
         late: AtomicU64::new(0),
         ignored: AtomicU64::new(0),
@@ -864,6 +875,7 @@ pub fn run(
         min_distance_m: f64::INFINITY,
         mean_speed_mps: 0.0,
         latency_us: LatencyUs::default(),
+        latency_once_joined_us: LatencyUs::default(),
         legs_us: Legs::default(),
         latency_by_keys_us: std::collections::BTreeMap::new(),
         perceptions_sent: 0,
@@ -922,6 +934,7 @@ pub fn run(
                         joined += 1;
                         if joined == fleet_size {
                             report.fleet_joined_after_s = Some((now - started).as_secs_f64());
+                            let _ = inbox.joined_at.set(now);
                         }
                     }
                     report.answered_in_time += 1;
@@ -1098,6 +1111,7 @@ pub fn run(
     {
         let latencies = lock(&inbox.latency);
         report.latency_us = LatencyUs::of(&latencies.end_to_end);
+        report.latency_once_joined_us = LatencyUs::of(&latencies.once_joined);
         report.legs_us = latencies.legs();
         report.latency_by_keys_us = latencies.by_keys();
     }

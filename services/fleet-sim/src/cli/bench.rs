@@ -66,6 +66,8 @@ struct BenchReport {
     rate_hz: f64,
     duration_s: f64,
     latency_us: BenchLatency,
+    /// Of the perceptions sent once the fleet had joined.
+    latency_once_joined_us: BenchLatency,
     legs_us: BenchLegs,
     raw_rtt_us: BenchRtt,
     overhead_ratio: f64,
@@ -163,6 +165,7 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
         rate_hz: report.rate_hz,
         duration_s: report.duration_s,
         latency_us: report.latency_us.into(),
+        latency_once_joined_us: report.latency_once_joined_us.into(),
         legs_us: BenchLegs {
             to_controller: report.legs_us.to_controller.into(),
             from_controller: report.legs_us.from_controller.into(),
@@ -222,6 +225,13 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
         format!(
             "end to end     p50 {:.0} µs  p90 {:.0} µs  p99 {:.0} µs  max {:.0} µs",
             l.p50, l.p90, l.p99, l.max
+        ),
+        format!(
+            "once joined    p50 {:.0} µs  p90 {:.0} µs  p99 {:.0} µs  max {:.0} µs",
+            bench.latency_once_joined_us.p50,
+            bench.latency_once_joined_us.p90,
+            bench.latency_once_joined_us.p99,
+            bench.latency_once_joined_us.max
         ),
         format!(
             "  to it        p50 {:.0} µs  p99 {:.0} µs; back p50 {:.0} µs  p99 {:.0} µs",
