@@ -165,5 +165,9 @@ async fn the_controller_echoes_pings_and_describes_itself() {
         info["rss_bytes"].as_u64().unwrap_or(0) > 1_000_000,
         "{info}"
     );
+    // What a load test divides: the process's CPU time so far, and no perception yet.
+    let cpu_s = info["cpu_seconds"].as_f64().unwrap_or(-1.0);
+    assert!((0.0..60.0).contains(&cpu_s), "{info}");
+    assert_eq!(info["perceptions_applied"], 0, "{info}");
     controller.stop().await;
 }

@@ -220,6 +220,19 @@ async fn live_fleet_on(keys: &str) {
         latency["p99"].as_f64().unwrap_or(0.0) <= latency["max"].as_f64().unwrap_or(0.0),
         "{report}"
     );
+    // Once joined: the perceptions sent after the last vehicle's first command, most of
+    // the run's.
+    let once_joined = &report["latency_once_joined_us"];
+    let samples = latency["samples"].as_f64().unwrap_or(0.0);
+    let joined_samples = once_joined["samples"].as_f64().unwrap_or(0.0);
+    assert!(
+        (samples / 2.0..=samples).contains(&joined_samples),
+        "{report}"
+    );
+    assert!(
+        once_joined["max"].as_f64().unwrap_or(f64::MAX) <= latency["max"].as_f64().unwrap_or(0.0),
+        "{report}"
+    );
     // One machine, one clock: every timed command splits into its two legs, and a
     // typical leg is shorter than the slowest whole trip.
     let whole_max = latency["max"].as_f64().unwrap_or(0.0);
