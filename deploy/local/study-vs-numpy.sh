@@ -3,9 +3,9 @@
 # profile's study in-process, and deploy/local/study_numpy.py stepping the same
 # crossings (the same draws, read from the study's CSV) vectorised over crossings in
 # NumPy, both on one core; then the hybrid profiles and the whole default study (all
-# three methods) on every core. RUNS runs each, medians. The peer's CSV is compared
-# with the study's crossing by crossing first: a peer that computes another model is
-# no measure.
+# three methods) on one core and on every core. RUNS rounds of every run, medians. The
+# peer's CSV is compared with the study's crossing by crossing first: a peer that
+# computes another model is no measure.
 #
 #   deploy/local/study-vs-numpy.sh [OUT_DIR]      (default: results/study-vs-numpy)
 #
@@ -39,23 +39,24 @@ if ! python3 deploy/local/study_numpy_compare.py "$out/paper/study.csv" "$out/nu
     exit 1
 fi
 
-# run NAME COMMAND...: RUNS runs of a command that prints JSON with crossings_per_s.
+# Each round runs every command once, so a machine whose speed drifts (a virtual
+# machine's busy host) slows them alike; each command prints JSON with crossings_per_s.
 run() {
-    local name=$1
-    shift
-    for i in $(seq 1 "$runs"); do
-        echo "$name, run $i of $runs" >&2
-        "$@" > "$out/$name-$i.json"
-    done
+    local name=$1 i=$2
+    shift 2
+    echo "$name, round $i of $runs" >&2
+    "$@" > "$out/$name-$i.json"
 }
-run numpy-one-core "${one_core[@]}" python3 deploy/local/study_numpy.py \
-    --from "$out/paper/study.csv" --out "$out/numpy.csv" --json
-run paper-one-core "${one_core[@]}" "$sim" study --crossings "$crossings" --decision paper --json
-run guarded-one-core "${one_core[@]}" "$sim" study --crossings "$crossings" --decision guarded --json
-run paper "$sim" study --crossings "$crossings" --decision paper --json
-run guarded "$sim" study --crossings "$crossings" --decision guarded --json
-run default-study "$sim" study --json
-run default-study-one-core "${one_core[@]}" "$sim" study --json
+for i in $(seq 1 "$runs"); do
+    run numpy-one-core "$i" "${one_core[@]}" python3 deploy/local/study_numpy.py \
+        --from "$out/paper/study.csv" --out "$out/numpy.csv" --json
+    run paper-one-core "$i" "${one_core[@]}" "$sim" study --crossings "$crossings" --decision paper --json
+    run guarded-one-core "$i" "${one_core[@]}" "$sim" study --crossings "$crossings" --decision guarded --json
+    run paper "$i" "$sim" study --crossings "$crossings" --decision paper --json
+    run guarded "$i" "$sim" study --crossings "$crossings" --decision guarded --json
+    run default-study "$i" "$sim" study --json
+    run default-study-one-core "$i" "${one_core[@]}" "$sim" study --json
+done
 
 python3 - "$out" "$crossings" <<'EOF'
 import glob, json, statistics, sys
