@@ -39,10 +39,15 @@ cleanup() {
 trap cleanup EXIT
 
 # The law on the perception clock: the simulation's time, so the study through the bus
-# equals the in-process one crossing for crossing whatever the machine's load.
+# equals the in-process one crossing for crossing whatever the machine's load. The
+# lock-step study waits for every answer, so on a busy machine a vehicle may wait
+# seconds for its turn (the study's loop fetching lost commands one by one) and a
+# decision may lag; either delays the study and endangers no one. So the stale limit is
+# the longest the controller takes, and the lag budget the same: no vehicle is judged
+# stale or refused for the machine's load.
 CROSSWALK_API_TOKENS="main-job:$token" "$controller" serve \
     --listen "$endpoint" --no-multicast-scouting \
-    --law-clock perception --stale-after-ms 10000 \
+    --law-clock perception --stale-after-ms 60000 --decision-lag-budget-ms 60000 --forget-after-s 120 \
     --http "127.0.0.1:$http_port" --data-dir "$data" \
     --instance-id paper-main-job --log-format json \
     > "$out/controller.log" 2>&1 &

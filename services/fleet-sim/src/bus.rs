@@ -77,6 +77,8 @@ pub enum BusError {
     },
     #[error("vehicle {vehicle_id}: the controller answered perception {sequence} with FAIL_SAFE (it judged the input stale or invalid); a lock-step run needs --stale-after-ms well above the bus round trip")]
     FailSafe { vehicle_id: String, sequence: u64 },
+    #[error("vehicle {vehicle_id}: the controller refused it, overloaded (its decisions lagged past --decision-lag-budget-ms); a lock-step run, which waits for every answer, needs a budget as long as its --stale-after-ms")]
+    Refused { vehicle_id: String },
     #[error("a ROS 2 message: {0}")]
     Ros2Cdr(#[from] crosswalk_ros2::cdr::CdrError),
     #[error("the ROS 2 messages: {0}")]

@@ -265,6 +265,9 @@ pub fn run_study_via_bus(
             if command.perception_sequence != flight.sequence {
                 continue;
             }
+            if command.refusal() != wire::Refusal::None {
+                return Err(BusError::Refused { vehicle_id });
+            }
             let mode = mode_from_wire(command.mode()).unwrap_or(Mode::FailSafe);
             if mode == Mode::FailSafe {
                 return Err(BusError::FailSafe {
