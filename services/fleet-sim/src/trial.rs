@@ -1072,6 +1072,19 @@ mod tests {
         }
     }
 
+    /// The gap the ego offers at each step of `base`'s approach, its pedestrian taking
+    /// none, s.
+    fn offered_gaps(base: &TrialConfig) -> Vec<f64> {
+        let (_, approach_trace) = run_trial_traced(&TrialConfig {
+            accepted_gap_s: base.available_gap_s,
+            ..*base
+        });
+        approach_trace
+            .iter()
+            .map(|s| (s.distance_to_stop_m + base.params.stop_offset_m) / s.speed_mps)
+            .collect()
+    }
+
     /// A crossing started from its case's shared approach ends exactly as the same
     /// crossing run from the start: for gaps the approach offers to the bit (taken on
     /// the step they are offered, either side of a kept state), gaps between, gaps
@@ -1099,15 +1112,7 @@ mod tests {
                 ..config(profile, decision, side, 0.1)
             };
             let approach = SharedApproach::new(&base, &HybridLaw);
-            let stop_offset_m = base.params.stop_offset_m;
-            let (_, approach_trace) = run_trial_traced(&TrialConfig {
-                accepted_gap_s: base.available_gap_s,
-                ..base
-            });
-            let offered: Vec<f64> = approach_trace
-                .iter()
-                .map(|s| (s.distance_to_stop_m + stop_offset_m) / s.speed_mps)
-                .collect();
+            let offered = offered_gaps(&base);
             let kept_edges = [15, 16, 17, 31, 32, 33, 160, 161, 400, 401];
             let gaps = kept_edges
                 .iter()
@@ -1140,15 +1145,7 @@ mod tests {
                 ..config(Profile::Simulation, decision, side, 0.1)
             };
             let approach = SharedApproach::new(&base, &HybridLaw);
-            let stop_offset_m = base.params.stop_offset_m;
-            let (_, approach_trace) = run_trial_traced(&TrialConfig {
-                accepted_gap_s: base.available_gap_s,
-                ..base
-            });
-            let offered: Vec<f64> = approach_trace
-                .iter()
-                .map(|s| (s.distance_to_stop_m + stop_offset_m) / s.speed_mps)
-                .collect();
+            let offered = offered_gaps(&base);
             for k in [2, 16, 17, 250, 400, 555] {
                 // Offered at step k exactly, and half way up to the gap of step k - 1:
                 // both are first offered at step k.

@@ -455,20 +455,18 @@ fn the_numpy_peer_of_the_benchmark_computes_the_studys_crossings() {
     assert!(ok, "{text}");
     let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let python = |args: &[&std::ffi::OsStr]| {
-        let out = std::process::Command::new("python3")
+        let child = std::process::Command::new("python3")
             .args(args)
-            .output()
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
             .expect("python3 runs");
-        let text = format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let (ok, text) = finished(child, "python3");
         assert!(
             !text.contains("No module named 'numpy'"),
             "numpy is not installed (deploy/local/install-test-tools.sh): {text}"
         );
-        (out.status.success(), text)
+        (ok, text)
     };
     let csv = study.join("study.csv");
     let peer = root.join("numpy.csv");
