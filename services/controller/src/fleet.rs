@@ -7,9 +7,8 @@
 //! returns the command (and mode change) to publish. Nothing here does I/O or reads a clock:
 //! the caller passes [`Now`], so the service's behaviour is testable tick by tick.
 
-use std::collections::hash_map::DefaultHasher;
 use std::collections::HashMap;
-use std::hash::{Hash, Hasher};
+use std::hash::BuildHasher;
 use std::sync::{Mutex, MutexGuard};
 
 use crosswalk_bus::wire::{self as translate, mode_to_wire, reason_to_wire};
@@ -223,6 +222,15 @@ pub struct VehicleSummary {
 
 const SHARDS: usize = 16;
 
+/// A shard's vehicles by id. foldhash rather than SipHash: an id is hashed twice a
+/// perception here (its shard, its entry), and foldhash's per-process random seed still
+/// keeps an id's bucket unpredictable to whoever chooses the ids.
+type VehicleMap = HashMap<String, Box<Vehicle>, foldhash::quality::RandomState>;
+
+/// Picks a vehicle's shard; a seed of its own, so that the ids of one shard do not share
+/// the low bits of their hash in the shard's map.
+const SHARD_SEED: u64 = 0x9e37_79b9_7f4a_7c15;
+
 /// All vehicles, in shards so that perceptions of different vehicles rarely contend.
 #[derive(Debug)]
 pub struct Fleet {
@@ -231,7 +239,7 @@ pub struct Fleet {
     /// read a bucket out of cache before it reached the vehicle; with a key and a pointer
     /// per bucket the table stays in cache (the bench row
     /// `perception_to_command/fleet_of_5000_in_turn` measures it).
-    shards: Vec<Mutex<HashMap<String, Box<Vehicle>>>>,
+    shards: Vec<Mutex<VehicleMap>>,
     limits: FleetLimits,
     count: std::sync::atomic::AtomicUsize,
 }
@@ -251,7 +259,9 @@ const NO_ROAD: RoadGeometry = RoadGeometry::TWO_LANES;
 impl Fleet {
     pub fn new(limits: FleetLimits) -> Fleet {
         Fleet {
-            shards: (0..SHARDS).map(|_| Mutex::new(HashMap::new())).collect(),
+            shards: (0..SHARDS)
+                .map(|_| Mutex::new(VehicleMap::default()))
+                .collect(),
             limits,
             count: std::sync::atomic::AtomicUsize::new(0),
         }
@@ -269,10 +279,9 @@ impl Fleet {
         self.len() == 0
     }
 
-    fn shard(&self, vehicle_id: &str) -> &Mutex<HashMap<String, Box<Vehicle>>> {
-        let mut hasher = DefaultHasher::new();
-        vehicle_id.hash(&mut hasher);
-        &self.shards[(hasher.finish() as usize) % SHARDS]
+    fn shard(&self, vehicle_id: &str) -> &Mutex<VehicleMap> {
+        let hash = foldhash::quality::FixedState::with_seed(SHARD_SEED).hash_one(vehicle_id);
+        &self.shards[(hash as usize) % SHARDS]
     }
 
     /// Handles one perception message received on `vehicle_id`'s key.
@@ -369,17 +378,45 @@ impl Fleet {
         received_mono_ns: u64,
     ) -> PerceptionOutcome {
         let mut shard = lock(self.shard(vehicle_id));
-        if !shard.contains_key(vehicle_id) {
-            if self.len() >= self.limits.max_vehicles {
-                return PerceptionOutcome::OverCapacity;
-            }
-            shard.insert(vehicle_id.to_owned(), Box::new(Vehicle::new(now)));
-            self.count
-                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        // One lookup for a vehicle already served, the case of nearly every perception:
+        // in a large fleet each lookup is a cache miss on the vehicle's id.
+        if let Some(vehicle) = shard.get_mut(vehicle_id) {
+            return self.on_vehicle_message(
+                vehicle_id,
+                vehicle,
+                perception,
+                settings,
+                now,
+                received_mono_ns,
+            );
         }
-        let Some(vehicle) = shard.get_mut(vehicle_id) else {
+        if self.len() >= self.limits.max_vehicles {
             return PerceptionOutcome::OverCapacity;
-        };
+        }
+        let vehicle = shard
+            .entry(vehicle_id.to_owned())
+            .or_insert_with(|| Box::new(Vehicle::new(now)));
+        self.count
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        self.on_vehicle_message(
+            vehicle_id,
+            vehicle,
+            perception,
+            settings,
+            now,
+            received_mono_ns,
+        )
+    }
+
+    fn on_vehicle_message(
+        &self,
+        vehicle_id: &str,
+        vehicle: &mut Vehicle,
+        perception: Option<&wire::Perception>,
+        settings: &Settings,
+        now: Now,
+        received_mono_ns: u64,
+    ) -> PerceptionOutcome {
         vehicle.last_heard_mono_ns = now.mono_ns;
 
         let perception = match perception {
