@@ -37,7 +37,8 @@ pub(super) struct BatchSource {
 /// The vehicles last heard through a batch, and the sources (`S`: what each is answered
 /// on) they were heard through. A source is dropped with its last vehicle.
 pub(super) struct Batches<S> {
-    pub(super) vehicles: HashMap<String, Arc<str>>,
+    /// Looked up for every perception of a batch: foldhash, as the fleet's maps.
+    pub(super) vehicles: HashMap<String, Arc<str>, foldhash::quality::RandomState>,
     /// Each source, with how many vehicles are routed through it.
     pub(super) sources: HashMap<Arc<str>, (S, usize)>,
 }
@@ -45,7 +46,7 @@ pub(super) struct Batches<S> {
 impl<S> Default for Batches<S> {
     fn default() -> Self {
         Batches {
-            vehicles: HashMap::new(),
+            vehicles: HashMap::default(),
             sources: HashMap::new(),
         }
     }
