@@ -103,28 +103,42 @@ pub struct LockStepStats {
     pub recovered_commands: u64,
 }
 
-/// The command a controller last sent `vehicle_id`, from its status queryable.
-fn last_command(
+/// The command a controller last sent each of `vehicle_ids`, from its status
+/// queryable, in the same order. The queries go out together and are answered
+/// together: asked one after another, a loaded controller's answers would add up to
+/// seconds in which no crossing steps.
+fn last_commands(
     session: &Session,
     keys: &KeySpace,
-    vehicle_id: &str,
-) -> Option<wire::AccelerationCommand> {
-    let replies = session
-        .get(keys.status(vehicle_id))
-        .timeout(Duration::from_secs(1))
-        .wait()
-        .ok()?;
-    while let Ok(reply) = replies.recv() {
-        let Ok(sample) = reply.result() else {
-            continue;
-        };
-        if let Ok(status) = wire::VehicleStatus::decode(&*sample.payload().to_bytes()) {
-            if status.last_command.is_some() {
-                return status.last_command;
+    vehicle_ids: &[&str],
+) -> Vec<Option<wire::AccelerationCommand>> {
+    let pending: Vec<_> = vehicle_ids
+        .iter()
+        .map(|vehicle_id| {
+            session
+                .get(keys.status(vehicle_id))
+                .timeout(Duration::from_secs(1))
+                .wait()
+                .ok()
+        })
+        .collect();
+    pending
+        .into_iter()
+        .map(|replies| {
+            let replies = replies?;
+            while let Ok(reply) = replies.recv() {
+                let Ok(sample) = reply.result() else {
+                    continue;
+                };
+                if let Ok(status) = wire::VehicleStatus::decode(&*sample.payload().to_bytes()) {
+                    if status.last_command.is_some() {
+                        return status.last_command;
+                    }
+                }
             }
-        }
-    }
-    None
+            None
+        })
+        .collect()
 }
 
 struct InFlight {
@@ -229,24 +243,28 @@ pub fn run_study_via_bus(
             Ok(received) => received,
             Err(_) => {
                 let now = Instant::now();
-                for flight in flights.values() {
-                    let waited = now.saturating_duration_since(flight.sent_at);
-                    if waited < lock_step.recover_after {
-                        continue;
-                    }
-                    match last_command(session, keys, &flight.vehicle_id) {
+                let overdue: Vec<&InFlight> = flights
+                    .values()
+                    .filter(|f| now.saturating_duration_since(f.sent_at) >= lock_step.recover_after)
+                    .collect();
+                let ids: Vec<&str> = overdue.iter().map(|f| f.vehicle_id.as_str()).collect();
+                let commands = last_commands(session, keys, &ids);
+                for (flight, command) in overdue.into_iter().zip(commands) {
+                    match command {
                         Some(command) if command.perception_sequence == flight.sequence => {
                             stats.recovered_commands += 1;
                             recovered.push((flight.vehicle_id.clone(), command));
                         }
-                        _ if waited >= lock_step.reply_timeout => {
-                            return Err(BusError::NoReply {
-                                vehicle_id: flight.vehicle_id.clone(),
-                                sequence: flight.sequence,
-                                waited,
-                            });
+                        _ => {
+                            let waited = now.saturating_duration_since(flight.sent_at);
+                            if waited >= lock_step.reply_timeout {
+                                return Err(BusError::NoReply {
+                                    vehicle_id: flight.vehicle_id.clone(),
+                                    sequence: flight.sequence,
+                                    waited,
+                                });
+                            }
                         }
-                        _ => {}
                     }
                 }
                 continue;

@@ -56,7 +56,13 @@ impl<S> Batches<S> {
     /// Routes `vehicle_id`'s commands through `source` (which must be known); returns
     /// whether it was not routed there before.
     pub(super) fn route(&mut self, vehicle_id: &str, source: &Arc<str>) -> bool {
-        if self.vehicles.get(vehicle_id) == Some(source) {
+        // The same `Arc` as the source's key unless the source was dropped and heard
+        // again since: a pointer's comparison before the name's.
+        if self
+            .vehicles
+            .get(vehicle_id)
+            .is_some_and(|routed| Arc::ptr_eq(routed, source) || routed == source)
+        {
             return false;
         }
         if let Some(previous) = self
