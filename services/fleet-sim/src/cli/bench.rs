@@ -46,6 +46,15 @@ impl From<LatencyUs> for BenchLatency {
     }
 }
 
+/// One line of the text report: `label`, padded to the report's column, then the
+/// quantiles.
+fn quantiles_line(label: &str, l: &BenchLatency) -> String {
+    format!(
+        "{label:<15}p50 {:.0} µs  p90 {:.0} µs  p99 {:.0} µs  max {:.0} µs",
+        l.p50, l.p90, l.p99, l.max
+    )
+}
+
 /// `latency_us` split at the command's stamp.
 #[derive(Serialize)]
 struct BenchLegs {
@@ -222,17 +231,8 @@ pub(crate) fn run(args: BenchArgs, out: &mut dyn Write) -> Result<(), CliError> 
             "{} vehicles at {} Hz for {:.1} s against {}, {} keys",
             bench.vehicles, bench.rate_hz, bench.duration_s, bench.controller, bench.keys
         ),
-        format!(
-            "end to end     p50 {:.0} µs  p90 {:.0} µs  p99 {:.0} µs  max {:.0} µs",
-            l.p50, l.p90, l.p99, l.max
-        ),
-        format!(
-            "once joined    p50 {:.0} µs  p90 {:.0} µs  p99 {:.0} µs  max {:.0} µs",
-            bench.latency_once_joined_us.p50,
-            bench.latency_once_joined_us.p90,
-            bench.latency_once_joined_us.p99,
-            bench.latency_once_joined_us.max
-        ),
+        quantiles_line("end to end", l),
+        quantiles_line("once joined", &bench.latency_once_joined_us),
         format!(
             "  to it        p50 {:.0} µs  p99 {:.0} µs; back p50 {:.0} µs  p99 {:.0} µs",
             bench.legs_us.to_controller.p50,
