@@ -14,7 +14,8 @@
 #   - Chromium and ChromeDriver (Debian's chromium and chromium-driver), in which the
 #     console's browser test (tests/tests/console_browser.rs) runs;
 #   - podman, runc and debootstrap (Debian's), with which deploy/local/containers.sh
-#     builds the images and runs the compose file for tests/tests/containers.rs.
+#     builds the images and runs the compose file for tests/tests/containers.rs;
+#   - patch (Debian's), with which a test applies deploy/zenoh-patch/ to Zenoh's source.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 
@@ -31,6 +32,11 @@ if ! command -v iptables > /dev/null && command -v apt-get > /dev/null && [ "$(i
         || echo "iptables could not be installed: the network-fault test will not run" >&2
 fi
 if command -v iptables > /dev/null; then echo "iptables $(iptables -V | cut -d' ' -f2)"; fi
+if ! command -v patch > /dev/null && command -v apt-get > /dev/null && [ "$(id -u)" = 0 ]; then
+    install_patch() { DEBIAN_FRONTEND=noninteractive apt-get install -y -qq patch > /dev/null; }
+    install_patch || { apt-get update -qq > /dev/null && install_patch; } \
+        || echo "patch could not be installed: the Zenoh patches' test will fail" >&2
+fi
 # Likewise: without it the fault test runs without its latency fault, and says so.
 if ! python3 -c "import netfilterqueue" 2> /dev/null; then
     if [ ! -e /usr/include/libnetfilter_queue/libnetfilter_queue.h ] \

@@ -91,3 +91,93 @@ fn no_profile_optimises_every_package() {
         "the suite replays thousands of crossings: the test profile is optimised"
     );
 }
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap_or_else(|e| panic!("{}: {e}", to.display()));
+    for entry in std::fs::read_dir(from).unwrap_or_else(|e| panic!("{}: {e}", from.display())) {
+        let entry = entry.unwrap_or_else(|e| panic!("{}: {e}", from.display()));
+        let target = to.join(entry.file_name());
+        if entry.path().is_dir() {
+            copy_tree(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target)
+                .unwrap_or_else(|e| panic!("{}: {e}", entry.path().display()));
+        }
+    }
+}
+
+/// deploy/zenoh-patch/ is measured against the Zenoh the services link: its patches
+/// must apply, in order and without fuzz, to the source of the zenoh crate Cargo.lock
+/// names, or the figures of docs/performance.md could not be made again.
+#[test]
+fn the_zenoh_patches_apply_to_the_zenoh_the_lock_file_names() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let out = std::process::Command::new(cargo)
+        .args([
+            "metadata",
+            "--locked",
+            "--format-version",
+            "1",
+            "--manifest-path",
+        ])
+        .arg(root.join("Cargo.toml"))
+        .output()
+        .unwrap_or_else(|e| panic!("cargo metadata: {e}"));
+    assert!(
+        out.status.success(),
+        "cargo metadata: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let metadata: serde_json::Value =
+        serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("cargo metadata: {e}"));
+    let zenoh: Vec<&serde_json::Value> = metadata["packages"]
+        .as_array()
+        .expect("packages")
+        .iter()
+        .filter(|p| p["name"] == "zenoh")
+        .collect();
+    assert_eq!(zenoh.len(), 1, "one zenoh in the lock file");
+    let manifest = Path::new(zenoh[0]["manifest_path"].as_str().expect("manifest_path"));
+    let source = manifest.parent().expect("the crate's directory");
+
+    let copy = crosswalk_tests::temp_dir("zenoh-patch");
+    copy_tree(&source.join("src"), &copy.join("src"));
+    let mut patches: Vec<_> = std::fs::read_dir(root.join("deploy/zenoh-patch"))
+        .expect("deploy/zenoh-patch")
+        .map(|e| e.expect("an entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "patch"))
+        .collect();
+    patches.sort();
+    assert!(patches.len() >= 2, "{patches:?}");
+    for patch in &patches {
+        let input =
+            std::fs::File::open(patch).unwrap_or_else(|e| panic!("{}: {e}", patch.display()));
+        let out = std::process::Command::new("patch")
+            .args(["--batch", "--fuzz=0", "-p1", "-d"])
+            .arg(&copy)
+            .stdin(input)
+            .output()
+            .unwrap_or_else(|e| panic!("patch (Debian's package patch): {e}"));
+        let said = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && !said.contains("offset"),
+            "{} does not apply cleanly to {}:\n{said}{}",
+            patch.display(),
+            source.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let routing = std::fs::read_to_string(copy.join("src/net/routing/dispatcher/resource.rs"))
+        .expect("resource.rs");
+    assert!(
+        routing.contains("wild_children"),
+        "0001 changed resource.rs"
+    );
+    let session = std::fs::read_to_string(copy.join("src/api/session.rs")).expect("session.rs");
+    assert!(
+        session.contains("local_resource_ids"),
+        "0002 changed session.rs"
+    );
+    let _ = std::fs::remove_dir_all(&copy);
+}
