@@ -378,17 +378,20 @@ impl Fleet {
         received_mono_ns: u64,
     ) -> PerceptionOutcome {
         let mut shard = lock(self.shard(vehicle_id));
-        // One lookup for a vehicle already served, the case of nearly every perception:
-        // in a large fleet each lookup is a cache miss on the vehicle's id.
-        if let Some(vehicle) = shard.get_mut(vehicle_id) {
-            return self.on_vehicle_message(
+        let step = |vehicle: &mut Vehicle| {
+            self.on_vehicle_message(
                 vehicle_id,
                 vehicle,
                 perception,
                 settings,
                 now,
                 received_mono_ns,
-            );
+            )
+        };
+        // One lookup for a vehicle already served, the case of nearly every perception:
+        // in a large fleet each lookup is a cache miss on the vehicle's id.
+        if let Some(vehicle) = shard.get_mut(vehicle_id) {
+            return step(vehicle);
         }
         if self.len() >= self.limits.max_vehicles {
             return PerceptionOutcome::OverCapacity;
@@ -398,14 +401,7 @@ impl Fleet {
             .or_insert_with(|| Box::new(Vehicle::new(now)));
         self.count
             .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        self.on_vehicle_message(
-            vehicle_id,
-            vehicle,
-            perception,
-            settings,
-            now,
-            received_mono_ns,
-        )
+        step(vehicle)
     }
 
     fn on_vehicle_message(
