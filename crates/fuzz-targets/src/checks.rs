@@ -79,11 +79,11 @@ pub(crate) fn check_outcome(
 ) {
     match outcome {
         PerceptionOutcome::Applied(decision) => {
-            assert_eq!(decision.vehicle_id, vehicle_id);
+            assert_eq!(decision.vehicle_id(), vehicle_id);
             check_decision(&decision, params, false);
         }
         PerceptionOutcome::Rejected { decision, .. } => {
-            assert_eq!(decision.vehicle_id, vehicle_id);
+            assert_eq!(decision.vehicle_id(), vehicle_id);
             check_decision(&decision, params, true);
         }
         PerceptionOutcome::OutOfOrder {

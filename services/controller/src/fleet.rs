@@ -99,10 +99,16 @@ impl Default for FleetLimits {
 /// What to publish for one vehicle.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
-    pub vehicle_id: String,
     pub command: wire::AccelerationCommand,
     /// Present when the mode changed on this tick.
     pub mode_change: Option<wire::ModeChange>,
+}
+
+impl Decision {
+    /// The vehicle it is for: the command's addressee (held once, not copied beside it).
+    pub fn vehicle_id(&self) -> &str {
+        &self.command.vehicle_id
+    }
 }
 
 /// What became of one perception message.
@@ -647,7 +653,6 @@ impl Fleet {
         let wire_command = sent.to_wire(vehicle_id);
         let mode_change = translate::mode_change(vehicle_id, &command, code, now.wall_ns);
         let decision = Decision {
-            vehicle_id: vehicle_id.to_owned(),
             command: wire_command,
             mode_change,
         };

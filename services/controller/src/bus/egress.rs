@@ -20,7 +20,7 @@ impl Shared {
     pub(super) fn publish(&self, decision: &Decision) {
         let metrics = &self.controller.metrics;
         if let Some(ros2) = self.ros2.as_ref().filter(|r| r.any()) {
-            if let Some(endpoints) = ros2.get(&decision.vehicle_id) {
+            if let Some(endpoints) = ros2.get(decision.vehicle_id()) {
                 let settings = self.controller.settings.snapshot();
                 let wall_ns = self.controller.clock.now().wall_ns;
                 let limit = settings.params().get().speed_limit_mps;
@@ -30,7 +30,7 @@ impl Shared {
         let sent = self.commands.put(
             &self.session,
             &self.config,
-            &decision.vehicle_id,
+            decision.vehicle_id(),
             decision.command.encode_to_vec(),
         );
         match sent {
@@ -40,20 +40,20 @@ impl Shared {
                     // each declaration makes every route be computed again, so a fleet
                     // settles once all its vehicles are declared.
                     let _ = self.modes.send(ModeEvent::Joined {
-                        vehicle_id: decision.vehicle_id.clone(),
+                        vehicle_id: decision.vehicle_id().to_owned(),
                     });
                 }
                 metrics.count_published([&decision.command]);
             }
             Err(err) => {
                 metrics.publish_errors.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!(vehicle = %decision.vehicle_id, error = %err, "command not published");
+                tracing::warn!(vehicle = %decision.vehicle_id(), error = %err, "command not published");
             }
         }
         if let Some(change) = &decision.mode_change {
-            log_mode_change(&decision.vehicle_id, change);
+            log_mode_change(decision.vehicle_id(), change);
             let _ = self.modes.send(ModeEvent::Changed {
-                vehicle_id: decision.vehicle_id.clone(),
+                vehicle_id: decision.vehicle_id().to_owned(),
                 payload: change.encode_to_vec(),
             });
         }
@@ -78,11 +78,11 @@ impl Shared {
                 bytes = 0;
             }
             bytes += size;
-            batch.commands.push(decision.command);
             if let Some(change) = decision.mode_change {
-                log_mode_change(&decision.vehicle_id, &change);
+                log_mode_change(&decision.command.vehicle_id, &change);
                 batch.mode_changes.push(change);
             }
+            batch.commands.push(decision.command);
         }
         if !batch.commands.is_empty() {
             self.put_command_batch(source, publisher, batch);
@@ -123,7 +123,7 @@ impl Shared {
         let mut by_source: HashMap<&str, Vec<Decision>> = HashMap::new();
         let mut alone = Vec::new();
         for decision in decisions {
-            match batches.vehicles.get(&decision.vehicle_id) {
+            match batches.vehicles.get(decision.vehicle_id()) {
                 Some(source) => by_source.entry(&**source).or_default().push(decision),
                 None => alone.push(decision),
             }

@@ -82,7 +82,6 @@ fn a_perception_is_answered_with_a_command_for_every_mode() {
     for (id, d, v, peds, expected) in cases {
         let bytes = perception(id, 1, d, v, &peds).encode_to_vec();
         let decision = applied(fleet.on_perception(id, &bytes, &s, now(0)));
-        assert_eq!(decision.vehicle_id, id);
         assert_eq!(decision.command.vehicle_id, id);
         assert_eq!(decision.command.perception_sequence, 1);
         assert_eq!(decision.command.sequence, 1);
@@ -433,7 +432,7 @@ fn every_command_says_until_when_it_holds_on_the_vehicles_clock_and_what_comes_a
     let (decisions, _) = fleet.on_tick(&s, now(1250));
     let command = &decisions
         .iter()
-        .find(|d| d.vehicle_id == "v")
+        .find(|d| d.vehicle_id() == "v")
         .unwrap()
         .command;
     assert_eq!(command.mode(), wire::Mode::FailSafe);

@@ -422,7 +422,7 @@ impl Ros2Routes {
             metrics.count_published([command]);
         } else {
             metrics.publish_errors.fetch_add(1, Ordering::Relaxed);
-            tracing::warn!(vehicle = %decision.vehicle_id, "ROS 2 publication failed");
+            tracing::warn!(vehicle = %decision.vehicle_id(), "ROS 2 publication failed");
         }
     }
 }
