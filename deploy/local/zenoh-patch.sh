@@ -56,7 +56,7 @@ build() {
     # The patched copy's first build records the path source in its own Cargo.lock;
     # bench.sh's --locked builds then find it as it is.
     (cd "$1" && export CARGO_TARGET_DIR=$2 \
-        && cargo build --release -p crosswalk-bus --example zenoh_declare_scaling \
+        && cargo build --release -p crosswalk-bus --example zenoh_declare_scaling --example zenoh_echo_floor \
         && cargo build --release -p crosswalk-controller -p crosswalk-fleet-sim)
 }
 build "$root" "$released_target"
