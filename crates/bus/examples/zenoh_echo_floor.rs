@@ -15,7 +15,9 @@
 //! 256 payloads on one key, answered as one message.
 //!
 //! Reported: the round trip (p50, p99, max, all and once every vehicle has had its
-//! first answer), answers missing, the join, and each process's CPU per perception over
+//! first answer), answers missing (not back within the vehicle's period, as the bench
+//! counts a command missing that has not arrived by the vehicle's next step), the join
+//! (until every vehicle has had an answer), and each process's CPU per perception over
 //! the run (user and system time of all its threads, from `/proc`), beside which the
 //! services' figures can be read: what is left above this floor is theirs.
 
@@ -221,6 +223,9 @@ fn echo(endpoint: &str, layout: Layout) {
 /// What the load's subscriber records: each answer's round trip, by when it was sent.
 struct Answers {
     started: Instant,
+    /// An answer later than this (the vehicle's period) counts as missing, as in the
+    /// fleet simulator's bench: the vehicle stepped without it.
+    in_time_ns: u64,
     round_trips_us: Mutex<Vec<(u64, u32)>>,
     answered_by_bucket: Vec<AtomicU64>,
     first_answer_ns: Vec<AtomicU64>,
@@ -240,6 +245,9 @@ impl Answers {
             for _ in 0..count {
                 trips.push((sent_ns, rtt_us));
             }
+        }
+        if now_ns.saturating_sub(sent_ns) > self.in_time_ns {
+            return;
         }
         if let Some(bucket) = self.answered_by_bucket.get((sent_ns / BUCKET_NS) as usize) {
             bucket.fetch_add(count as u64, Ordering::Relaxed);
@@ -321,8 +329,10 @@ fn main() {
 
     let duration_ns = (args.duration_s * 1e9) as u64;
     let started = Instant::now();
+    let period_ns = (1e9 / args.rate_hz) as u64;
     let answers = Arc::new(Answers {
         started,
+        in_time_ns: period_ns,
         round_trips_us: Mutex::new(Vec::with_capacity(
             (args.vehicles as f64 * args.rate_hz * args.duration_s) as usize + 1,
         )),
@@ -377,7 +387,6 @@ fn main() {
         }
     }
 
-    let period_ns = (1e9 / args.rate_hz) as u64;
     let offset_ns = |i: usize| period_ns * i as u64 / args.vehicles as u64;
     let mut sent_by_bucket = vec![0u64; answers.answered_by_bucket.len()];
     let mut sent = 0u64;
@@ -465,14 +474,16 @@ fn main() {
         .map(|&(_, rtt)| rtt)
         .collect();
     once_joined.sort_unstable();
-    let missing_once_joined = joined_bucket.map(|b| {
-        (b..sent_by_bucket.len())
+    let missing_from = |first: usize| {
+        (first..sent_by_bucket.len())
             .map(|i| {
                 sent_by_bucket[i]
                     .saturating_sub(answers.answered_by_bucket[i].load(Ordering::Relaxed))
             })
             .sum::<u64>()
-    });
+    };
+    let missing = missing_from(0);
+    let missing_once_joined = joined_bucket.map(missing_from);
     let per_perception_us = |seconds: f64| 1e6 * seconds / sent.max(1) as f64;
     let load_cpu_s = cpu_after.0 - cpu_before.0;
     let echo_cpu_s = cpu_after.1 - cpu_before.1;
@@ -487,7 +498,8 @@ fn main() {
         "duration_s": args.duration_s,
         "sent": sent,
         "received": received,
-        "missing": sent.saturating_sub(received),
+        "late": received.saturating_sub(sent.saturating_sub(missing)),
+        "missing": missing,
         "missing_once_joined": missing_once_joined,
         "joined_after_s": joined_ns.map(|ns| ns.saturating_sub(base_ns) as f64 / 1e9),
         "round_trip_us": {

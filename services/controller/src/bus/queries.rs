@@ -104,9 +104,8 @@ impl Shared {
     }
 }
 
-/// This process's resident memory, from `/proc` (`None` where there is no `/proc`).
 /// User and system time of every thread of the process so far, s (at the kernel's
-/// clock-tick resolution, 10 ms).
+/// clock-tick resolution, 10 ms; `None` where there is no `/proc`).
 fn process_cpu_seconds() -> Option<f64> {
     let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
     // The command name, in parentheses, may hold spaces: the fields follow its end.
@@ -120,6 +119,7 @@ fn process_cpu_seconds() -> Option<f64> {
     Some((ticks(14)? + ticks(15)?) as f64 / 100.0)
 }
 
+/// This process's resident memory, from `/proc` (`None` where there is no `/proc`).
 fn resident_set_bytes() -> Option<u64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
