@@ -376,6 +376,17 @@ struct Inbox {
 }
 
 impl Inbox {
+    /// Vehicle `index`'s perception `sequence` leaves now: the answer to it is awaited.
+    fn sending(&self, index: usize, sequence: u64, sent_at: Instant, sent_wall_ns: u64) {
+        if let Some(mailbox) = self.mailboxes.get(index) {
+            let mut mailbox = lock(mailbox);
+            mailbox.awaiting = sequence;
+            mailbox.answered = false;
+            mailbox.sent_at = Some(sent_at);
+            mailbox.sent_wall_ns = sent_wall_ns;
+        }
+    }
+
     /// A command for vehicle `index`, arrived at `(instant, wall clock ns)`.
     fn deliver(&self, index: usize, command: &wire::AccelerationCommand, arrived: (Instant, u64)) {
         let (arrived, arrived_wall_ns) = arrived;
@@ -484,18 +495,28 @@ struct BatchKeys {
     publisher: zenoh::pubsub::Publisher<'static>,
     /// Held only to keep it declared, as a vehicle's command key.
     _command_key: zenoh::key_expr::KeyExpr<'static>,
-    /// What fell due in this wake, not yet sent.
-    pending: Vec<wire::Perception>,
+    /// What fell due in this wake, not yet sent, with each vehicle's index.
+    pending: Vec<(usize, wire::Perception)>,
 }
 
 impl BatchKeys {
-    fn flush(&mut self) -> Result<(), BusError> {
+    /// Sends what is pending as one batch, stamped and timed from now: one reading of
+    /// each clock for the batch rather than two a vehicle (a tenth of the simulator's
+    /// time at 5,000 vehicles went on reading clocks).
+    fn flush(&mut self, inbox: &Inbox) -> Result<(), BusError> {
         if self.pending.is_empty() {
             return Ok(());
         }
-        let batch = wire::PerceptionBatch {
-            perceptions: std::mem::take(&mut self.pending),
-        };
+        let (sent_at, sent_wall_ns) = (Instant::now(), wall_ns());
+        let perceptions = std::mem::take(&mut self.pending)
+            .into_iter()
+            .map(|(index, mut perception)| {
+                perception.stamp_ns = sent_wall_ns;
+                inbox.sending(index, perception.sequence, sent_at, sent_wall_ns);
+                perception
+            })
+            .collect();
+        let batch = wire::PerceptionBatch { perceptions };
         self.publisher
             .put(batch.encode_to_vec())
             .wait()
@@ -1028,14 +1049,11 @@ pub fn run(
             );
             // On the road a perception carries the sender's clock; each crossing's own
             // time restarts at zero, which a controller on the perception clock would
-            // take for time running backwards.
-            message.stamp_ns = wall_ns();
-            {
-                let mut mailbox = lock(&inbox.mailboxes[index]);
-                mailbox.awaiting = vehicle.sequence;
-                mailbox.answered = false;
-                mailbox.sent_at = Some(Instant::now());
-                mailbox.sent_wall_ns = message.stamp_ns;
+            // take for time running backwards. A batch's perceptions are stamped when
+            // the batch leaves.
+            if !matches!(vehicle.link, Link::Batch) {
+                message.stamp_ns = wall_ns();
+                inbox.sending(index, vehicle.sequence, Instant::now(), message.stamp_ns);
             }
             match (&mut vehicle.link, batches.get_mut(vehicle.group)) {
                 (Link::OwnKeys(keys), _) => keys
@@ -1045,9 +1063,9 @@ pub fn run(
                     .map_err(BusError::Zenoh)?,
                 (Link::Ros2(node), _) => node.put(&message)?,
                 (Link::Batch, Some(batch)) => {
-                    batch.pending.push(message);
+                    batch.pending.push((index, message));
                     if batch.pending.len() >= BATCH_PERCEPTIONS {
-                        batch.flush()?;
+                        batch.flush(&inbox)?;
                     }
                 }
                 (Link::Batch, None) => {}
@@ -1055,7 +1073,7 @@ pub fn run(
             report.perceptions_sent += 1;
         }
         for batch in &mut batches {
-            batch.flush()?;
+            batch.flush(&inbox)?;
         }
         if now >= next_progress {
             next_progress += Duration::from_secs(1);
