@@ -1,18 +1,20 @@
 //! Zenoh alone, in Rust: what carrying a fleet's traffic costs with no work done on it.
 //!
 //!     cargo run --release -p crosswalk-bus --example zenoh_echo_floor -- \
-//!         [--vehicles N] [--layout own-keys|batch] [--rate-hz 50] [--duration-s 10] [--json]
+//!         [--vehicles N] [--layout own-keys|batch] [--rate-hz 50] [--duration-s 10]
+//!         [--tick-us 250] [--json]
 //!
 //! The floor under `deploy/local/bench.sh`: the same traffic between two processes on
 //! 127.0.0.1 (peer sessions, multicast scouting off), with an echo where the controller
 //! would be. No crosswalk code and no decoding: the load process sends each vehicle's
 //! payload (a perception's size, 96 bytes) at the rate, staggered over the period and
-//! sent on a quarter-millisecond tick as the fleet simulator does; the echo process
+//! sent on the fleet simulator's tick (a quarter of a millisecond on own keys, a
+//! millisecond through batch keys; `--tick-us` sets another); the echo process
 //! returns every payload untouched. `own-keys`: each vehicle publishes on
 //! `demo/vehicle/<id>/perception` and is answered on `demo/vehicle/<id>/command`, the
 //! echo declaring each vehicle's keys and publisher when it first hears it, as the
-//! controller does. `batch`: what falls due in a tick goes out as one message of up to
-//! 256 payloads on one key, answered as one message.
+//! controller does. `batch`: what falls due in a tick goes out in messages of up to 256
+//! payloads on one key, each answered as one message.
 //!
 //! Reported: the round trip (p50, p99, max, all and once every vehicle has had its
 //! first answer), answers missing (not back within the vehicle's period, as the bench
@@ -34,8 +36,11 @@ use zenoh::Wait;
 
 /// A perception's size on the wire, about: the simulator's are 90 to 100 bytes.
 const PAYLOAD_BYTES: usize = 96;
-/// As the simulator: what falls due within a tick leaves together.
-const SEND_TICK: Duration = Duration::from_micros(250);
+/// As the simulator: what falls due within a tick leaves together (`--tick-us`), a
+/// quarter of a millisecond on each vehicle's own keys and a millisecond through batch
+/// keys.
+const SEND_TICK_US: u64 = 250;
+const BATCH_SEND_TICK_US: u64 = 1000;
 /// As the simulator: most perceptions in one batch message.
 const BATCH_PERCEPTIONS: usize = 256;
 /// Send times are kept in buckets this long, to count what was answered once joined.
@@ -52,6 +57,7 @@ struct Args {
     layout: Layout,
     rate_hz: f64,
     duration_s: f64,
+    tick_us: u64,
     json: bool,
     /// `Some(endpoint)`: this process is the echo, connecting there.
     echo_of: Option<String>,
@@ -63,6 +69,7 @@ fn args() -> Result<Args, String> {
         layout: Layout::OwnKeys,
         rate_hz: 50.0,
         duration_s: 10.0,
+        tick_us: 0,
         json: false,
         echo_of: None,
     };
@@ -91,6 +98,14 @@ fn args() -> Result<Args, String> {
                 let v = value("--duration-s")?;
                 parsed.duration_s = v.parse().map_err(|_| format!("--duration-s: {v}"))?;
             }
+            "--tick-us" => {
+                let v = value("--tick-us")?;
+                parsed.tick_us = v
+                    .parse()
+                    .ok()
+                    .filter(|us| (10..=100_000).contains(us))
+                    .ok_or(format!("--tick-us must be 10 to 100000, not {v}"))?;
+            }
             "--json" => parsed.json = true,
             "--echo-of" => parsed.echo_of = Some(value("--echo-of")?),
             other => return Err(format!("unknown argument {other}")),
@@ -104,6 +119,13 @@ fn args() -> Result<Args, String> {
     }
     if !(parsed.duration_s >= 1.0 && parsed.duration_s <= 3600.0) {
         return Err("--duration-s must be 1 to 3600".into());
+    }
+    // 0: not given.
+    if parsed.tick_us == 0 {
+        parsed.tick_us = match parsed.layout {
+            Layout::OwnKeys => SEND_TICK_US,
+            Layout::Batch => BATCH_SEND_TICK_US,
+        };
     }
     Ok(parsed)
 }
@@ -435,7 +457,7 @@ fn main() {
         }
         let next_ns = base_ns + round * period_ns + offset_ns(cursor);
         let after_ns = started.elapsed().as_nanos() as u64;
-        let wake_ns = next_ns.max(now_ns + SEND_TICK.as_nanos() as u64);
+        let wake_ns = next_ns.max(now_ns + args.tick_us * 1000);
         if wake_ns > after_ns {
             std::thread::sleep(Duration::from_nanos(wake_ns - after_ns));
         }
@@ -496,6 +518,7 @@ fn main() {
         "layout": layout,
         "rate_hz": args.rate_hz,
         "duration_s": args.duration_s,
+        "tick_us": args.tick_us,
         "sent": sent,
         "received": received,
         "late": received.saturating_sub(sent.saturating_sub(missing)),

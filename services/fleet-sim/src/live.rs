@@ -51,6 +51,15 @@ use crate::trial::{Crossing, Observation, TrialConfig};
 /// small fleet; a quarter of one does neither.
 pub const SEND_TICK: Duration = Duration::from_micros(250);
 
+/// The send tick of a fleet through batch keys, as a gateway batches: a millisecond's
+/// perceptions in one batch. The transport's cost is per message rather than per byte
+/// (Zenoh alone, echoing 5,000 vehicles' batches, spends 1.0 µs a perception at a
+/// quarter-millisecond tick and 0.4 µs at a millisecond: `zenoh_echo_floor --tick-us`),
+/// and on two cores shared with the controller that difference is the tail. A
+/// perception waits in the gateway until the tick; its latency counts from when its
+/// batch leaves.
+pub const BATCH_SEND_TICK: Duration = Duration::from_millis(1);
+
 /// Most perceptions the simulator puts in one batch: what falls due in a wake is sent in
 /// batches of at most this many. Small enough that a batch (and its answer) fits one
 /// Zenoh batch on the link, about 64 KiB, and is never fragmented: a loop that fell a
@@ -85,9 +94,9 @@ pub enum KeyLayout {
     /// Each vehicle on its own keys, as a vehicle on the road publishes.
     #[default]
     PerVehicle,
-    /// A fleet gateway's way: what falls due in one send tick goes in a
-    /// `PerceptionBatch` per id prefix (of at most [`BATCH_PERCEPTIONS`]), answered in
-    /// `CommandBatch`es.
+    /// A fleet gateway's way: what falls due in one send tick ([`BATCH_SEND_TICK`])
+    /// goes in a `PerceptionBatch` per id prefix (of at most [`BATCH_PERCEPTIONS`]),
+    /// answered in `CommandBatch`es.
     Batch,
     /// Each vehicle a ROS 2 node on rmw_zenoh (Jazzy's keys, domain 0), its id the
     /// namespace: CDR with rmw_zenoh's attachment, against `serve --ros2 jazzy`.
@@ -122,6 +131,14 @@ impl KeyLayout {
         match self {
             KeyLayout::Mixed => matches!(link, LinkKind::OwnKeys | LinkKind::Ros2),
             layout => layout.link(0) == link,
+        }
+    }
+
+    /// How long the live loop lets perceptions fall due before it sends them.
+    pub fn send_tick(self) -> Duration {
+        match self {
+            KeyLayout::Batch => BATCH_SEND_TICK,
+            _ => SEND_TICK,
         }
     }
 }
@@ -915,6 +932,7 @@ pub fn run(
         vehicle_fail_safe_steps: 0,
     };
     let fleet_size = fleet.len();
+    let send_tick = config.keys.send_tick();
     let mut joined = 0usize;
     let (mut speed_sum_mps, mut speed_steps) = (0.0_f64, 0u64);
     let end = started + config.duration;
@@ -1089,7 +1107,7 @@ pub fn run(
         let due = soonest.min(end);
         let after = Instant::now();
         if due > after {
-            std::thread::sleep(due.max(now + SEND_TICK) - after);
+            std::thread::sleep(due.max(now + send_tick) - after);
         }
     }
     let elapsed = started.elapsed();
