@@ -11,7 +11,8 @@
 # Environment: VEHICLES (default "100 1000 5000"), KEYS ("per-vehicle batch": each
 # vehicle on its own keys, or the fleet through batch keys as a gateway sends; also
 # "ros2", each vehicle a ROS 2 node on rmw_zenoh, and "mixed", half and half, with each
-# path's latency in the summary), RATE_HZ (50), DURATION_S (10), RUNS (3), CRITERION (1:
+# path's latency in the summary), RATE_HZ (50), DURATION_S (10), RUNS (3), SEND_TICK_US
+# (the simulator's default: 250 on own keys, 1000 through batch keys), CRITERION (1:
 # first run criterion's decode + step + encode of one perception, to set beside the
 # controller's CPU per perception under load; 0 skips it). Needs python3 for the summary.
 set -euo pipefail
@@ -22,6 +23,8 @@ layouts=${KEYS:-per-vehicle batch}
 rate_hz=${RATE_HZ:-50}
 duration_s=${DURATION_S:-10}
 runs=${RUNS:-3}
+send_tick=()
+[ -n "${SEND_TICK_US:-}" ] && send_tick=(--send-tick-us "$SEND_TICK_US")
 root=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$root"
 
@@ -68,7 +71,7 @@ for vehicles in $fleets; do
         controller_pid=$!
         echo "$vehicles vehicles on $keys keys at $rate_hz Hz for $duration_s s, run $run of $runs ($endpoint)"
         if ! "$sim" bench --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" \
-            --keys "$keys" \
+            --keys "$keys" "${send_tick[@]}" \
             --connect "$endpoint" --listen tcp/127.0.0.1:0 --no-multicast-scouting \
             --json > "$out/bench-$name.json" 2> "$out/bench-$name.log"; then
             echo "  bench failed: see $out/bench-$name.log" >&2
@@ -79,8 +82,9 @@ for vehicles in $fleets; do
 done
 done
 
-python3 - "$out" "$rate_hz" "$layouts" $fleets <<'EOF'
+PYTHONPATH="$root/deploy/local" python3 - "$out" "$rate_hz" "$layouts" $fleets <<'EOF'
 import glob, json, statistics, sys
+from summary_table import cell, median
 out, rate_hz, layouts = sys.argv[1], float(sys.argv[2]), sys.argv[3].split()
 fleets = [int(v) for v in sys.argv[4:]]
 lines = [
@@ -94,11 +98,6 @@ try:
     one_us = json.load(open(f"{out}/criterion-decode-step-encode.json"))["median"]["point_estimate"] / 1000
 except FileNotFoundError:
     one_us = None
-def median(values):
-    values = [v for v in values if v is not None]
-    return statistics.median(values) if values else None
-def cell(value, width, digits=0):
-    return f"{'-':>{width}}" if value is None else f"{value:>{width},.{digits}f}"
 for keys, vehicles in [(k, v) for k in layouts for v in fleets]:
     results = [json.load(open(path)) for path in sorted(glob.glob(f"{out}/bench-{keys}-{vehicles}-*.json"))]
     if not results:

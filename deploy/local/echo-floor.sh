@@ -8,7 +8,8 @@
 #   deploy/local/echo-floor.sh [OUT_DIR]      (default: results/echo-floor)
 #
 # Environment: VEHICLES (default "1000 5000"), LAYOUTS ("batch own-keys"), RATE_HZ (50),
-# DURATION_S (10), RUNS (2), FLOOR_BIN (the example's binary; default: built here, on
+# DURATION_S (10), RUNS (2), TICK_US (the simulator's: 250 on own keys, 1000 through
+# batch keys), FLOOR_BIN (the example's binary; default: built here, on
 # Zenoh as Cargo.lock names it; deploy/local/zenoh-patch.sh builds the patched one under
 # target/zenoh-patch/target). Needs python3 for the summary.
 set -euo pipefail
@@ -21,6 +22,8 @@ layouts=${LAYOUTS:-batch own-keys}
 rate_hz=${RATE_HZ:-50}
 duration_s=${DURATION_S:-10}
 runs=${RUNS:-2}
+tick=()
+[ -n "${TICK_US:-}" ] && tick=(--tick-us "$TICK_US")
 cd "$root"
 command -v python3 > /dev/null || { echo "echo-floor.sh needs python3 for its summary" >&2; exit 2; }
 for layout in $layouts; do
@@ -45,19 +48,15 @@ for run in $(seq 1 "$runs"); do
         for vehicles in $fleets; do
             echo "run $run of $runs: $vehicles vehicles, $layout, $rate_hz Hz for $duration_s s"
             "$floor" --vehicles "$vehicles" --layout "$layout" --rate-hz "$rate_hz" \
-                --duration-s "$duration_s" --json > "$out/floor-$layout-$vehicles-$run.json"
+                --duration-s "$duration_s" "${tick[@]}" --json > "$out/floor-$layout-$vehicles-$run.json"
         done
     done
 done
 
-python3 - "$out" "$layouts" $fleets <<'EOF'
-import glob, json, statistics, sys
+PYTHONPATH="$root/deploy/local" python3 - "$out" "$layouts" $fleets <<'EOF'
+import glob, json, sys
+from summary_table import cell, median
 out, layouts, fleets = sys.argv[1], sys.argv[2].split(), [int(v) for v in sys.argv[3:]]
-def median(values):
-    values = [v for v in values if v is not None]
-    return statistics.median(values) if values else None
-def cell(value, width, digits=0):
-    return f"{'-':>{width}}" if value is None else f"{value:>{width},.{digits}f}"
 lines = [f"{'layout':>9}  {'vehicles':>8}  {'runs':>4}  {'p50 us':>8}  {'p99 us':>9}  {'joined p99':>10}  "
          f"{'missing':>9}  {'once joined':>11}  {'join s':>6}  {'echo us':>7}  {'load us':>7}  {'echo cores':>10}  {'load cores':>10}"]
 for layout, vehicles in [(l, v) for l in layouts for v in fleets]:

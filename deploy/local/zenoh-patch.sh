@@ -76,14 +76,10 @@ for round in $(seq 1 "$rounds"); do
     done
 done
 
-python3 - "$out" "$rounds" $fleets <<'EOF'
-import glob, json, statistics, sys
+PYTHONPATH="$root/deploy/local" python3 - "$out" "$rounds" $fleets <<'EOF'
+import glob, json, sys
+from summary_table import cell, median
 out, rounds, fleets = sys.argv[1], int(sys.argv[2]), [int(v) for v in sys.argv[3:]]
-def median(values):
-    values = [v for v in values if v is not None]
-    return statistics.median(values) if values else None
-def cell(value, width, digits=0):
-    return f"{'-':>{width}}" if value is None else f"{value:>{width},.{digits}f}"
 print(f"{'zenoh':>8}  {'what':>26}  {'runs':>4}  {'join s':>6}  {'p99 us':>9}  {'joined p99':>10}  {'missing once joined':>19}")
 for variant in ["released", "patched"]:
     declared = [json.load(open(p)) for p in sorted(glob.glob(f"{out}/declare-{variant}-*.json"))]

@@ -85,6 +85,8 @@ pub struct LiveConfig {
     /// without it) before it brakes on its own.
     pub command_timeout: Duration,
     pub keys: KeyLayout,
+    /// What falls due within this is sent together ([`KeyLayout::send_tick`] unless set).
+    pub send_tick: Duration,
 }
 
 /// How the fleet's perceptions and commands travel.
@@ -932,7 +934,7 @@ pub fn run(
         vehicle_fail_safe_steps: 0,
     };
     let fleet_size = fleet.len();
-    let send_tick = config.keys.send_tick();
+    let send_tick = config.send_tick;
     let mut joined = 0usize;
     let (mut speed_sum_mps, mut speed_steps) = (0.0_f64, 0u64);
     let end = started + config.duration;

@@ -939,6 +939,10 @@ fn bus_commands_refuse_bad_arguments_before_touching_the_bus() {
         ),
         (with(&["bench", "--vehicles", "1000001"]), &["--vehicles"]),
         (
+            with(&["bench", "--keys", "batch", "--send-tick-us", "0"]),
+            &["--send-tick-us", "0"],
+        ),
+        (
             with(&["study", "--via", "zenoh", "--in-flight", "0"]),
             &["--in-flight", "0"],
         ),

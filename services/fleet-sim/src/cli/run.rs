@@ -57,6 +57,10 @@ pub(super) struct LiveArgs {
     /// goes in one PerceptionBatch per id prefix, as a fleet gateway sends.
     #[arg(long, value_enum, default_value = "per-vehicle")]
     keys: crate::live::KeyLayout,
+    /// What falls due within this sends together, µs: a batch's interval, as a gateway
+    /// batches. Default 250 on own keys and ROS 2, 1000 through batch keys.
+    #[arg(long)]
+    send_tick_us: Option<u64>,
 }
 
 impl LiveArgs {
@@ -95,6 +99,11 @@ impl LiveArgs {
                 "--id-prefix {bad:?}: a prefix is 1 to 64 characters of a key-expression chunk, without / * $ # ? [ ] or spaces"
             )));
         }
+        if let Some(us) = self.send_tick_us.filter(|us| !(10..=100_000).contains(us)) {
+            return Err(usage(format!(
+                "--send-tick-us must be between 10 and 100000, got {us}"
+            )));
+        }
         if !(10..=60_000).contains(&self.command_timeout_ms) {
             return Err(usage(format!(
                 "--command-timeout-ms must be between 10 and 60000, got {}",
@@ -112,6 +121,9 @@ impl LiveArgs {
             id_prefixes: self.id_prefixes.clone(),
             command_timeout: Duration::from_millis(self.command_timeout_ms),
             keys: self.keys,
+            send_tick: self
+                .send_tick_us
+                .map_or(self.keys.send_tick(), Duration::from_micros),
         })
     }
 
