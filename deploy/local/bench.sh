@@ -12,7 +12,9 @@
 # vehicle on its own keys, or the fleet through batch keys as a gateway sends; also
 # "ros2", each vehicle a ROS 2 node on rmw_zenoh, and "mixed", half and half, with each
 # path's latency in the summary), RATE_HZ (50), DURATION_S (10), RUNS (3), SEND_TICK_US
-# (the simulator's default: 250 on own keys, 1000 through batch keys), CRITERION (1:
+# (the simulator's default: 250 on own keys, 1000 through batch keys), CONTROLLER_SCHED
+# and SIM_SCHED (a command each process runs under, e.g. "chrt -r 10" or "nice -n 10":
+# how the two share the cores), CRITERION (1:
 # first run criterion's decode + step + encode of one perception, to set beside the
 # controller's CPU per perception under load; 0 skips it). Needs python3 for the summary.
 set -euo pipefail
@@ -25,6 +27,8 @@ duration_s=${DURATION_S:-10}
 runs=${RUNS:-3}
 send_tick=()
 [ -n "${SEND_TICK_US:-}" ] && send_tick=(--send-tick-us "$SEND_TICK_US")
+read -r -a controller_sched <<< "${CONTROLLER_SCHED:-}"
+read -r -a sim_sched <<< "${SIM_SCHED:-}"
 root=$(cd "$(dirname "$0")/../.." && pwd)
 cd "$root"
 
@@ -64,13 +68,13 @@ for vehicles in $fleets; do
         rm -rf "$data"/*
         ros2=()
         case $keys in ros2 | mixed) ros2=(--ros2 jazzy) ;; esac
-        "$controller" serve \
+        "${controller_sched[@]}" "$controller" serve \
             --listen "$endpoint" --no-multicast-scouting \
             --http off --data-dir "$data" --instance-id "bench-$name" "${ros2[@]}" \
             > "$out/controller-$name.log" 2>&1 &
         controller_pid=$!
         echo "$vehicles vehicles on $keys keys at $rate_hz Hz for $duration_s s, run $run of $runs ($endpoint)"
-        if ! "$sim" bench --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" \
+        if ! "${sim_sched[@]}" "$sim" bench --vehicles "$vehicles" --rate-hz "$rate_hz" --duration "$duration_s" \
             --keys "$keys" "${send_tick[@]}" \
             --connect "$endpoint" --listen tcp/127.0.0.1:0 --no-multicast-scouting \
             --json > "$out/bench-$name.json" 2> "$out/bench-$name.log"; then
