@@ -11,27 +11,13 @@
 //! the figure covers both sessions' routing tables. `--nested` puts the ids a hundred to
 //! a level (`demo/vehicle/g<id / 100>/v<id>/perception`), the control.
 
-use std::net::TcpListener;
+mod common;
+
 use std::time::{Duration, Instant};
 
 use zenoh::Wait;
 
-fn config(kind: &str, endpoint: &str) -> zenoh::Config {
-    let mut config = zenoh::Config::default();
-    for (key, value) in [
-        ("mode", "\"peer\"".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-        (
-            &format!("{kind}/endpoints") as &str,
-            format!("[\"{endpoint}\"]"),
-        ),
-    ] {
-        config
-            .insert_json5(key, &value)
-            .unwrap_or_else(|e| panic!("zenoh config {key}: {e}"));
-    }
-    config
-}
+use common::{config, free_endpoint};
 
 struct Args {
     keys: usize,
@@ -73,11 +59,7 @@ fn main() {
             std::process::exit(2);
         }
     };
-    let port = TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free loopback port")
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = free_endpoint();
     let session = zenoh::open(config("listen", &endpoint))
         .wait()
         .expect("first session");

@@ -23,8 +23,9 @@
 //! the run (user and system time of all its threads, from `/proc`), beside which the
 //! services' figures can be read: what is left above this floor is theirs.
 
+mod common;
+
 use std::io::{BufRead, BufReader, Write};
-use std::net::TcpListener;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -33,6 +34,8 @@ use std::time::{Duration, Instant};
 use zenoh::pubsub::Publisher;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::Wait;
+
+use common::{config, free_endpoint};
 
 /// A perception's size on the wire, about: the simulator's are 90 to 100 bytes.
 const PAYLOAD_BYTES: usize = 96;
@@ -128,23 +131,6 @@ fn args() -> Result<Args, String> {
         };
     }
     Ok(parsed)
-}
-
-fn config(kind: &str, endpoint: &str) -> zenoh::Config {
-    let mut config = zenoh::Config::default();
-    for (key, value) in [
-        ("mode", "\"peer\"".to_string()),
-        ("scouting/multicast/enabled", "false".to_string()),
-        (
-            &format!("{kind}/endpoints") as &str,
-            format!("[\"{endpoint}\"]"),
-        ),
-    ] {
-        config
-            .insert_json5(key, &value)
-            .unwrap_or_else(|e| panic!("zenoh config {key}: {e}"));
-    }
-    config
 }
 
 /// User and system time of every thread of process `pid` (`self` for this one), s.
@@ -338,11 +324,7 @@ fn main() {
         echo(endpoint, args.layout);
         return;
     }
-    let port = TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free loopback port")
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = free_endpoint();
     let session = zenoh::open(config("listen", &endpoint))
         .wait()
         .expect("load session");
