@@ -55,7 +55,8 @@ pub const SEND_TICK: Duration = Duration::from_micros(250);
 /// perceptions in one batch. The transport's cost is per message rather than per byte
 /// (Zenoh alone, echoing 5,000 vehicles' batches, spends 1.0 µs a perception at a
 /// quarter-millisecond tick and 0.4 µs at a millisecond: `zenoh_echo_floor --tick-us`),
-/// and on two cores shared with the controller that difference is the tail. A
+/// and on two cores shared with the controller the difference shows in the commands
+/// missing. A
 /// perception waits in the gateway until the tick; its latency counts from when its
 /// batch leaves.
 pub const BATCH_SEND_TICK: Duration = Duration::from_millis(1);
@@ -520,8 +521,7 @@ struct BatchKeys {
 
 impl BatchKeys {
     /// Sends what is pending as one batch, stamped and timed from now: one reading of
-    /// each clock for the batch rather than two a vehicle (a tenth of the simulator's
-    /// time at 5,000 vehicles went on reading clocks).
+    /// each clock for the batch rather than two a vehicle.
     fn flush(&mut self, inbox: &Inbox) -> Result<(), BusError> {
         if self.pending.is_empty() {
             return Ok(());
