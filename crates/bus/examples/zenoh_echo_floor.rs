@@ -55,6 +55,16 @@ enum Layout {
     Batch,
 }
 
+impl Layout {
+    /// As `--layout` names it.
+    fn as_str(self) -> &'static str {
+        match self {
+            Layout::OwnKeys => "own-keys",
+            Layout::Batch => "batch",
+        }
+    }
+}
+
 struct Args {
     vehicles: usize,
     layout: Layout,
@@ -293,12 +303,8 @@ fn quantile(sorted: &[u32], q: f64) -> Option<u32> {
 
 fn start_echo(endpoint: &str, args: &Args) -> Child {
     let exe = std::env::current_exe().expect("this example's path");
-    let layout = match args.layout {
-        Layout::OwnKeys => "own-keys",
-        Layout::Batch => "batch",
-    };
     let mut child = Command::new(exe)
-        .args(["--echo-of", endpoint, "--layout", layout])
+        .args(["--echo-of", endpoint, "--layout", args.layout.as_str()])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .spawn()
@@ -397,7 +403,6 @@ fn main() {
     let mut round = 0u64;
     let mut cursor = 0usize;
     let cpu_before = (cpu_seconds("self"), cpu_seconds(&echo_pid));
-    let clock = Instant::now();
     // Sending starts now: send times are measured from `started`, so shift the schedule.
     let base_ns = started.elapsed().as_nanos() as u64;
     loop {
@@ -444,7 +449,7 @@ fn main() {
             std::thread::sleep(Duration::from_nanos(wake_ns - after_ns));
         }
     }
-    let sending_s = clock.elapsed().as_secs_f64();
+    let sending_s = (started.elapsed().as_nanos() as u64 - base_ns) as f64 / 1e9;
     let cpu_after = (cpu_seconds("self"), cpu_seconds(&echo_pid));
     // Answers still on their way: a second is past any round trip that counts.
     std::thread::sleep(Duration::from_secs(1));
@@ -491,10 +496,7 @@ fn main() {
     let per_perception_us = |seconds: f64| 1e6 * seconds / sent.max(1) as f64;
     let load_cpu_s = cpu_after.0 - cpu_before.0;
     let echo_cpu_s = cpu_after.1 - cpu_before.1;
-    let layout = match args.layout {
-        Layout::OwnKeys => "own-keys",
-        Layout::Batch => "batch",
-    };
+    let layout = args.layout.as_str();
     let report = serde_json::json!({
         "vehicles": args.vehicles,
         "layout": layout,

@@ -56,9 +56,8 @@ pub const SEND_TICK: Duration = Duration::from_micros(250);
 /// (Zenoh alone, echoing 5,000 vehicles' batches, spends 1.0 µs a perception at a
 /// quarter-millisecond tick and 0.4 µs at a millisecond: `zenoh_echo_floor --tick-us`),
 /// and on two cores shared with the controller the difference shows in the commands
-/// missing. A
-/// perception waits in the gateway until the tick; its latency counts from when its
-/// batch leaves.
+/// missing. A perception waits in the gateway until the tick; its latency counts from
+/// when its batch leaves.
 pub const BATCH_SEND_TICK: Duration = Duration::from_millis(1);
 
 /// Most perceptions the simulator puts in one batch: what falls due in a wake is sent in
